@@ -1,0 +1,16 @@
+//! pienerf precompute: turns a captured scene into a reduced-order elastodynamic model.
+//!
+//! Data flow (DESIGN §3): [`scene`] import → [`sampling`] of integration points → [`kernels`]
+//! placement → [`qgmls`] shape functions → [`assembly`] of K and M → [`modal`] analysis →
+//! [`export`] to `model.h5` and `model.pien`.
+
+pub mod assembly;
+pub mod error;
+pub mod export;
+pub mod kernels;
+pub mod modal;
+pub mod qgmls;
+pub mod sampling;
+pub mod scene;
+
+pub use error::{Error, Result};

@@ -1,0 +1,62 @@
+//! Radiance fields: a density σ(x) (per scene unit of length) and a colour c(x) in [0, 1]³,
+//! defined over an axis-aligned bounding box in scene units.
+//!
+//! This is what the precompute sampler reads to place integration points and what the renderer
+//! reads to draw the (deformed) object.
+
+use nalgebra::Point3;
+
+/// Axis-aligned box in scene units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aabb {
+    pub min: Point3<f64>,
+    pub max: Point3<f64>,
+}
+
+impl Aabb {
+    pub fn new(min: Point3<f64>, max: Point3<f64>) -> Self {
+        Self { min, max }
+    }
+
+    /// Edge lengths (max − min).
+    pub fn extent(&self) -> nalgebra::Vector3<f64> {
+        self.max - self.min
+    }
+
+    pub fn center(&self) -> Point3<f64> {
+        nalgebra::center(&self.min, &self.max)
+    }
+
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+/// A radiance field: density and colour at any point of space.
+///
+/// Outside [`RadianceField::bbox`] the density is zero. Implementations must be cheap to query
+/// from many threads at once (`Sync`).
+pub trait RadianceField: Send + Sync {
+    /// Volume density σ at `x` (scene units), in 1/scene-unit, ≥ 0.
+    fn density(&self, x: &Point3<f64>) -> f64;
+
+    /// Linear RGB colour in [0, 1] at `x`.
+    fn rgb(&self, x: &Point3<f64>) -> [f64; 3];
+
+    /// Bounding box of the region where the density may be non-zero.
+    fn bbox(&self) -> Aabb;
+
+    /// Densities at many points; `out.len() == xs.len()`.
+    fn density_batch(&self, xs: &[Point3<f64>], out: &mut [f64]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = self.density(x);
+        }
+    }
+
+    /// Density and colour at many points; `out.len() == xs.len()`.
+    fn query_batch(&self, xs: &[Point3<f64>], out: &mut [(f64, [f64; 3])]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = (self.density(x), self.rgb(x));
+        }
+    }
+}
