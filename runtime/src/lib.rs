@@ -4,6 +4,7 @@
 //! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
 
 pub mod error;
+pub mod fd;
 pub mod field;
 pub mod model;
 pub mod pack;
