@@ -8,6 +8,7 @@ pub mod assembly;
 pub mod error;
 pub mod export;
 pub mod kernels;
+pub mod mesh;
 pub mod modal;
 pub mod qgmls;
 pub mod sampling;

@@ -5,6 +5,9 @@
 //! reads to draw the (deformed) object.
 
 use nalgebra::Point3;
+pub mod grid;
+pub use grid::RadianceGrid;
+
 
 /// Axis-aligned box in scene units.
 #[derive(Clone, Copy, Debug, PartialEq)]
