@@ -67,7 +67,10 @@ impl Material {
             return Err(format!("Young's modulus {} must be positive", self.young));
         }
         if !(self.poisson > -1.0 && self.poisson < 0.5) {
-            return Err(format!("Poisson's ratio {} must lie in (-1, 0.5)", self.poisson));
+            return Err(format!(
+                "Poisson's ratio {} must lie in (-1, 0.5)",
+                self.poisson
+            ));
         }
         if !(self.density.is_finite() && self.density > 0.0) {
             return Err(format!("density {} must be positive", self.density));

@@ -3,6 +3,7 @@
 //! Built with `default-features = false` it is an embeddable core with no HDF5, command-line or
 //! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
 
+pub mod atomic;
 pub mod error;
 pub mod fd;
 pub mod field;

@@ -140,10 +140,18 @@ impl ReducedModel {
             ("ips/lambda", ips.lambda.len(), n),
             ("ips/density", ips.density.len(), n),
             ("ips/pinned", ips.pinned.len(), n),
-            ("modes/ip_displacement", self.modes.displacement.len(), n * r * 3),
+            (
+                "modes/ip_displacement",
+                self.modes.displacement.len(),
+                n * r * 3,
+            ),
             ("modes/ip_gradient", self.modes.gradient.len(), n * r * 9),
             ("modes/ip_hessian", self.modes.hessian.len(), n * r * 27),
-            ("cubature/weight", self.cubature.weight.len(), self.cubature.ip_index.len()),
+            (
+                "cubature/weight",
+                self.cubature.weight.len(),
+                self.cubature.ip_index.len(),
+            ),
         ];
         for (name, got, want) in checks {
             if got != want {
@@ -182,5 +190,90 @@ impl ReducedModel {
             return Err("non-finite value in model data".into());
         }
         Ok(())
+    }
+}
+
+/// Deterministic synthetic models for tests and examples (no physics: arbitrary but valid
+/// values, so that I/O round trips and tools can be exercised without running a precompute).
+pub mod testing {
+    use super::*;
+
+    /// A tiny linear congruential generator, so fixtures need no `rand` dependency.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// A valid model with `n` IPs and `r` modes (6 of them rigid when `r ≥ 6`).
+    pub fn synthetic(n: usize, r: usize, seed: u64) -> ReducedModel {
+        let mut g = Lcg(seed ^ 0x9E37_79B9_7F4A_7C15);
+        let mut v3 = |s: f64| [g.next() * s, g.next() * s, g.next() * s];
+        let position: Vec<[f64; 3]> = (0..n).map(|_| v3(1.0)).collect();
+        let extent: Vec<[f64; 3]> = (0..n).map(|_| v3(0.1)).collect();
+        let mut g = Lcg(seed);
+        let mut f = |len: usize, s: f64| -> Vec<f64> { (0..len).map(|_| g.next() * s).collect() };
+        let rigid_modes = if r >= 6 { 6 } else { 0 };
+        let mut eigenvalues = f(r, 1e6);
+        eigenvalues.sort_by(f64::total_cmp);
+        eigenvalues[..rigid_modes].iter_mut().for_each(|e| *e = 0.0);
+        let to32 = |v: Vec<f64>| v.into_iter().map(|x| x as f32 - 0.5).collect::<Vec<f32>>();
+        ReducedModel {
+            format_version: FORMAT_VERSION,
+            provenance: Provenance {
+                tool: format!("pienerf-runtime {} (synthetic)", env!("CARGO_PKG_VERSION")),
+                command_line: "synthetic".into(),
+                input_file: "none".into(),
+                created_utc: "2026-01-01T00:00:00Z".into(),
+            },
+            scale: 1.0,
+            ips: IntegrationPointData {
+                position,
+                volume: f(n, 1e-3),
+                extent,
+                mu: f(n, 1e6),
+                lambda: f(n, 1e6),
+                density: f(n, 1e3),
+                pinned: (0..n).map(|k| k % 7 == 0).collect(),
+            },
+            modes: ModeData {
+                eigenvalues,
+                rigid_modes,
+                displacement: to32(f(n * r * 3, 1.0)),
+                gradient: to32(f(n * r * 9, 1.0)),
+                hessian: to32(f(n * r * 27, 1.0)),
+            },
+            cubature: Cubature {
+                ip_index: (0..n as u32).step_by(3).collect(),
+                weight: f(n.div_ceil(3), 10.0),
+                training_error: Some(0.01),
+            },
+            rigid: RigidProperties {
+                mass: 12.5,
+                center_of_mass: [0.5, 0.5, 0.5],
+                inertia: [[1.0, 0.1, 0.0], [0.1, 2.0, 0.0], [0.0, 0.0, 3.0]],
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn synthetic_model_is_valid_and_validation_catches_bad_lengths() {
+        let mut m = testing::synthetic(20, 8, 1);
+        m.validate().unwrap();
+        m.ips.volume.pop();
+        assert!(m.validate().unwrap_err().contains("ips/volume"));
+        let mut m = testing::synthetic(20, 8, 1);
+        m.modes.gradient[3] = f32::NAN;
+        assert!(m.validate().is_err());
     }
 }

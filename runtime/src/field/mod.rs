@@ -8,7 +8,6 @@ use nalgebra::Point3;
 pub mod grid;
 pub use grid::RadianceGrid;
 
-
 /// Axis-aligned box in scene units.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Aabb {
