@@ -7,6 +7,7 @@
 pub mod assembly;
 pub mod error;
 pub mod export;
+pub mod inspect;
 pub mod kernels;
 pub mod mesh;
 pub mod modal;

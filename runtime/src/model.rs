@@ -31,6 +31,8 @@ pub struct Provenance {
     pub input_file: String,
     /// Creation time, RFC 3339 in UTC.
     pub created_utc: String,
+    /// Wall-clock seconds per precompute stage, in pipeline order (`import`, `sample`, …).
+    pub stage_seconds: Vec<(String, f64)>,
 }
 
 /// Integration points (IPs): small cuboids of material that carry the energy and the mass.
@@ -230,6 +232,7 @@ pub mod testing {
                 command_line: "synthetic".into(),
                 input_file: "none".into(),
                 created_utc: "2026-01-01T00:00:00Z".into(),
+                stage_seconds: vec![("import".into(), 0.25), ("modal".into(), 1.5)],
             },
             scale: 1.0,
             ips: IntegrationPointData {

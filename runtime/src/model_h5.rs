@@ -64,6 +64,10 @@ fn write_contents(
     write_str_attr(file, "command_line", &p.command_line)?;
     write_str_attr(file, "input_file", &p.input_file)?;
     write_str_attr(file, "created_utc", &p.created_utc)?;
+    let names: Vec<&str> = p.stage_seconds.iter().map(|(n, _)| n.as_str()).collect();
+    let secs: Vec<f64> = p.stage_seconds.iter().map(|(_, s)| *s).collect();
+    write_str_attr(file, "stage_names", &names.join(","))?;
+    write_vec_attr(file, "stage_seconds", &secs)?;
 
     let scene = file.create_group("scene")?;
     write_scalar_attr(&scene, "scale", model.scale)?;
@@ -298,6 +302,7 @@ pub fn read_model(path: &Path) -> Result<ReducedModel> {
         command_line: read_str_attr(&file, "command_line").map_err(&e)?,
         input_file: read_str_attr(&file, "input_file").map_err(&e)?,
         created_utc: read_str_attr(&file, "created_utc").map_err(&e)?,
+        stage_seconds: read_stage_seconds(&file, path)?,
     };
     let group = |name: &str| {
         file.group(name)
@@ -322,6 +327,20 @@ pub fn read_model(path: &Path) -> Result<ReducedModel> {
         .validate()
         .map_err(|reason| Error::invalid(path, reason))?;
     Ok(model)
+}
+
+fn read_stage_seconds(file: &hdf5::File, path: &Path) -> Result<Vec<(String, f64)>> {
+    let names = read_str_attr(file, "stage_names").map_err(h5err(path))?;
+    let secs = read_vec_attr::<f64>(file, "stage_seconds").map_err(h5err(path))?;
+    let names: Vec<String> = names
+        .split(',')
+        .filter(|n| !n.is_empty())
+        .map(String::from)
+        .collect();
+    if names.len() != secs.len() {
+        return Err(Error::invalid(path, "stage_names and stage_seconds differ in length"));
+    }
+    Ok(names.into_iter().zip(secs).collect())
 }
 
 /// Opens a model file and checks `format` and `format_version`.

@@ -1,0 +1,110 @@
+//! `inspect`: a readable (or JSON) summary of a model file.
+
+use std::path::Path;
+
+use pienerf_runtime::ReducedModel;
+use pienerf_runtime::model_h5::{self, FullSpace};
+use serde_json::{Value, json};
+
+use crate::error::Result;
+
+/// What `inspect` reports about a model file.
+pub struct Summary {
+    pub model: ReducedModel,
+    pub full: Option<FullSpace>,
+    pub file_bytes: u64,
+}
+
+/// Loads the summary of the model at `path` (HDF5).
+pub fn load(path: &Path) -> Result<Summary> {
+    let model = model_h5::read_model(path)?;
+    let full = model_h5::read_full_space(path)?;
+    let file_bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    Ok(Summary {
+        model,
+        full,
+        file_bytes,
+    })
+}
+
+impl Summary {
+    /// Bytes of per-IP mode data the runtime keeps in memory (f32).
+    pub fn mode_data_bytes(&self) -> usize {
+        let m = &self.model.modes;
+        4 * (m.displacement.len() + m.gradient.len() + m.hessian.len())
+    }
+
+    /// The machine-readable summary (`--json`).
+    pub fn to_json(&self) -> Value {
+        let m = &self.model;
+        let p = &m.provenance;
+        let seconds: serde_json::Map<String, Value> = p
+            .stage_seconds
+            .iter()
+            .map(|(k, v)| (k.clone(), json!(v)))
+            .collect();
+        json!({
+            "format_version": m.format_version,
+            "ips": m.ips.len(),
+            "pinned_ips": m.ips.pinned.iter().filter(|&&p| p).count(),
+            "kernels": self.full.as_ref().map(|f| f.kernel_radius.len()),
+            "dofs": self.full.as_ref().map(|f| f.stiffness.nrows),
+            "basis": self.full.as_ref().map(|f| f.basis.clone()),
+            "stiffness_nnz": self.full.as_ref().map(|f| f.stiffness.nnz()),
+            "modes": m.modes.count(),
+            "rigid_modes": m.modes.rigid_modes,
+            "eigenvalues": m.modes.eigenvalues,
+            "frequencies_hz": m.modes.frequencies_hz(),
+            "residuals": self.full.as_ref().map(|f| f.residuals.clone()),
+            "cubature_points": m.cubature.ip_index.len(),
+            "cubature_training_error": m.cubature.training_error,
+            "scale_m_per_unit": m.scale,
+            "total_volume_m3": m.ips.volume.iter().sum::<f64>(),
+            "mass_kg": m.rigid.mass,
+            "center_of_mass": m.rigid.center_of_mass,
+            "inertia_kg_m2": m.rigid.inertia,
+            "file_bytes": self.file_bytes,
+            "mode_data_bytes": self.mode_data_bytes(),
+            "seconds": seconds,
+            "provenance": {
+                "tool": p.tool, "command_line": p.command_line,
+                "input_file": p.input_file, "created_utc": p.created_utc,
+            },
+        })
+    }
+
+    /// The human-readable summary.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write;
+        let m = &self.model;
+        let p = &m.provenance;
+        let mut s = String::new();
+        let _ = writeln!(s, "pienerf model (format version {})", m.format_version);
+        let _ = writeln!(s, "  created      {} by {}", p.created_utc, p.tool);
+        let _ = writeln!(s, "  input        {}", p.input_file);
+        let _ = writeln!(s, "  command      {}", p.command_line);
+        let pinned = m.ips.pinned.iter().filter(|&&p| p).count();
+        let _ = writeln!(s, "  IPs          {} ({pinned} pinned), volume {:.6} m³, mass {:.6} kg",
+            m.ips.len(), m.ips.volume.iter().sum::<f64>(), m.rigid.mass);
+        if let Some(f) = &self.full {
+            let _ = writeln!(s, "  kernels      {} ({} basis), {} DOFs, K has {} non-zeros",
+                f.kernel_radius.len(), f.basis, f.stiffness.nrows, f.stiffness.nnz());
+        }
+        let _ = writeln!(s, "  cubature     {} points", m.cubature.ip_index.len());
+        let _ = writeln!(s, "  memory       file {:.1} MB, runtime mode data {:.1} MB",
+            self.file_bytes as f64 / 1e6, self.mode_data_bytes() as f64 / 1e6);
+        if !p.stage_seconds.is_empty() {
+            let stages: Vec<String> = p.stage_seconds.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+            let _ = writeln!(s, "  seconds      {}", stages.join(", "));
+        }
+        let _ = writeln!(s, "  modes        {} ({} rigid)", m.modes.count(), m.modes.rigid_modes);
+        let _ = writeln!(s, "     #   frequency (Hz)    eigenvalue (rad²/s²)   residual");
+        let residuals = self.full.as_ref().map(|f| &f.residuals);
+        for (i, (f, l)) in m.modes.frequencies_hz().iter().zip(&m.modes.eigenvalues).enumerate() {
+            let kind = if i < m.modes.rigid_modes { " rigid" } else { "" };
+            let res = residuals.and_then(|r| r.get(i)).map_or("-".to_string(), |r| format!("{r:.1e}"));
+            let _ = writeln!(s, "  {i:4}   {f:14.4}    {l:20.6e}   {res}{kind}");
+        }
+        s
+    }
+}
