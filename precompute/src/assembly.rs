@@ -1,1 +1,337 @@
-//! assembly
+//! Assembly of the full-space stiffness K and mass M in kernel-DOF space.
+//!
+//! # Energy at rest (seed §B, linearised)
+//! At every IP k (volume V, cuboid edges h_l, Lamé μ, λ) with displacement gradient
+//! `H = ∇u` and its spatial derivatives `∂_l H`, the cuboid-integrated Neo-Hookean energy of
+//! seed eq. 11–14 expands to second order about the rest state as
+//!
+//! ```text
+//! E_k = V [ μ |sym H|² + λ/2 (tr H)² ]  +  V/24 Σ_l h_l² [ μ |∂_l H|² + λ (tr ∂_l H)² ]
+//! ```
+//!
+//! (the first bracket is linear elasticity at the cuboid centre; the second is the seed's
+//! `V/12 Σ h² ‖∇F·c‖²` term of `μ/2 tr FFᵀ` plus its `V/(12J²) ∇Jᵀ C ∇J` term of `λ/2 log² J`;
+//! the `−μ log J` term has no cuboid correction under the seed's first-order expansion).
+//! K is its Hessian. For two scalar shape functions α, β (slots of covering kernels) with
+//! gradients g and Hessian columns `G^l = ∂_l ∇N`, the 3×3 block is
+//!
+//! ```text
+//! K_αβ = V [ μ (g_α·g_β) I + μ g_β g_αᵀ + λ g_α g_βᵀ ]
+//!      + Σ_l V h_l²/12 [ μ (G^l_α·G^l_β) I + λ G^l_α G^l_βᵀ ]
+//! ```
+//!
+//! The mass is `M_αβ = ρ V [ N_α N_β + Σ_l h_l²/12 ∂_l N_α ∂_l N_β ] I` (the cuboid's second
+//! moment with the first-order expansion of u inside it).
+//!
+//! # Pins
+//! Pinned IPs add a penalty `κ_k |u(X_k)|²/2` with `κ_k = PIN_PENALTY · (2μ_k + λ_k) V_k / ℓ_k²`
+//! (ℓ_k the IP's smallest cuboid edge), i.e. `PIN_PENALTY` times the stiffness of the IP's own
+//! material cell, so the penalty scales with K and the discretisation. The constraint error
+//! relative to the elastic stiffness is O(1/PIN_PENALTY); see docs/PHYSICS.md for its effect on
+//! frequencies.
+//!
+//! # Storage
+//! Both matrices are assembled row-block by row-block (one kernel's 3S rows at a time, in
+//! parallel over kernels, no locks, no COO duplicates) directly into full symmetric CSR in
+//! SciPy's layout; the DOF order is the one documented in [`crate::qgmls`].
+
+use pienerf_runtime::sparse::CsrMatrix;
+use rayon::prelude::*;
+
+use crate::kernels::Kernels;
+use crate::qgmls::ShapeFunctions;
+use crate::sampling::IntegrationPoints;
+
+/// Pin penalty relative to the stiffness of the pinned IP's own cell (dimensionless).
+pub const PIN_PENALTY: f64 = 1.0e4;
+
+/// Which matrix to assemble.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Operator {
+    /// Tangent stiffness at rest, N/m (with the pin penalty).
+    Stiffness,
+    /// Consistent mass with the cuboid second moment, kg.
+    Mass,
+}
+
+/// Per-IP shape data laid out for the inner loops: for each local scalar function β (entry e,
+/// slot b in entry order) its value, gradient and the three Hessian columns.
+struct LocalShapes {
+    value: Vec<f64>,
+    grad: [Vec<f64>; 3],
+    /// `hess[l][j][β]` = ∂_j ∂_l N_β.
+    hess: [[Vec<f64>; 3]; 3],
+}
+
+impl LocalShapes {
+    fn gather(sf: &ShapeFunctions, k: usize) -> Self {
+        let s = sf.basis.slots();
+        let range = sf.entries(k);
+        let count = range.len() * s;
+        let mut out = LocalShapes {
+            value: Vec::with_capacity(count),
+            grad: Default::default(),
+            hess: Default::default(),
+        };
+        for e in range {
+            for a in 0..s {
+                let idx = e * s + a;
+                out.value.push(sf.value[idx]);
+                for j in 0..3 {
+                    out.grad[j].push(sf.gradient[idx * 3 + j]);
+                    for l in 0..3 {
+                        out.hess[l][j].push(sf.hessian[idx * 9 + 3 * j + l]);
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// IP material and geometry factors used by the block formulas.
+struct IpFactors {
+    /// V μ and V λ (N·m).
+    v_mu: f64,
+    v_lambda: f64,
+    /// μ V h_l²/12 and λ V h_l²/12 (N·m³).
+    w_mu: [f64; 3],
+    w_lambda: [f64; 3],
+    /// ρ V (kg) and ρ V h_l²/12 (kg·m²).
+    rho_v: f64,
+    rho_w: [f64; 3],
+    /// Pin penalty κ_k (N/m), 0 when not pinned.
+    pin: f64,
+}
+
+impl IpFactors {
+    fn new(ips: &IntegrationPoints, k: usize) -> Self {
+        let v = ips.volume[k];
+        let h = ips.extent[k];
+        let (mu, lambda, rho) = (ips.mu[k], ips.lambda[k], ips.density[k]);
+        let second_moment = h.map(|hl| v * hl * hl / 12.0);
+        let ell = h[0].min(h[1]).min(h[2]);
+        IpFactors {
+            v_mu: v * mu,
+            v_lambda: v * lambda,
+            w_mu: second_moment.map(|m| mu * m),
+            w_lambda: second_moment.map(|m| lambda * m),
+            rho_v: rho * v,
+            rho_w: second_moment.map(|m| rho * m),
+            pin: if ips.pinned[k] {
+                PIN_PENALTY * (2.0 * mu + lambda) * v / (ell * ell)
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+/// Assembles K or M (full symmetric CSR, `dofs × dofs`, dofs = 3·S·kernels).
+pub fn assemble(
+    op: Operator,
+    ips: &IntegrationPoints,
+    kernels: &Kernels,
+    sf: &ShapeFunctions,
+) -> CsrMatrix {
+    let s = sf.basis.slots();
+    let n_kernels = kernels.len();
+    let by_kernel = ips_by_kernel(sf, n_kernels);
+    let rows: Vec<(Vec<usize>, Vec<f64>)> = (0..n_kernels)
+        .into_par_iter()
+        .map(|i| assemble_row_block(op, ips, sf, &by_kernel[i], i, s))
+        .collect();
+    let dofs = n_kernels * 3 * s;
+    stitch_rows(rows, dofs, 3 * s)
+}
+
+/// For each kernel, the (IP, local position of the kernel among the IP's entries) pairs.
+fn ips_by_kernel(sf: &ShapeFunctions, n_kernels: usize) -> Vec<Vec<(u32, u32)>> {
+    let mut by_kernel = vec![Vec::new(); n_kernels];
+    for k in 0..sf.ip_count() {
+        for (local, e) in sf.entries(k).enumerate() {
+            by_kernel[sf.kernel_index[e] as usize].push((k as u32, local as u32));
+        }
+    }
+    by_kernel
+}
+
+/// The 3S rows of kernel i: returns the sorted neighbour kernels' column structure and the
+/// dense row-block values, as (neighbour kernels, values `[3S][neighbours·3S]`).
+fn assemble_row_block(
+    op: Operator,
+    ips: &IntegrationPoints,
+    sf: &ShapeFunctions,
+    covered: &[(u32, u32)],
+    i: usize,
+    s: usize,
+) -> (Vec<usize>, Vec<f64>) {
+    let mut nbrs: Vec<usize> = covered
+        .iter()
+        .flat_map(|&(k, _)| sf.entries(k as usize).map(|e| sf.kernel_index[e] as usize))
+        .collect();
+    nbrs.sort_unstable();
+    nbrs.dedup();
+    let width = nbrs.len() * 3 * s;
+    let mut block = vec![0.0; 3 * s * width];
+    let mut col_of = Vec::new();
+    for &(k, local) in covered {
+        let k = k as usize;
+        let shapes = LocalShapes::gather(sf, k);
+        let f = IpFactors::new(ips, k);
+        col_of.clear();
+        col_of.extend(sf.entries(k).map(|e| {
+            let j = sf.kernel_index[e] as usize;
+            nbrs.binary_search(&j).expect("neighbour listed") * 3 * s
+        }));
+        for a in 0..s {
+            let alpha = local as usize * s + a;
+            let rows = &mut block[(3 * a) * width..(3 * a + 3) * width];
+            match op {
+                Operator::Stiffness => add_stiffness_row(rows, width, &shapes, &f, alpha, &col_of, s),
+                Operator::Mass => add_mass_row(rows, width, &shapes, &f, alpha, &col_of, s),
+            }
+        }
+    }
+    debug_assert!(nbrs.contains(&i));
+    (nbrs, block)
+}
+
+/// Adds `K_αβ` for all β of one IP into the three rows of α (`rows` is `[3][width]`).
+fn add_stiffness_row(
+    rows: &mut [f64],
+    width: usize,
+    sh: &LocalShapes,
+    f: &IpFactors,
+    alpha: usize,
+    col_of: &[usize],
+    s: usize,
+) {
+    let ga: [f64; 3] = std::array::from_fn(|j| sh.grad[j][alpha]);
+    let gla: [[f64; 3]; 3] = std::array::from_fn(|l| std::array::from_fn(|j| sh.hess[l][j][alpha]));
+    let na = sh.value[alpha];
+    for (local_e, &col0) in col_of.iter().enumerate() {
+        for b in 0..s {
+            let beta = local_e * s + b;
+            let gb: [f64; 3] = std::array::from_fn(|j| sh.grad[j][beta]);
+            let mut diag = f.v_mu * dot3(&ga, &gb) + f.pin * na * sh.value[beta];
+            let mut t = [[0.0; 3]; 3];
+            for c in 0..3 {
+                for d in 0..3 {
+                    t[c][d] = f.v_mu * gb[c] * ga[d] + f.v_lambda * ga[c] * gb[d];
+                }
+            }
+            for l in 0..3 {
+                let gl = &gla[l];
+                let glb: [f64; 3] = std::array::from_fn(|j| sh.hess[l][j][beta]);
+                diag += f.w_mu[l] * dot3(gl, &glb);
+                for c in 0..3 {
+                    for d in 0..3 {
+                        t[c][d] += f.w_lambda[l] * gl[c] * glb[d];
+                    }
+                }
+            }
+            let col = col0 + 3 * b;
+            for (c, tc) in t.iter().enumerate() {
+                let row = &mut rows[c * width + col..c * width + col + 3];
+                for d in 0..3 {
+                    row[d] += tc[d];
+                }
+                row[c] += diag;
+            }
+        }
+    }
+}
+
+/// Adds `M_αβ` for all β of one IP into the three rows of α.
+fn add_mass_row(
+    rows: &mut [f64],
+    width: usize,
+    sh: &LocalShapes,
+    f: &IpFactors,
+    alpha: usize,
+    col_of: &[usize],
+    s: usize,
+) {
+    let ga: [f64; 3] = std::array::from_fn(|j| sh.grad[j][alpha]);
+    let na = sh.value[alpha];
+    for (local_e, &col0) in col_of.iter().enumerate() {
+        for b in 0..s {
+            let beta = local_e * s + b;
+            let m = f.rho_v * na * sh.value[beta]
+                + (0..3).map(|l| f.rho_w[l] * ga[l] * sh.grad[l][beta]).sum::<f64>();
+            let col = col0 + 3 * b;
+            for c in 0..3 {
+                rows[c * width + col + c] += m;
+            }
+        }
+    }
+}
+
+fn dot3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Turns per-kernel row blocks into one CSR matrix, dropping nothing (structural zeros of a
+/// kernel pair's block are kept so that K and M share one pattern).
+fn stitch_rows(rows: Vec<(Vec<usize>, Vec<f64>)>, dofs: usize, block: usize) -> CsrMatrix {
+    let nnz: usize = rows.iter().map(|(n, _)| n.len() * block * block).sum();
+    let mut a = CsrMatrix {
+        nrows: dofs,
+        ncols: dofs,
+        indptr: Vec::with_capacity(dofs + 1),
+        indices: Vec::with_capacity(nnz),
+        data: Vec::with_capacity(nnz),
+    };
+    a.indptr.push(0);
+    for (nbrs, values) in rows {
+        let width = nbrs.len() * block;
+        for r in 0..block {
+            for &j in &nbrs {
+                a.indices.extend(j * block..(j + 1) * block);
+            }
+            a.data.extend_from_slice(&values[r * width..(r + 1) * width]);
+            a.indptr.push(a.indices.len());
+        }
+    }
+    a
+}
+
+/// The six rigid-body motions in kernel-DOF space, column-major `dofs × 6`: translations along
+/// x, y, z, then infinitesimal rotations about x, y, z through `center` (metres).
+///
+/// A translation t sets every kernel's slot 0 to t; a rotation ω × (x − c) sets slot 0 to
+/// ω × (x_i − c) and the first-derivative slots to r_i ω × e_j; second derivatives vanish.
+pub fn rigid_modes(kernels: &Kernels, slots: usize, center: [f64; 3]) -> Vec<f64> {
+    let dofs = kernels.len() * 3 * slots;
+    let mut modes = vec![0.0; dofs * 6];
+    for (i, (x, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
+        let base = i * 3 * slots;
+        let rel = [x[0] - center[0], x[1] - center[1], x[2] - center[2]];
+        for axis in 0..3 {
+            modes[axis * dofs + base + axis] = 1.0;
+            let w = unit(axis);
+            let col = &mut modes[(3 + axis) * dofs..(4 + axis) * dofs];
+            col[base..base + 3].copy_from_slice(&cross(w, rel));
+            for j in 0..3 {
+                let d = cross(w, unit(j)).map(|v| v * r);
+                col[base + 3 * (1 + j)..base + 3 * (2 + j)].copy_from_slice(&d);
+            }
+        }
+    }
+    modes
+}
+
+fn unit(i: usize) -> [f64; 3] {
+    let mut e = [0.0; 3];
+    e[i] = 1.0;
+    e
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
