@@ -40,6 +40,8 @@ pub struct FullSpace {
     pub mode_basis: Vec<f64>,
     /// Relative residual ‖Kφ − λMφ‖/‖Kφ‖ per mode (rigid modes: ‖Kφ‖ relative to ‖K‖). `[r]`.
     pub residuals: Vec<f64>,
+    /// The shift σ of the shift-invert eigen-solver, rad²/s².
+    pub shift: f64,
 }
 
 /// Writes `model` (and, when given, the full-space data) to `path` atomically.
@@ -193,6 +195,7 @@ fn write_modes(g: &Group, modes: &ModeData, full: Option<&FullSpace>) -> hdf5::R
             "1",
             "relative residual per mode",
         )?;
+        write_scalar_attr(g, "shift", full.shift)?;
     }
     Ok(())
 }
@@ -455,6 +458,7 @@ pub fn read_full_space(path: &Path) -> Result<Option<FullSpace>> {
         mass,
         mode_basis,
         residuals,
+        shift: read_scalar_attr::<f64>(&modes, "shift").map_err(&e)?,
     }))
 }
 
@@ -517,6 +521,7 @@ mod tests {
             stiffness: k,
             mode_basis: (0..dofs * r).map(|i| i as f64 * 1e-3).collect(),
             residuals: vec![1e-12; r],
+            shift: -12.5,
         }
     }
 
