@@ -11,6 +11,7 @@ pub mod inspect;
 pub mod kernels;
 pub mod mesh;
 pub mod modal;
+pub mod pipeline;
 pub mod qgmls;
 pub mod sampling;
 pub mod scene;

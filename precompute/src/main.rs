@@ -3,7 +3,11 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use pienerf_precompute::kernels::KernelOptions;
+use pienerf_precompute::pipeline::{self, BuildOptions};
+use pienerf_precompute::qgmls::Basis;
+use pienerf_precompute::sampling::{Material, PinBox};
 use pienerf_precompute::{Error, inspect};
 
 #[derive(Parser)]
@@ -15,6 +19,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Build a reduced model from a scene (radiance grid .h5, 3DGS .ply, PIE-NeRF point .ply,
+    /// or a mesh .obj/.ply/.off): writes MODEL.h5 and MODEL.pien.
+    Build(BuildArgs),
+    /// Voxelize a mesh (with its texture) into a radiance grid .h5.
+    Voxelize {
+        /// The mesh (.obj with .mtl/texture, .ply, .off).
+        mesh: PathBuf,
+        /// Output radiance grid (.h5).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Cells along the longest bounding-box edge.
+        #[arg(long, default_value_t = 128)]
+        resolution: usize,
+    },
     /// Summarise a model file: counts, memory, frequency table, provenance.
     Inspect {
         /// The model (.h5) to inspect.
@@ -23,6 +41,87 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BasisArg {
+    Quadratic,
+    Linear,
+}
+
+#[derive(Args)]
+struct BuildArgs {
+    /// The scene file.
+    scene: PathBuf,
+    /// Output model (.h5); the .pien pack is written beside it.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Modes to compute, rigid ones included (a free body has 6).
+    #[arg(long, default_value_t = pipeline::DEFAULT_MODES)]
+    modes: usize,
+    /// Target number of Q-GMLS kernels.
+    #[arg(long, default_value_t = KernelOptions::default().target_count)]
+    kernels: usize,
+    /// Integration-point grid spacing in scene units (default: longest box edge / 40).
+    #[arg(long)]
+    ip_spacing: Option<f64>,
+    /// Young's modulus, Pa.
+    #[arg(long, default_value_t = Material::default().young)]
+    young: f64,
+    /// Poisson's ratio.
+    #[arg(long, default_value_t = Material::default().poisson)]
+    poisson: f64,
+    /// Mass density, kg/m³.
+    #[arg(long, default_value_t = Material::default().density)]
+    density: f64,
+    /// Pin the IPs inside a box X0 Y0 Z0 X1 Y1 Z1 (scene units); repeatable.
+    #[arg(long, num_args = 6, value_names = ["X0", "Y0", "Z0", "X1", "Y1", "Z1"], action = clap::ArgAction::Append, allow_negative_numbers = true)]
+    pin_box: Vec<f64>,
+    /// Polynomial basis of the GMLS fit.
+    #[arg(long, value_enum, default_value = "quadratic")]
+    basis: BasisArg,
+    /// Metres per scene unit.
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// Print a machine-readable JSON summary on standard output.
+    #[arg(long)]
+    json: bool,
+}
+
+impl BuildArgs {
+    fn options(&self) -> BuildOptions {
+        let pins = self
+            .pin_box
+            .chunks_exact(6)
+            .map(|b| PinBox {
+                min: [b[0].min(b[3]), b[1].min(b[4]), b[2].min(b[5])],
+                max: [b[0].max(b[3]), b[1].max(b[4]), b[2].max(b[5])],
+            })
+            .collect();
+        BuildOptions {
+            scene: self.scene.clone(),
+            output: self.output.clone(),
+            modes: self.modes,
+            kernels: KernelOptions {
+                target_count: self.kernels,
+                ..KernelOptions::default()
+            },
+            ip_spacing: self.ip_spacing,
+            material: Material {
+                young: self.young,
+                poisson: self.poisson,
+                density: self.density,
+            },
+            pins,
+            basis: match self.basis {
+                BasisArg::Quadratic => Basis::Quadratic,
+                BasisArg::Linear => Basis::Linear,
+            },
+            scale: self.scale,
+            command_line: std::env::args().collect::<Vec<_>>().join(" "),
+            progress: !self.json,
+        }
+    }
 }
 
 /// Exit status for bad input or usage.
@@ -60,6 +159,25 @@ fn exit_code(e: &anyhow::Error) -> u8 {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Build(args) => {
+            let report = pipeline::build(&args.options())?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+            } else {
+                print_build(&args, &report);
+            }
+        }
+        Command::Voxelize {
+            mesh,
+            output,
+            resolution,
+        } => {
+            let mesh = pienerf_precompute::scene::load_mesh(&mesh)?;
+            let grid = pienerf_precompute::voxelize::voxelize(&mesh, resolution, None)?;
+            pienerf_runtime::field::grid_h5::write_grid(&output, &grid)?;
+            let [x, y, z] = grid.dims;
+            println!("wrote {} ({x}×{y}×{z} cells)", output.display());
+        }
         Command::Inspect { model, json } => {
             let summary = inspect::load(&model)?;
             if json {
@@ -70,4 +188,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
+    println!(
+        "{}: {} IPs ({} pinned, {:.6} m³), {} kernels, {} DOFs, K nnz {}",
+        args.output.display(), r.ips, r.pinned_ips, r.total_volume, r.kernels, r.dofs, r.stiffness_nnz
+    );
+    println!(
+        "coverage min/median/max {}/{}/{}, worst condition {:.2e}",
+        r.coverage.min, r.coverage.median, r.coverage.max, r.coverage.worst_condition
+    );
+    println!("   #  frequency (Hz)   residual");
+    for (i, (f, res)) in r.frequencies_hz().iter().zip(&r.residuals).enumerate() {
+        let kind = if i < r.rigid_modes { "  rigid" } else { "" };
+        println!("{i:4}  {f:14.4}   {res:.1e}{kind}");
+    }
+    let stages: Vec<String> = r.seconds.0.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+    println!("seconds: {}", stages.join(", "));
 }

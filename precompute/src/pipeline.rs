@@ -1,0 +1,310 @@
+//! The `build` pipeline: scene → IPs → kernels → shape functions → K, M → modes → model files.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faer::Mat;
+use pienerf_runtime::model::{Cubature, Provenance};
+use pienerf_runtime::model_h5::FullSpace;
+use serde_json::json;
+
+use crate::assembly::{self, Operator};
+use crate::error::{Error, Result};
+use crate::export;
+use crate::kernels::{self, KernelOptions};
+use crate::modal::{self, ModalOptions};
+use crate::qgmls::{self, Basis};
+use crate::sampling::{IntegrationPoints, Material, PinBox};
+use crate::scene::{self, SampleSettings};
+
+/// Default number of modes, rigid ones included (6 rigid + 14 elastic for a free body).
+pub const DEFAULT_MODES: usize = 20;
+
+/// Everything `build` needs to know.
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    pub scene: PathBuf,
+    pub output: PathBuf,
+    /// Modes to compute, rigid ones included.
+    pub modes: usize,
+    pub kernels: KernelOptions,
+    /// IP grid spacing in scene units (`None`: the sampler's default).
+    pub ip_spacing: Option<f64>,
+    pub material: Material,
+    pub pins: Vec<PinBox>,
+    pub basis: Basis,
+    /// Metres per scene unit.
+    pub scale: f64,
+    /// The command line, for provenance.
+    pub command_line: String,
+    /// Show progress bars on standard error.
+    pub progress: bool,
+}
+
+/// Seconds per stage, in pipeline order.
+#[derive(Clone, Debug, Default)]
+pub struct StageTimes(pub Vec<(String, f64)>);
+
+impl StageTimes {
+    fn time<T>(&mut self, name: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let t = Instant::now();
+        let out = f()?;
+        self.0.push((name.to_string(), t.elapsed().as_secs_f64()));
+        Ok(out)
+    }
+}
+
+/// What `build` produced, for the summary and `--json`.
+pub struct BuildReport {
+    pub ips: usize,
+    pub pinned_ips: usize,
+    pub total_volume: f64,
+    pub kernels: usize,
+    pub dofs: usize,
+    pub stiffness_nnz: usize,
+    pub coverage: qgmls::CoverageReport,
+    pub eigenvalues: Vec<f64>,
+    pub rigid_modes: usize,
+    pub residuals: Vec<f64>,
+    pub seconds: StageTimes,
+    pub pack: PathBuf,
+}
+
+impl BuildReport {
+    pub fn frequencies_hz(&self) -> Vec<f64> {
+        self.eigenvalues
+            .iter()
+            .map(|l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
+            .collect()
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let seconds: serde_json::Map<String, serde_json::Value> =
+            self.seconds.0.iter().map(|(k, v)| (k.clone(), json!(v))).collect();
+        json!({
+            "ips": self.ips,
+            "pinned_ips": self.pinned_ips,
+            "total_volume_m3": self.total_volume,
+            "kernels": self.kernels,
+            "dofs": self.dofs,
+            "stiffness_nnz": self.stiffness_nnz,
+            "coverage": { "min": self.coverage.min, "median": self.coverage.median,
+                          "max": self.coverage.max, "worst_condition": self.coverage.worst_condition },
+            "modes": self.eigenvalues.len(),
+            "rigid_modes": self.rigid_modes,
+            "eigenvalues": self.eigenvalues,
+            "frequencies_hz": self.frequencies_hz(),
+            "residuals": self.residuals,
+            "seconds": seconds,
+            "pack": self.pack,
+        })
+    }
+}
+
+/// Runs the whole pipeline and writes `opts.output` (HDF5) and the `.pien` pack beside it.
+pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
+    validate(opts)?;
+    let total = Instant::now();
+    let mut times = StageTimes::default();
+    let settings = SampleSettings {
+        spacing: opts.ip_spacing,
+        scale: opts.scale,
+        material: opts.material,
+        pins: opts.pins.clone(),
+        progress: opts.progress,
+    };
+    let loaded = times.time("import", || scene::load(&opts.scene))?;
+    let ips = times.time("sample", || scene::integration_points(&loaded, &opts.scene, &settings))?;
+    let ips = &ips;
+    let positions = &ips.position;
+    let kernels = times.time("kernels", || {
+        kernels::place_kernels(positions, &ips.volume, &opts.kernels)
+    })?;
+    let (sf, coverage) = times.time("shape", || qgmls::shape_functions(&kernels, positions, opts.basis))?;
+    let (k, m) = times.time("assembly", || {
+        let k = assembly::assemble(Operator::Stiffness, ips, &kernels, &sf);
+        let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
+        Ok((k, m))
+    })?;
+    let free = !ips.pinned.iter().any(|&p| p);
+    let modal = times.time("modal", || solve_modes(&k, &m, &kernels, ips, opts, free))?;
+    let dofs = k.nrows;
+    let stages_so_far = times.0.clone();
+    let pack = times.time("export", || {
+        let vectors = column_major(&modal.vectors);
+        let modes = export::Modes {
+            eigenvalues: &modal.eigenvalues,
+            rigid_modes: modal.rigid_modes,
+            vectors: &vectors,
+            dofs,
+        };
+        let data = export::mode_data(&sf, &modes);
+        let mut provenance = provenance(opts);
+        provenance.stage_seconds = stages_so_far;
+        let model = export::reduced_model(ips, data, opts.scale, provenance, Cubature::default());
+        let full = full_space(&kernels, opts, k.clone(), m.clone(), &modal, dofs);
+        export::write(&opts.output, &model, &full)
+    })?;
+    times.0.push(("total".into(), total.elapsed().as_secs_f64()));
+    Ok(BuildReport {
+        ips: ips.len(),
+        pinned_ips: ips.pinned.iter().filter(|&&p| p).count(),
+        total_volume: ips.volume.iter().sum(),
+        kernels: kernels.len(),
+        dofs,
+        stiffness_nnz: k.nnz(),
+        coverage,
+        eigenvalues: modal.eigenvalues,
+        rigid_modes: modal.rigid_modes,
+        residuals: modal.residuals,
+        seconds: times,
+        pack,
+    })
+}
+
+fn validate(opts: &BuildOptions) -> Result<()> {
+    opts.material.validate().map_err(Error::Invalid)?;
+    if !(opts.scale.is_finite() && opts.scale > 0.0) {
+        return Err(Error::Invalid(format!("--scale {} must be positive", opts.scale)));
+    }
+    if opts.modes == 0 {
+        return Err(Error::Invalid("--modes must be at least 1".into()));
+    }
+    if let Some(h) = opts.ip_spacing
+        && !(h.is_finite() && h > 0.0)
+    {
+        return Err(Error::Invalid(format!("--ip-spacing {h} must be positive")));
+    }
+    check_output_path(&opts.output)
+}
+
+/// The output's folder must exist and the output must not be a directory.
+fn check_output_path(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        return Err(Error::Invalid(format!("output {} is a directory", path.display())));
+    }
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(parent) = parent
+        && !parent.is_dir()
+    {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    Ok(())
+}
+
+fn solve_modes(
+    k: &pienerf_runtime::sparse::CsrMatrix,
+    m: &pienerf_runtime::sparse::CsrMatrix,
+    kernels: &kernels::Kernels,
+    ips: &IntegrationPoints,
+    opts: &BuildOptions,
+    free: bool,
+) -> Result<modal::ModalResult> {
+    let rigid = free.then(|| {
+        let (_, com, _) = export::rigid_properties(ips);
+        let dofs = k.nrows;
+        let flat = assembly::rigid_modes(kernels, opts.basis.slots(), com);
+        Mat::<f64>::from_fn(dofs, 6, |i, j| flat[j * dofs + i])
+    });
+    let wanted = if free { opts.modes.max(7) } else { opts.modes };
+    let modal_opts = ModalOptions {
+        modes: wanted,
+        ..ModalOptions::default()
+    };
+    let bar = opts.progress.then(|| progress_bar(wanted as u64, "modes"));
+    let callback = |done: usize, want: usize| {
+        if let Some(b) = &bar {
+            b.set_length(want as u64);
+            b.set_position(done as u64);
+        }
+    };
+    let result = modal::solve(k, m, rigid.as_ref().map(|r| r.as_ref()), &modal_opts, Some(&callback));
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    result
+}
+
+/// A progress bar on standard error.
+pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} {elapsed}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn column_major(v: &Mat<f64>) -> Vec<f64> {
+    let mut out = Vec::with_capacity(v.nrows() * v.ncols());
+    for j in 0..v.ncols() {
+        out.extend((0..v.nrows()).map(|i| v[(i, j)]));
+    }
+    out
+}
+
+fn full_space(
+    kernels: &kernels::Kernels,
+    opts: &BuildOptions,
+    stiffness: pienerf_runtime::sparse::CsrMatrix,
+    mass: pienerf_runtime::sparse::CsrMatrix,
+    modal: &modal::ModalResult,
+    dofs: usize,
+) -> FullSpace {
+    let r = modal.eigenvalues.len();
+    let mut basis = vec![0.0; dofs * r];
+    for i in 0..dofs {
+        for j in 0..r {
+            basis[i * r + j] = modal.vectors[(i, j)];
+        }
+    }
+    FullSpace {
+        kernel_position: kernels.position.iter().map(|p| p.map(|v| v / opts.scale)).collect(),
+        kernel_radius: kernels.radius.iter().map(|r| r / opts.scale).collect(),
+        basis: match opts.basis {
+            Basis::Quadratic => "quadratic".into(),
+            Basis::Linear => "linear".into(),
+        },
+        dofs_per_kernel: opts.basis.dofs_per_kernel(),
+        stiffness,
+        mass,
+        mode_basis: basis,
+        residuals: modal.residuals.clone(),
+        shift: modal.shift,
+    }
+}
+
+fn provenance(opts: &BuildOptions) -> Provenance {
+    Provenance {
+        tool: format!("pienerf-precompute {}", env!("CARGO_PKG_VERSION")),
+        command_line: opts.command_line.clone(),
+        input_file: opts.scene.display().to_string(),
+        created_utc: utc_now(),
+        stage_seconds: Vec::new(),
+    }
+}
+
+/// Current UTC time as RFC 3339 (civil-from-days, no time-zone crate needed).
+pub fn utc_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs() as i64);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
