@@ -13,5 +13,7 @@ pub mod modal;
 pub mod qgmls;
 pub mod sampling;
 pub mod scene;
+pub mod voxelize;
+pub mod winding;
 
 pub use error::{Error, Result};
