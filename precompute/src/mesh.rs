@@ -63,7 +63,11 @@ impl Texture {
         }
         let mut rgb = Vec::with_capacity(width * height * 3);
         for px in samples.chunks_exact(channels).take(width * height) {
-            let c = if channels < 3 { [px[0]; 3] } else { [px[0], px[1], px[2]] };
+            let c = if channels < 3 {
+                [px[0]; 3]
+            } else {
+                [px[0], px[1], px[2]]
+            };
             rgb.extend_from_slice(&c);
         }
         Ok(Texture { width, height, rgb })
@@ -223,13 +227,22 @@ impl TriangleMesh {
                 self.triangles.len()
             ));
         }
-        if let Some(i) = self.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-            return Some(format!("vertex {i} has a non-finite coordinate {:?}", self.vertices[i]));
+        if let Some(i) = self
+            .vertices
+            .iter()
+            .position(|v| v.iter().any(|c| !c.is_finite()))
+        {
+            return Some(format!(
+                "vertex {i} has a non-finite coordinate {:?}",
+                self.vertices[i]
+            ));
         }
         let n = self.vertices.len();
         for (t, tri) in self.triangles.iter().enumerate() {
             if let Some(&i) = tri.iter().find(|&&i| i as usize >= n) {
-                return Some(format!("triangle {t} uses vertex {i}, but there are only {n}"));
+                return Some(format!(
+                    "triangle {t} uses vertex {i}, but there are only {n}"
+                ));
             }
         }
         self.attribute_problem().or_else(|| self.volume_problem())
@@ -239,12 +252,20 @@ impl TriangleMesh {
     fn attribute_problem(&self) -> Option<String> {
         if let Some(c) = &self.vertex_colors {
             if c.len() != self.vertices.len() {
-                return Some(format!("{} vertex colours for {} vertices", c.len(), self.vertices.len()));
+                return Some(format!(
+                    "{} vertex colours for {} vertices",
+                    c.len(),
+                    self.vertices.len()
+                ));
             }
         }
         if let Some(uv) = &self.corner_uvs {
             if uv.len() != self.triangles.len() {
-                return Some(format!("{} UV triples for {} triangles", uv.len(), self.triangles.len()));
+                return Some(format!(
+                    "{} UV triples for {} triangles",
+                    uv.len(),
+                    self.triangles.len()
+                ));
             }
             if uv.iter().flatten().flatten().any(|x| !x.is_finite()) {
                 return Some("a texture coordinate is not finite".into());
@@ -252,7 +273,12 @@ impl TriangleMesh {
         }
         if let Some(t) = &self.texture {
             if t.width == 0 || t.height == 0 || t.rgb.len() != t.width * t.height * 3 {
-                return Some(format!("texture of {}×{} has {} values", t.width, t.height, t.rgb.len()));
+                return Some(format!(
+                    "texture of {}×{} has {} values",
+                    t.width,
+                    t.height,
+                    t.rgb.len()
+                ));
             }
         }
         None
@@ -265,6 +291,23 @@ impl TriangleMesh {
         (volume.abs() < ZERO_VOLUME_RATIO * longest.powi(3)).then(|| {
             format!("mesh encloses no volume (signed volume {volume:.3e}, bbox edge {longest:.3e}): flat or degenerate")
         })
+    }
+
+    /// Whether the mesh is closed and consistently oriented: every directed edge (a, b) of a
+    /// triangle occurs once and its reverse (b, a) occurs once. Then the winding number is an
+    /// integer away from the surface (constant on each connected region of space it leaves).
+    pub fn is_closed(&self) -> bool {
+        let mut edges: Vec<(u32, u32)> = self
+            .triangles
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .collect();
+        edges.sort_unstable();
+        let unique = edges.windows(2).all(|w| w[0] != w[1]);
+        unique
+            && edges
+                .iter()
+                .all(|&(a, b)| edges.binary_search(&(b, a)).is_ok())
     }
 
     /// Reverses every triangle (and its corner UVs) if the signed volume is negative, so that an
@@ -326,7 +369,10 @@ pub fn read_obj(path: &Path) -> Result<TriangleMesh> {
         tobj::load_obj(path, &options).map_err(|e| Error::input(path, format!("OBJ: {e}")))?;
     let materials = materials.map_err(|e| Error::input(path, format!("material library: {e}")))?;
     let mut mesh = merge_models(path, &models)?;
-    mesh.diffuse = materials.iter().find_map(|m| m.diffuse).map(|d| d.map(|x| x.clamp(0.0, 1.0)));
+    mesh.diffuse = materials
+        .iter()
+        .find_map(|m| m.diffuse)
+        .map(|d| d.map(|x| x.clamp(0.0, 1.0)));
     let dir = path.parent().unwrap_or(Path::new("."));
     let texture_path = match materials.iter().find_map(|m| m.diffuse_texture.as_deref()) {
         Some(name) => Some(resolve_map(dir, name)),
@@ -349,7 +395,11 @@ fn merge_models(path: &Path, models: &[tobj::Model]) -> Result<TriangleMesh> {
         let m = &model.mesh;
         let base = mesh.vertices.len() as u32;
         let count = m.positions.len() / 3;
-        mesh.vertices.extend(m.positions.chunks_exact(3).map(|p| [p[0], p[1], p[2]].map(f64::from)));
+        mesh.vertices.extend(
+            m.positions
+                .chunks_exact(3)
+                .map(|p| [p[0], p[1], p[2]].map(f64::from)),
+        );
         if has_colours {
             colours.extend((0..count).map(|i| vertex_colour(&m.vertex_color, i)));
         }
@@ -357,7 +407,13 @@ fn merge_models(path: &Path, models: &[tobj::Model]) -> Result<TriangleMesh> {
             mesh.triangles.push([f[0] + base, f[1] + base, f[2] + base]);
             if has_uvs {
                 uvs.push(corner_uv(m, k).ok_or_else(|| {
-                    Error::input(path, format!("object '{}' has faces without texture coordinates", model.name))
+                    Error::input(
+                        path,
+                        format!(
+                            "object '{}' has faces without texture coordinates",
+                            model.name
+                        ),
+                    )
                 })?);
             }
         }
@@ -399,17 +455,27 @@ fn resolve_map(dir: &Path, value: &str) -> PathBuf {
 fn sibling_texture(obj: &Path) -> Option<PathBuf> {
     let stem = obj.file_stem()?.to_str()?;
     let prefix = stem.split('_').next().unwrap_or(stem);
-    [format!("{stem}.png"), format!("{stem}_texture.png"), format!("{prefix}_texture.png")]
-        .into_iter()
-        .map(|name| obj.with_file_name(name))
-        .find(|p| p.is_file())
+    [
+        format!("{stem}.png"),
+        format!("{stem}_texture.png"),
+        format!("{prefix}_texture.png"),
+    ]
+    .into_iter()
+    .map(|name| obj.with_file_name(name))
+    .find(|p| p.is_file())
 }
 
 /// Reads a texture image; only PNG is supported.
 fn read_texture(path: &Path) -> Result<Texture> {
-    let is_png = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    let is_png = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
     if !is_png {
-        return Err(Error::input(path, "unsupported texture format (only PNG textures are read)"));
+        return Err(Error::input(
+            path,
+            "unsupported texture format (only PNG textures are read)",
+        ));
     }
     check_file(path)?;
     Texture::read_png(path)
@@ -434,7 +500,11 @@ pub fn read_off(path: &Path) -> Result<TriangleMesh> {
         "COFF" => true,
         _ => return Err(lines.error(format!("expected an OFF or COFF header, found '{keyword}'"))),
     };
-    let counts = if header.len() > 1 { header[1..].to_vec() } else { lines.next_line()? };
+    let counts = if header.len() > 1 {
+        header[1..].to_vec()
+    } else {
+        lines.next_line()?
+    };
     let [nv, nf] = [0, 1].map(|k| counts.get(k).and_then(|s| s.parse::<usize>().ok()));
     let (Some(nv), Some(nf)) = (nv, nf) else {
         return Err(lines.error("expected 'vertex_count face_count edge_count'"));
@@ -472,7 +542,11 @@ struct OffLines<'a, R> {
 
 impl<'a, R: BufRead> OffLines<'a, R> {
     fn new(reader: R, path: &'a Path) -> Self {
-        Self { reader, path, line: 0 }
+        Self {
+            reader,
+            path,
+            line: 0,
+        }
     }
 
     fn error(&self, reason: impl std::fmt::Display) -> Error {
@@ -485,7 +559,10 @@ impl<'a, R: BufRead> OffLines<'a, R> {
         loop {
             text.clear();
             self.line += 1;
-            let n = self.reader.read_line(&mut text).map_err(|e| Error::io(self.path, e))?;
+            let n = self
+                .reader
+                .read_line(&mut text)
+                .map_err(|e| Error::io(self.path, e))?;
             if n == 0 {
                 return Err(self.error("unexpected end of file"));
             }
@@ -501,8 +578,12 @@ impl<'a, R: BufRead> OffLines<'a, R> {
     fn floats(&self, tokens: &[String], first: usize) -> Result<[f64; 3]> {
         let mut out = [0.0; 3];
         for (k, o) in out.iter_mut().enumerate() {
-            let t = tokens.get(first + k).ok_or_else(|| self.error("expected three numbers"))?;
-            *o = t.parse().map_err(|_| self.error(format!("'{t}' is not a number")))?;
+            let t = tokens
+                .get(first + k)
+                .ok_or_else(|| self.error("expected three numbers"))?;
+            *o = t
+                .parse()
+                .map_err(|_| self.error(format!("'{t}' is not a number")))?;
         }
         Ok(out)
     }
@@ -517,13 +598,18 @@ impl<'a, R: BufRead> OffLines<'a, R> {
 
     /// The vertex indices of a face line `n i_0 … i_{n−1}` (n ≥ 3).
     fn face(&self, tokens: &[String]) -> Result<Vec<u32>> {
-        let n: usize = tokens[0].parse().map_err(|_| self.error("expected a face vertex count"))?;
+        let n: usize = tokens[0]
+            .parse()
+            .map_err(|_| self.error("expected a face vertex count"))?;
         if n < 3 || tokens.len() < n + 1 {
             return Err(self.error(format!("a face needs at least 3 indices (got count {n})")));
         }
         tokens[1..=n]
             .iter()
-            .map(|t| t.parse::<u32>().map_err(|_| self.error(format!("'{t}' is not a vertex index"))))
+            .map(|t| {
+                t.parse::<u32>()
+                    .map_err(|_| self.error(format!("'{t}' is not a vertex index")))
+            })
             .collect()
     }
 }
@@ -537,7 +623,11 @@ pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 #[cfg(test)]
@@ -593,7 +683,11 @@ pub(crate) mod tests {
                 triangles.extend(tris);
             }
         }
-        TriangleMesh { vertices, triangles, ..Default::default() }
+        TriangleMesh {
+            vertices,
+            triangles,
+            ..Default::default()
+        }
     }
 
     /// Unit sphere: an octahedron subdivided `levels` times, vertices projected, outward.
@@ -601,10 +695,15 @@ pub(crate) mod tests {
         let mut tris: Vec<[[f64; 3]; 3]> = Vec::new();
         for s in 0..8 {
             let sign = |k: usize| if s >> k & 1 == 1 { -1.0 } else { 1.0 };
-            let [x, y, z] = [[sign(0), 0.0, 0.0], [0.0, sign(1), 0.0], [0.0, 0.0, sign(2)]];
+            let [x, y, z] = [
+                [sign(0), 0.0, 0.0],
+                [0.0, sign(1), 0.0],
+                [0.0, 0.0, sign(2)],
+            ];
             tris.push([x, y, z]);
         }
-        let mid = |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|k| 0.5 * (a[k] + b[k])) };
+        let mid =
+            |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|k| 0.5 * (a[k] + b[k])) };
         for _ in 0..levels {
             tris = tris
                 .iter()
@@ -632,11 +731,21 @@ pub(crate) mod tests {
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let p = dir.join(name);
-        std::fs::File::create(&p).unwrap().write_all(text.as_bytes()).unwrap();
+        std::fs::File::create(&p)
+            .unwrap()
+            .write_all(text.as_bytes())
+            .unwrap();
         p
     }
 
-    fn write_png(path: &Path, w: u32, h: u32, colour: png::ColorType, depth: png::BitDepth, data: &[u8]) {
+    fn write_png(
+        path: &Path,
+        w: u32,
+        h: u32,
+        colour: png::ColorType,
+        depth: png::BitDepth,
+        data: &[u8],
+    ) {
         let file = std::fs::File::create(path).unwrap();
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
         enc.set_color(colour);
@@ -655,7 +764,10 @@ pub(crate) mod tests {
         assert_eq!(mesh.vertices.len(), 2930);
         assert_eq!(mesh.corner_uvs.as_ref().map(Vec::len), Some(5856));
         let tex = mesh.texture.as_ref().expect("sibling texture found");
-        assert_eq!((tex.width, tex.height, tex.rgb.len()), (1024, 1024, 1024 * 1024 * 3));
+        assert_eq!(
+            (tex.width, tex.height, tex.rgb.len()),
+            (1024, 1024, 1024 * 1024 * 3)
+        );
         assert!(tex.rgb.iter().all(|x| (0.0..=1.0).contains(x)));
         let v = mesh.signed_volume();
         println!("Spot signed volume {v:.6}");
@@ -666,27 +778,53 @@ pub(crate) mod tests {
     fn bilinear_sampling_conventions() {
         // 2×2: top row red, green; bottom row blue, white.
         let rgb = vec![1., 0., 0., 0., 1., 0., 0., 0., 1., 1., 1., 1.];
-        let tex = Texture { width: 2, height: 2, rgb };
+        let tex = Texture {
+            width: 2,
+            height: 2,
+            rgb,
+        };
         assert_eq!(tex.sample_bilinear(0.25, 0.75), [1.0, 0.0, 0.0]);
         assert_eq!(tex.sample_bilinear(0.75, 0.25), [1.0, 1.0, 1.0]);
-        assert_eq!(tex.sample_bilinear(0.0, 1.0), [1.0, 0.0, 0.0], "clamped at the border");
+        assert_eq!(
+            tex.sample_bilinear(0.0, 1.0),
+            [1.0, 0.0, 0.0],
+            "clamped at the border"
+        );
         assert_eq!(tex.sample_bilinear(1.25, 1.75), [1.0, 0.0, 0.0], "repeats");
         let m = tex.sample_bilinear(0.5, 0.5);
         assert!(m.iter().all(|c| (c - 0.5).abs() < 1e-6), "{m:?}");
         let half = tex.sample_bilinear(0.5, 0.75);
         assert!((half[0] - 0.5).abs() < 1e-6 && (half[1] - 0.5).abs() < 1e-6 && half[2] == 0.0);
-        assert!(tex.sample_bilinear(f32::NAN, 0.0).iter().all(|c| c.is_finite()));
+        assert!(
+            tex.sample_bilinear(f32::NAN, 0.0)
+                .iter()
+                .all(|c| c.is_finite())
+        );
     }
 
     #[test]
     fn png_formats_decode() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("a.png");
-        write_png(&p, 2, 1, png::ColorType::Rgba, png::BitDepth::Eight, &[255, 0, 51, 7, 0, 255, 0, 9]);
+        write_png(
+            &p,
+            2,
+            1,
+            png::ColorType::Rgba,
+            png::BitDepth::Eight,
+            &[255, 0, 51, 7, 0, 255, 0, 9],
+        );
         let t = Texture::read_png(&p).unwrap();
         assert_eq!((t.width, t.height), (2, 1));
         assert_eq!(t.rgb, vec![1.0, 0.0, 0.2, 0.0, 1.0, 0.0]);
-        write_png(&p, 1, 2, png::ColorType::Grayscale, png::BitDepth::Sixteen, &[0xff, 0xff, 0x80, 0x00]);
+        write_png(
+            &p,
+            1,
+            2,
+            png::ColorType::Grayscale,
+            png::BitDepth::Sixteen,
+            &[0xff, 0xff, 0x80, 0x00],
+        );
         let t = Texture::read_png(&p).unwrap();
         assert_eq!(t.texel(0, 0), [1.0; 3]);
         assert!((t.texel(1, 0)[2] - 32768.0 / 65535.0).abs() < 1e-7);
@@ -699,8 +837,19 @@ pub(crate) mod tests {
     fn obj_with_material_texture() {
         let dir = tempfile::tempdir().unwrap();
         // 2×1 texture: left red, right blue.
-        write_png(&dir.path().join("t.png"), 2, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[255, 0, 0, 0, 0, 255]);
-        write(dir.path(), "m.mtl", "newmtl a\nKd 0.1 0.2 0.3\nmap_Kd t.png\n");
+        write_png(
+            &dir.path().join("t.png"),
+            2,
+            1,
+            png::ColorType::Rgb,
+            png::BitDepth::Eight,
+            &[255, 0, 0, 0, 0, 255],
+        );
+        write(
+            dir.path(),
+            "m.mtl",
+            "newmtl a\nKd 0.1 0.2 0.3\nmap_Kd t.png\n",
+        );
         let faces = "f 1/1 3/1 2/1\nf 1/2 2/2 4/2\nf 1/1 4/1 3/1\nf 2/2 3/2 4/2\n";
         let obj = format!("mtllib m.mtl\n{TETRA_V}vt 0.1 0.5\nvt 0.9 0.5\nusemtl a\n{faces}");
         let mesh = read_obj(&write(dir.path(), "t.obj", &obj)).unwrap();
@@ -721,7 +870,10 @@ pub(crate) mod tests {
         let mesh = read_obj(&write(dir.path(), "vc.obj", &obj)).unwrap();
         // Triangle 0 is (1, 3, 2) in the file: red, blue, green corners.
         let c = mesh.colour_at(0, [0.5, 0.25, 0.25]);
-        assert!((c[0] - 0.5).abs() < 1e-6 && (c[1] - 0.25).abs() < 1e-6 && (c[2] - 0.25).abs() < 1e-6, "{c:?}");
+        assert!(
+            (c[0] - 0.5).abs() < 1e-6 && (c[1] - 0.25).abs() < 1e-6 && (c[2] - 0.25).abs() < 1e-6,
+            "{c:?}"
+        );
         let plain = read_obj(&write(dir.path(), "p.obj", &format!("{TETRA_V}{TETRA_F}"))).unwrap();
         assert_eq!(plain.colour_at(0, [1.0, 0.0, 0.0]), DEFAULT_GREY);
     }
@@ -756,7 +908,10 @@ pub(crate) mod tests {
         let e = r.expect_err("bad input must fail");
         let msg = e.to_string();
         println!("{msg}");
-        assert!(matches!(&e, Error::Input { path: p, .. } if p == path), "{msg}");
+        assert!(
+            matches!(&e, Error::Input { path: p, .. } if p == path),
+            "{msg}"
+        );
         assert!(msg.contains(needle) && !msg.contains('\n'), "{msg}");
     }
 
@@ -764,13 +919,21 @@ pub(crate) mod tests {
     fn bad_inputs_are_typed_errors() {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        let p = write(d, "nan.obj", &format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n{TETRA_F}"));
+        let p = write(
+            d,
+            "nan.obj",
+            &format!("v nan 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n{TETRA_F}"),
+        );
         assert_input_error(read_obj(&p), &p, "non-finite");
         let p = write(d, "range.obj", &format!("{TETRA_V}{TETRA_F}f 1 2 9\n"));
         assert_input_error(read_obj(&p), &p, "out of bounds");
         let p = write(d, "empty.obj", "# nothing\n");
         assert_input_error(read_obj(&p), &p, "empty");
-        let p = write(d, "flat.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n");
+        let p = write(
+            d,
+            "flat.obj",
+            "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n",
+        );
         assert_input_error(read_obj(&p), &p, "no volume");
         let p = write(d, "range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n");
         assert_input_error(read_off(&p), &p, "only 3");
@@ -778,17 +941,46 @@ pub(crate) mod tests {
         assert_input_error(read_off(&p), &p, "end of file");
         let p = write(d, "bad.off", "PLY\n");
         assert_input_error(read_off(&p), &p, "header");
-        let p = write(d, "notex.obj", &format!("mtllib m2.mtl\n{TETRA_V}{TETRA_F}"));
+        let p = write(
+            d,
+            "notex.obj",
+            &format!("mtllib m2.mtl\n{TETRA_V}{TETRA_F}"),
+        );
         assert_input_error(read_obj(&p), &p, "material library");
         write(d, "m3.mtl", "newmtl a\nmap_Kd missing.png\n");
-        let p = write(d, "missingtex.obj", &format!("mtllib m3.mtl\nusemtl a\n{TETRA_V}{TETRA_F}"));
+        let p = write(
+            d,
+            "missingtex.obj",
+            &format!("mtllib m3.mtl\nusemtl a\n{TETRA_V}{TETRA_F}"),
+        );
         let e = read_obj(&p).unwrap_err();
-        assert!(matches!(&e, Error::Io { path, .. } if path.ends_with("missing.png")), "{e}");
+        assert!(
+            matches!(&e, Error::Io { path, .. } if path.ends_with("missing.png")),
+            "{e}"
+        );
         let missing = d.join("missing.obj");
         assert!(matches!(read_obj(&missing), Err(Error::Io { .. })));
-        assert!(matches!(read_off(&d.join("missing.off")), Err(Error::Io { .. })));
+        assert!(matches!(
+            read_off(&d.join("missing.off")),
+            Err(Error::Io { .. })
+        ));
         assert_input_error(read_obj(d), d, "directory");
         assert_input_error(read_off(d), d, "directory");
+    }
+
+    #[test]
+    fn closed_meshes() {
+        let mut cube = box_mesh([0.0; 3], [1.0; 3]);
+        assert!(cube.is_closed());
+        assert!(read_obj(&spot_path()).unwrap().is_closed());
+        cube.triangles[0].swap(1, 2);
+        assert!(!cube.is_closed(), "inconsistent orientation");
+        cube.triangles.remove(0);
+        assert!(!cube.is_closed(), "hole");
+        assert!(
+            !sphere_mesh(1).is_closed(),
+            "unshared vertices: a triangle soup"
+        );
     }
 
     #[test]

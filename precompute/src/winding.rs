@@ -103,7 +103,13 @@ const SYM_TRIPLES: [[usize; 3]; 10] = [
 impl FarField {
     /// Contracts N, M (row-major) and T (`[i][pair (jk)]`) into the coefficients.
     fn new(dipole: [f64; 3], m: [f64; 9], t: [[f64; 6]; 3]) -> Self {
-        let m_sym = SYM_PAIRS.map(|(j, k)| if j == k { m[4 * j] } else { m[3 * j + k] + m[3 * k + j] });
+        let m_sym = SYM_PAIRS.map(|(j, k)| {
+            if j == k {
+                m[4 * j]
+            } else {
+                m[3 * j + k] + m[3 * k + j]
+            }
+        });
         let t_at = |i: usize, j: usize, k: usize| t[i][SYM_INDEX[j][k]];
         let t_lin = std::array::from_fn(|a| {
             2.0 * (t_at(0, 0, a) + t_at(1, 1, a) + t_at(2, 2, a)) + t[a][0] + t[a][3] + t[a][5]
@@ -116,7 +122,13 @@ impl FarField {
             let slot = SYM_TRIPLES.iter().position(|&x| x == sorted).unwrap_or(0);
             t_cubic[slot] += t_at(i, j, k);
         }
-        Self { dipole, m_trace: m[0] + m[4] + m[8], m_sym, t_lin, t_cubic }
+        Self {
+            dipole,
+            m_trace: m[0] + m[4] + m[8],
+            m_sym,
+            t_lin,
+            t_cubic,
+        }
     }
 }
 
@@ -149,13 +161,20 @@ impl TriangleBvh {
     /// The mesh's face indices must be in range ([`TriangleMesh::validate`]).
     pub fn new(mesh: &TriangleMesh) -> Self {
         let mut order: Vec<u32> = (0..mesh.triangles.len() as u32).collect();
-        let all: Vec<[[f64; 3]; 3]> = (0..mesh.triangles.len()).map(|t| mesh.triangle_points(t)).collect();
+        let all: Vec<[[f64; 3]; 3]> = (0..mesh.triangles.len())
+            .map(|t| mesh.triangle_points(t))
+            .collect();
         let mut nodes = Vec::with_capacity(2 * all.len() / LEAF_SIZE + 1);
         if !all.is_empty() {
             build(&all, &mut order, 0, &mut nodes);
         }
         let tris = order.iter().map(|&t| all[t as usize]).collect();
-        Self { nodes, tris, order, beta: DEFAULT_BETA }
+        Self {
+            nodes,
+            tris,
+            order,
+            beta: DEFAULT_BETA,
+        }
     }
 
     /// Sets the accuracy parameter β (larger is more accurate and slower; clamped to ≥ 1).
@@ -171,7 +190,9 @@ impl TriangleBvh {
 
     /// Generalized winding number at `q`, hierarchical approximation (module docs).
     pub fn winding_number(&self, q: [f64; 3]) -> f64 {
-        let Some(_) = self.nodes.first() else { return 0.0 };
+        let Some(_) = self.nodes.first() else {
+            return 0.0;
+        };
         let mut stack = [0u32; STACK_SIZE];
         let mut top = 1;
         let mut sum = 0.0;
@@ -184,7 +205,10 @@ impl TriangleBvh {
                 sum += far_field(node, d, dist2);
             } else if node.count > 0 {
                 let range = node.first as usize..(node.first + node.count) as usize;
-                sum += self.tris[range].iter().map(|t| solid_angle(t, q)).sum::<f64>();
+                sum += self.tris[range]
+                    .iter()
+                    .map(|t| solid_angle(t, q))
+                    .sum::<f64>();
             } else {
                 stack[top] = node.first;
                 stack[top + 1] = node.right;
@@ -231,13 +255,21 @@ impl TriangleBvh {
                     if d2 < best_d2 {
                         best_d2 = d2;
                         let triangle = self.order[slot] as usize;
-                        best = Some(ClosestPoint { triangle, barycentric: bary, point, distance_squared: d2 });
+                        best = Some(ClosestPoint {
+                            triangle,
+                            barycentric: bary,
+                            point,
+                            distance_squared: d2,
+                        });
                     }
                 }
                 continue;
             }
             let (l, r) = (node.first, node.right);
-            let (dl, dr) = (box_distance2(&self.nodes[l as usize], q), box_distance2(&self.nodes[r as usize], q));
+            let (dl, dr) = (
+                box_distance2(&self.nodes[l as usize], q),
+                box_distance2(&self.nodes[r as usize], q),
+            );
             let (near, far) = if dl <= dr { (l, r) } else { (r, l) };
             stack[top] = far;
             stack[top + 1] = near;
@@ -289,7 +321,11 @@ fn summarize(all: &[[[f64; 3]; 3]], order: &[u32], offset: usize) -> Node {
             dipole[k] += va[k];
         }
     }
-    let centre = if area_sum > 0.0 { weighted.map(|x| x / area_sum) } else { plain };
+    let centre = if area_sum > 0.0 {
+        weighted.map(|x| x / area_sum)
+    } else {
+        plain
+    };
     let (mut moment, mut second) = ([0.0; 9], [[0.0; 6]; 3]);
     let mut radius2: f64 = 0.0;
     for t in tris() {
@@ -311,7 +347,16 @@ fn summarize(all: &[[[f64; 3]; 3]], order: &[u32], offset: usize) -> Node {
     let radius = radius2.sqrt();
     let (first, count) = (offset as u32, order.len() as u32);
     let far = FarField::new(dipole, moment, second);
-    Node { lo, hi, first, count, right: 0, centre, radius, far }
+    Node {
+        lo,
+        hi,
+        first,
+        count,
+        right: 0,
+        centre,
+        radius,
+        far,
+    }
 }
 
 /// Axis (0, 1, 2) along which the triangle centroids spread most.
@@ -325,7 +370,9 @@ fn longest_centroid_axis(all: &[[[f64; 3]; 3]], order: &[u32]) -> usize {
         }
     }
     let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    (0..3).max_by(|&a, &b| ext[a].total_cmp(&ext[b])).unwrap_or(0)
+    (0..3)
+        .max_by(|&a, &b| ext[a].total_cmp(&ext[b]))
+        .unwrap_or(0)
 }
 
 fn centroid(t: &[[f64; 3]; 3]) -> [f64; 3] {
@@ -355,8 +402,16 @@ fn far_field(node: &Node, d: [f64; 3], dist2: f64) -> f64 {
     let f = &node.far;
     let inv2 = 1.0 / dist2;
     let inv3 = inv2 * inv2.sqrt();
-    let quadratic: f64 = SYM_PAIRS.iter().zip(&f.m_sym).map(|(&(j, k), c)| c * d[j] * d[k]).sum();
-    let cubic: f64 = SYM_TRIPLES.iter().zip(&f.t_cubic).map(|(&[i, j, k], c)| c * d[i] * d[j] * d[k]).sum();
+    let quadratic: f64 = SYM_PAIRS
+        .iter()
+        .zip(&f.m_sym)
+        .map(|(&(j, k), c)| c * d[j] * d[k])
+        .sum();
+    let cubic: f64 = SYM_TRIPLES
+        .iter()
+        .zip(&f.t_cubic)
+        .map(|(&[i, j, k], c)| c * d[i] * d[j] * d[k])
+        .sum();
     let first = dot(f.dipole, d);
     let second = f.m_trace - 3.0 * quadratic * inv2;
     let third = 0.5 * (-3.0 * dot(f.t_lin, d) + 15.0 * cubic * inv2) * inv2;
@@ -412,10 +467,12 @@ pub fn closest_on_triangle(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3
     }
     let va = d3 * d6 - d5 * d4;
     if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
-        return on_edge(b, c, (d4 - d3) / ((d4 - d3) + (d5 - d6)), |s| [0.0, 1.0 - s, s]);
+        return on_edge(b, c, (d4 - d3) / ((d4 - d3) + (d5 - d6)), |s| {
+            [0.0, 1.0 - s, s]
+        });
     }
     let sum = va + vb + vc;
-    if !(sum > 0.0) {
+    if sum.is_nan() || sum <= 0.0 {
         return closest_on_edges(t, q);
     }
     let (v, w) = (vb / sum, vc / sum);
@@ -424,7 +481,12 @@ pub fn closest_on_triangle(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3
 }
 
 /// The point p + s (e − p) with `s` clamped to [0, 1] (NaN → 0) and its barycentrics.
-fn on_edge(p: [f64; 3], e: [f64; 3], s: f64, bary: impl Fn(f64) -> [f64; 3]) -> ([f64; 3], [f64; 3]) {
+fn on_edge(
+    p: [f64; 3],
+    e: [f64; 3],
+    s: f64,
+    bary: impl Fn(f64) -> [f64; 3],
+) -> ([f64; 3], [f64; 3]) {
     let s = if s.is_nan() { 0.0 } else { s.clamp(0.0, 1.0) };
     (std::array::from_fn(|k| p[k] + (e[k] - p[k]) * s), bary(s))
 }
@@ -435,7 +497,11 @@ fn closest_on_edges(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3]) {
         let (p, e) = (t[i], t[j]);
         let d = sub(e, p);
         let len2 = dot(d, d);
-        let s = if len2 > 0.0 { dot(sub(q, p), d) / len2 } else { 0.0 };
+        let s = if len2 > 0.0 {
+            dot(sub(q, p), d) / len2
+        } else {
+            0.0
+        };
         on_edge(p, e, s, |s| {
             let mut b = [0.0; 3];
             b[i] = 1.0 - s;
@@ -454,7 +520,7 @@ fn closest_on_edges(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 mod tests {
     use super::*;
     use crate::mesh::read_obj;
-    use crate::mesh::tests::{Rng, box_mesh, spot_path, sphere_mesh};
+    use crate::mesh::tests::{Rng, box_mesh, sphere_mesh, spot_path};
 
     /// A point uniformly in the box [lo − pad, hi + pad] of `mesh`.
     fn random_point(rng: &mut Rng, mesh: &TriangleMesh, pad: f64) -> [f64; 3] {
@@ -469,7 +535,9 @@ mod tests {
         let b = rng.barycentric(0.0);
         let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
         let len = dot(n, n).sqrt();
-        std::array::from_fn(|k| b[0] * p[0][k] + b[1] * p[1][k] + b[2] * p[2][k] + offset * n[k] / len)
+        std::array::from_fn(|k| {
+            b[0] * p[0][k] + b[1] * p[1][k] + b[2] * p[2][k] + offset * n[k] / len
+        })
     }
 
     #[test]
@@ -484,13 +552,19 @@ mod tests {
         let node = summarize(&tris, &order, 0);
         let dir = [0.3, -0.5, 0.8f64];
         let error = |dist: f64| {
-            let q: [f64; 3] = std::array::from_fn(|k| node.centre[k] - dist * dir[k] / dot(dir, dir).sqrt());
+            let q: [f64; 3] =
+                std::array::from_fn(|k| node.centre[k] - dist * dir[k] / dot(dir, dir).sqrt());
             let d = sub(node.centre, q);
             let exact: f64 = tris.iter().map(|t| solid_angle(t, q)).sum();
             (far_field(&node, d, dot(d, d)) - exact).abs()
         };
         let r = node.radius;
-        let (e2, e4, e8, e16) = (error(2.0 * r), error(4.0 * r), error(8.0 * r), error(16.0 * r));
+        let (e2, e4, e8, e16) = (
+            error(2.0 * r),
+            error(4.0 * r),
+            error(8.0 * r),
+            error(16.0 * r),
+        );
         println!(
             "patch of {} triangles, r {r:.3}: far-field error {e2:.2e} at 2r, {e4:.2e} at 4r, {e8:.2e} at 8r, {e16:.2e} at 16r",
             tris.len()
@@ -513,21 +587,31 @@ mod tests {
         let mesh = read_obj(&spot_path()).unwrap();
         let bvh = TriangleBvh::new(&mesh);
         let mut rng = Rng(7);
-        let mut points: Vec<[f64; 3]> = (0..1500).map(|_| random_point(&mut rng, &mesh, 0.2)).collect();
+        let mut points: Vec<[f64; 3]> = (0..1500)
+            .map(|_| random_point(&mut rng, &mesh, 0.2))
+            .collect();
         for offset in [-0.02, -0.002, 0.002, 0.02] {
             points.extend((0..250).map(|_| near_surface(&mut rng, &mesh, offset)));
         }
         let fast = bvh.winding_numbers(&points);
-        let errors: Vec<f64> =
-            points.iter().zip(&fast).map(|(&q, &w)| (w - bvh.winding_number_exact(q)).abs()).collect();
+        let errors: Vec<f64> = points
+            .iter()
+            .zip(&fast)
+            .map(|(&q, &w)| (w - bvh.winding_number_exact(q)).abs())
+            .collect();
         let max = errors.iter().cloned().fold(0.0, f64::max);
         let mean = errors.iter().sum::<f64>() / errors.len() as f64;
-        println!("Spot fast vs exact winding number over {} points: max {max:.2e}, mean {mean:.2e}", points.len());
+        println!(
+            "Spot fast vs exact winding number over {} points: max {max:.2e}, mean {mean:.2e}",
+            points.len()
+        );
         assert!(max < 0.01, "max error {max}");
         // Away from the surface the exact value is an integer: 1 inside, 0 outside.
         let near_integer = points[..1500].iter().all(|&q| {
             let w = bvh.winding_number_exact(q);
-            w.abs() < 1e-6 || (w - 1.0).abs() < 1e-6 || bvh.closest_point(q).unwrap().distance_squared < 1e-4
+            w.abs() < 1e-6
+                || (w - 1.0).abs() < 1e-6
+                || bvh.closest_point(q).unwrap().distance_squared < 1e-4
         });
         assert!(near_integer);
     }
@@ -554,22 +638,30 @@ mod tests {
             let expected = if r < 1.0 { 1.0 } else { 0.0 };
             worst = worst.max((sphere.winding_number(q) - expected).abs());
         }
-        println!("sphere (2048 triangles): worst |w − indicator| at ≥ 0.05 from the surface {worst:.2e}");
+        println!(
+            "sphere (2048 triangles): worst |w − indicator| at ≥ 0.05 from the surface {worst:.2e}"
+        );
         assert!(worst < 5e-3);
     }
 
     #[test]
     fn open_box_is_half_inside_at_the_hole() {
         let mut mesh = box_mesh([0.0; 3], [1.0; 3]);
-        mesh.triangles.retain(|t| !t.iter().all(|&i| mesh.vertices[i as usize][2] == 1.0));
+        mesh.triangles
+            .retain(|t| !t.iter().all(|&i| mesh.vertices[i as usize][2] == 1.0));
         assert_eq!(mesh.triangles.len(), 10);
         let bvh = TriangleBvh::new(&mesh);
         let centre = bvh.winding_number_exact([0.5, 0.5, 0.5]);
         let hole = bvh.winding_number_exact([0.5, 0.5, 1.0]);
         let below = bvh.winding_number_exact([0.5, 0.5, 0.95]);
         let above = bvh.winding_number_exact([0.5, 0.5, 1.05]);
-        println!("open box: w(centre) {centre:.4}, w(below hole) {below:.4}, w(hole) {hole:.4}, w(above) {above:.4}");
-        assert!((centre - 5.0 / 6.0).abs() < 1e-12, "the hole subtends 1/6 of the sphere");
+        println!(
+            "open box: w(centre) {centre:.4}, w(below hole) {below:.4}, w(hole) {hole:.4}, w(above) {above:.4}"
+        );
+        assert!(
+            (centre - 5.0 / 6.0).abs() < 1e-12,
+            "the hole subtends 1/6 of the sphere"
+        );
         assert!((hole - 0.5).abs() < 1e-12);
         assert!(below > 0.5 && below < 0.6 && above < 0.5 && above > 0.4);
         assert!(bvh.is_inside([0.5, 0.5, 0.9]) && !bvh.is_inside([0.5, 0.5, 1.1]));
@@ -592,7 +684,8 @@ mod tests {
             assert!((c.distance_squared - brute).abs() <= 1e-12 * (1.0 + brute));
             let t = mesh.triangle_points(c.triangle);
             let b = c.barycentric;
-            let p: [f64; 3] = std::array::from_fn(|k| b[0] * t[0][k] + b[1] * t[1][k] + b[2] * t[2][k]);
+            let p: [f64; 3] =
+                std::array::from_fn(|k| b[0] * t[0][k] + b[1] * t[1][k] + b[2] * t[2][k]);
             assert!(dot(sub(p, c.point), sub(p, c.point)) < 1e-20);
             assert!(b.iter().all(|&x| (-1e-12..=1.0 + 1e-12).contains(&x)));
         }
@@ -622,7 +715,9 @@ mod tests {
         let points: Vec<[f64; 3]> = (0..n * n * n)
             .map(|i| {
                 let c = [i % n, (i / n) % n, i / (n * n)];
-                std::array::from_fn(|k| b.min[k] + (c[k] as f64 + 0.5) / n as f64 * (b.max[k] - b.min[k]))
+                std::array::from_fn(|k| {
+                    b.min[k] + (c[k] as f64 + 0.5) / n as f64 * (b.max[k] - b.min[k])
+                })
             })
             .collect();
         let start = std::time::Instant::now();
