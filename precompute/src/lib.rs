@@ -15,5 +15,7 @@ pub mod pipeline;
 pub mod qgmls;
 pub mod sampling;
 pub mod scene;
+pub mod voxelize;
+pub mod winding;
 
 pub use error::{Error, Result};
