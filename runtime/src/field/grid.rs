@@ -6,7 +6,7 @@
 
 use super::Aabb;
 
-/// Density σ (1/scene unit) and linear RGB in [0, 1] at the cell centres of a regular grid.
+/// Density σ (1/scene unit) and RGB in [0, 1] (as captured) at the cell centres of a regular grid.
 #[derive(Clone, Debug)]
 pub struct RadianceGrid {
     /// Cell counts along x, y, z.

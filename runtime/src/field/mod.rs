@@ -1,4 +1,5 @@
-//! Radiance fields: a density σ(x) (per scene unit of length) and a colour c(x) in [0, 1]³,
+//! Radiance fields: a density σ(x) (per scene unit of length) and a colour c(x) in [0, 1]³
+//! (as captured, usually sRGB-encoded),
 //! defined over an axis-aligned bounding box in scene units.
 //!
 //! This is what the precompute sampler reads to place integration points and what the renderer
@@ -42,7 +43,8 @@ pub trait RadianceField: Send + Sync {
     /// Volume density σ at `x` (scene units), in 1/scene-unit, ≥ 0.
     fn density(&self, x: &Point3<f64>) -> f64;
 
-    /// Linear RGB colour in [0, 1] at `x`.
+    /// RGB colour in [0, 1] at `x`, in the encoding of the capture (usually sRGB, as NeRF and
+    /// 3DGS store it; the renderer composites in that space as they do).
     fn rgb(&self, x: &Point3<f64>) -> [f64; 3];
 
     /// Bounding box of the region where the density may be non-zero.
