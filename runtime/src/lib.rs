@@ -8,6 +8,7 @@ pub mod fd;
 pub mod field;
 pub mod model;
 pub mod pack;
+pub mod ply;
 pub mod sparse;
 
 #[cfg(feature = "hdf5")]
