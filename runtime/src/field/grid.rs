@@ -3,8 +3,19 @@
 //! Convention: the box is divided into `dims = [nx, ny, nz]` equal cells and values sit at the
 //! cell centres. Arrays are z-major like the HDF5 file: `density[(z·ny + y)·nx + x]`,
 //! `rgb[((z·ny + y)·nx + x)·3 + c]`.
+//!
+//! As a [`RadianceField`] the grid interpolates trilinearly between cell centres, holds the
+//! outermost centre values constant out to the box faces, and is empty (σ = 0, black) outside
+//! the box.
 
-use super::Aabb;
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use super::{Aabb, RadianceField};
+use crate::error::{Error, Result};
+
+/// Trilinear stencil: the 8 surrounding cell indices (into `density`) and their weights.
+type Stencil = ([usize; 8], [f64; 8]);
 
 /// Density σ (1/scene unit) and linear RGB in [0, 1] at the cell centres of a regular grid.
 #[derive(Clone, Debug)]
@@ -17,4 +28,258 @@ pub struct RadianceGrid {
     pub density: Vec<f32>,
     /// `[nz][ny][nx][3]` colours.
     pub rgb: Vec<f32>,
+}
+
+impl RadianceGrid {
+    /// A validated grid (see [`RadianceGrid::validate`]); errors are [`Error::Other`] naming
+    /// the problem. Arrays are z-major, as described in the module documentation.
+    pub fn new(dims: [usize; 3], bbox: Aabb, density: Vec<f32>, rgb: Vec<f32>) -> Result<Self> {
+        let grid = Self {
+            dims,
+            bbox,
+            density,
+            rgb,
+        };
+        grid.validate()
+            .map_err(|r| Error::Other(format!("radiance grid: {r}")))?;
+        Ok(grid)
+    }
+
+    /// Checks dims ≥ 1, array lengths, a finite non-degenerate box, finite densities ≥ 0 and
+    /// finite colours (colours outside [0, 1] are clamped when queried).
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let [nx, ny, nz] = self.dims;
+        if nx == 0 || ny == 0 || nz == 0 {
+            return Err(format!("dims {:?} must all be ≥ 1", self.dims));
+        }
+        let n = nx
+            .checked_mul(ny)
+            .and_then(|v| v.checked_mul(nz))
+            .ok_or_else(|| format!("dims {:?} overflow", self.dims))?;
+        if self.density.len() != n {
+            return Err(format!("density has {} values, dims {:?} need {n}", self.density.len(), self.dims));
+        }
+        if self.rgb.len() != 3 * n {
+            return Err(format!("rgb has {} values, dims {:?} need {}", self.rgb.len(), self.dims, 3 * n));
+        }
+        let (lo, hi) = (self.bbox.min, self.bbox.max);
+        if !(0..3).all(|i| lo[i].is_finite() && hi[i].is_finite() && hi[i] > lo[i]) {
+            return Err(format!("bounding box {lo:?}..{hi:?} is not finite and non-degenerate"));
+        }
+        if let Some(i) = self.density.iter().position(|d| !(d.is_finite() && *d >= 0.0)) {
+            return Err(format!("density[{i}] = {} must be finite and ≥ 0", self.density[i]));
+        }
+        if let Some(i) = self.rgb.iter().position(|c| !c.is_finite()) {
+            return Err(format!("rgb[{i}] = {} must be finite", self.rgb[i]));
+        }
+        Ok(())
+    }
+
+    /// Number of cells, nx·ny·nz.
+    pub fn cell_count(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    /// Cell edge lengths along x, y, z, scene units.
+    pub fn cell_size(&self) -> Vector3<f64> {
+        let e = self.bbox.extent();
+        Vector3::new(e.x / self.dims[0] as f64, e.y / self.dims[1] as f64, e.z / self.dims[2] as f64)
+    }
+
+    /// Index into `density` of cell (x, y, z); `rgb` starts at 3× this.
+    pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        (z * self.dims[1] + y) * self.dims[0] + x
+    }
+
+    /// Centre of cell (x, y, z), scene units.
+    pub fn cell_center(&self, x: usize, y: usize, z: usize) -> Point3<f64> {
+        let h = self.cell_size();
+        let ijk = [x, y, z];
+        Point3::from(Vector3::from_fn(|a, _| self.bbox.min[a] + (ijk[a] as f64 + 0.5) * h[a]))
+    }
+
+    /// Samples `field` at the cell centres of a `dims` grid over `bbox` (in parallel).
+    pub fn from_field(field: &dyn RadianceField, dims: [usize; 3], bbox: Aabb) -> Result<Self> {
+        let shell = Self {
+            dims,
+            bbox,
+            density: Vec::new(),
+            rgb: Vec::new(),
+        };
+        let n: usize = dims.iter().product();
+        let values: Vec<(f32, [f32; 3])> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y, z) = (i % dims[0], (i / dims[0]) % dims[1], i / (dims[0] * dims[1]));
+                let p = shell.cell_center(x, y, z);
+                let c = field.rgb(&p);
+                (field.density(&p) as f32, c.map(|v| v as f32))
+            })
+            .collect();
+        let density = values.iter().map(|v| v.0).collect();
+        let rgb = values.iter().flat_map(|v| v.1).collect();
+        Self::new(dims, bbox, density, rgb)
+    }
+
+    /// Trilinear stencil between cell centres at `p`, clamped at the outermost centres;
+    /// `None` outside the box.
+    fn stencil(&self, p: &Point3<f64>) -> Option<Stencil> {
+        if !self.bbox.contains(p) {
+            return None;
+        }
+        let h = self.cell_size();
+        let axis = |a: usize| {
+            let n = self.dims[a];
+            if n == 1 {
+                return (0, 0, 0.0);
+            }
+            let u = ((p[a] - self.bbox.min[a]) / h[a] - 0.5).clamp(0.0, (n - 1) as f64);
+            let i0 = (u.floor() as usize).min(n - 2);
+            (i0, i0 + 1, u - i0 as f64)
+        };
+        let (ax, ay, az) = (axis(0), axis(1), axis(2));
+        let mut idx = [0; 8];
+        let mut w = [0.0; 8];
+        for c in 0..8 {
+            let pick = |(i0, i1, t): (usize, usize, f64), bit: usize| {
+                if c >> bit & 1 == 1 { (i1, t) } else { (i0, 1.0 - t) }
+            };
+            let ((x, wx), (y, wy), (z, wz)) = (pick(ax, 0), pick(ay, 1), pick(az, 2));
+            idx[c] = self.index(x, y, z);
+            w[c] = wx * wy * wz;
+        }
+        Some((idx, w))
+    }
+
+    fn density_at(&self, (idx, w): &Stencil) -> f64 {
+        idx.iter().zip(w).map(|(&i, &w)| w * self.density[i] as f64).sum()
+    }
+
+    fn rgb_at(&self, (idx, w): &Stencil) -> [f64; 3] {
+        let mut c = [0.0; 3];
+        for (&i, &w) in idx.iter().zip(w) {
+            for (k, ck) in c.iter_mut().enumerate() {
+                *ck += w * self.rgb[3 * i + k] as f64;
+            }
+        }
+        c.map(|v| v.clamp(0.0, 1.0))
+    }
+}
+
+impl RadianceField for RadianceGrid {
+    /// Trilinear density; 0 outside the box.
+    fn density(&self, x: &Point3<f64>) -> f64 {
+        self.stencil(x).map_or(0.0, |s| self.density_at(&s))
+    }
+
+    /// Trilinear colour clamped to [0, 1]; black outside the box.
+    fn rgb(&self, x: &Point3<f64>) -> [f64; 3] {
+        self.stencil(x).map_or([0.0; 3], |s| self.rgb_at(&s))
+    }
+
+    fn bbox(&self) -> Aabb {
+        self.bbox
+    }
+
+    fn query_batch(&self, xs: &[Point3<f64>], out: &mut [(f64, [f64; 3])]) {
+        for (x, o) in xs.iter().zip(out.iter_mut()) {
+            *o = self
+                .stencil(x)
+                .map_or((0.0, [0.0; 3]), |s| (self.density_at(&s), self.rgb_at(&s)));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_box() -> Aabb {
+        Aabb::new(Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 2.0, 4.0))
+    }
+
+    /// A grid holding the affine field d(p) = 1 + x + 2y + 3z at its cell centres.
+    fn affine_grid(dims: [usize; 3]) -> RadianceGrid {
+        let f = |p: &Point3<f64>| 1.0 + p.x + 2.0 * p.y + 3.0 * p.z;
+        let mut g = RadianceGrid {
+            dims,
+            bbox: unit_box(),
+            density: vec![0.0; dims.iter().product()],
+            rgb: vec![0.5; 3 * dims.iter().product::<usize>()],
+        };
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let i = g.index(x, y, z);
+                    g.density[i] = f(&g.cell_center(x, y, z)) as f32;
+                    g.rgb[3 * i] = (x as f32) / dims[0] as f32;
+                }
+            }
+        }
+        g.validate().unwrap();
+        g
+    }
+
+    #[test]
+    fn trilinear_reproduces_affine_fields_between_centres() {
+        let g = affine_grid([4, 5, 6]);
+        let h = g.cell_size();
+        for p in [Point3::new(0.3, 0.7, 1.9), Point3::new(0.5, 1.0, 2.0), g.cell_center(1, 2, 3)] {
+            let expect = 1.0 + p.x + 2.0 * p.y + 3.0 * p.z;
+            assert!((g.density(&p) - expect).abs() < 1e-5, "{p:?}");
+        }
+        // Beyond the outermost centres the value is clamped to the centre's.
+        let corner = Point3::new(0.01, 0.01, 0.01);
+        let c0 = g.cell_center(0, 0, 0);
+        let expect = 1.0 + c0.x + 2.0 * c0.y + 3.0 * c0.z;
+        assert!((g.density(&corner) - expect).abs() < 1e-5);
+        assert!(h.x > 0.0);
+        // Outside the box: empty.
+        assert_eq!(g.density(&Point3::new(-0.01, 1.0, 1.0)), 0.0);
+        assert_eq!(g.rgb(&Point3::new(0.5, 2.01, 1.0)), [0.0; 3]);
+        assert_eq!(g.density(&Point3::new(f64::NAN, 1.0, 1.0)), 0.0);
+    }
+
+    #[test]
+    fn colour_interpolates_and_batch_agrees() {
+        let g = affine_grid([4, 1, 1]);
+        let p = Point3::new(0.5, 1.0, 2.0); // halfway between x-centres 1 and 2
+        assert!((g.rgb(&p)[0] - 0.375).abs() < 1e-6);
+        assert!((g.rgb(&p)[1] - 0.5).abs() < 1e-6);
+        let xs = [p, Point3::new(0.9, 0.1, 3.9), Point3::new(5.0, 0.0, 0.0)];
+        let mut out = [(0.0, [0.0; 3]); 3];
+        g.query_batch(&xs, &mut out);
+        for (x, o) in xs.iter().zip(out) {
+            assert_eq!(o, (g.density(x), g.rgb(x)));
+        }
+    }
+
+    #[test]
+    fn new_rejects_invalid_grids() {
+        let ok = |d: Vec<f32>, c: Vec<f32>, dims, bbox| RadianceGrid::new(dims, bbox, d, c);
+        let b = unit_box();
+        assert!(ok(vec![1.0; 8], vec![0.0; 24], [2, 2, 2], b).is_ok());
+        let cases = [
+            ok(vec![], vec![], [0, 2, 2], b),
+            ok(vec![1.0; 7], vec![0.0; 24], [2, 2, 2], b),
+            ok(vec![1.0; 8], vec![0.0; 23], [2, 2, 2], b),
+            ok(vec![-1.0; 8], vec![0.0; 24], [2, 2, 2], b),
+            ok(vec![f32::NAN; 8], vec![0.0; 24], [2, 2, 2], b),
+            ok(vec![1.0; 8], vec![f32::INFINITY; 24], [2, 2, 2], b),
+            ok(vec![1.0; 8], vec![0.0; 24], [2, 2, 2], Aabb::new(b.min, Point3::new(1.0, 0.0, 1.0))),
+            ok(vec![1.0; 8], vec![0.0; 24], [usize::MAX, 2, 2], b),
+        ];
+        for c in cases {
+            let msg = c.unwrap_err().to_string();
+            assert!(msg.starts_with("radiance grid:") && !msg.contains('\n'), "{msg}");
+        }
+    }
+
+    #[test]
+    fn from_field_samples_cell_centres() {
+        let g = affine_grid([3, 4, 5]);
+        let resampled = RadianceGrid::from_field(&g, [3, 4, 5], g.bbox).unwrap();
+        assert_eq!(resampled.density, g.density);
+        assert_eq!(resampled.rgb, g.rgb);
+    }
 }

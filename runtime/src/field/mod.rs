@@ -5,7 +5,10 @@
 //! reads to draw the (deformed) object.
 
 use nalgebra::Point3;
+pub mod gaussians;
 pub mod grid;
+#[cfg(feature = "hdf5")]
+pub mod grid_h5;
 pub use grid::RadianceGrid;
 
 
