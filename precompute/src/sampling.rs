@@ -2,6 +2,14 @@
 //!
 //! All positions here are in metres (scene units × scale): the physics runs in SI.
 
+use std::time::Instant;
+
+use nalgebra::Point3;
+use pienerf_runtime::field::RadianceField;
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+
 /// Integration points, the output of sampling. All arrays have length N.
 #[derive(Clone, Debug, Default)]
 pub struct IntegrationPoints {
@@ -86,5 +94,617 @@ pub struct PinBox {
 impl PinBox {
     pub fn contains(&self, p: [f64; 3]) -> bool {
         (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Sampling a radiance field.
+//
+// The field's bounding box is covered by a lattice of cubic cells of edge h (scene units),
+// centred on the box. A cell is sampled at s³ stratified points (the centres of its s³
+// sub-cells); a point is occupied when α = 1 − exp(−σδ) exceeds the threshold, i.e. when
+// σ > −ln(1 − α)/δ. A cell with some but not all of its s³ points occupied is a boundary cell and
+// is resampled at b³ points. Each cell with occupied points gives one IP at the centroid of its
+// occupied points, with volume h³ × (occupied fraction). Its cuboid is the cell shrunk
+// uniformly, edge h·∛fraction, so that the cuboid's volume is the IP's volume.
+// ---------------------------------------------------------------------------------------------
+
+/// Default lattice: this many cells along the longest edge of the field's box.
+pub const DEFAULT_CELLS_ALONG_LONGEST: usize = 40;
+
+/// Default opacity threshold α (REFERENCE §1: the original code's 0.05).
+pub const DEFAULT_ALPHA_THRESHOLD: f64 = 0.05;
+
+/// Default ray step δ in α = 1 − exp(−σδ), scene units: the original code's σ/128.
+pub const DEFAULT_ALPHA_STEP: f64 = 1.0 / 128.0;
+
+/// Default stratified samples per axis and cell for the occupied fraction.
+pub const DEFAULT_SUBSAMPLES: usize = 4;
+
+/// Default samples per axis in boundary cells.
+pub const DEFAULT_BOUNDARY_SUBSAMPLES: usize = 8;
+
+/// Most lattice cells a sampling may use.
+pub const MAX_CELLS: usize = 20_000_000;
+
+/// Most samples per axis and cell (64³ = 262 144 density queries per cell).
+pub const MAX_SUBSAMPLES: usize = 64;
+
+/// Everything that controls [`sample_field`]; see [`SamplingOptions::default`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SamplingOptions {
+    /// Lattice cell edge h, scene units; `None`: longest box edge / [`DEFAULT_CELLS_ALONG_LONGEST`].
+    pub spacing: Option<f64>,
+    /// Metres per scene unit.
+    pub scale: f64,
+    /// Opacity threshold α in (0, 1).
+    pub threshold: f64,
+    /// Ray step δ (scene units) in α = 1 − exp(−σδ).
+    pub delta: f64,
+    /// Samples per axis per cell (s).
+    pub subsamples: usize,
+    /// Samples per axis in boundary cells (b ≥ s).
+    pub boundary_subsamples: usize,
+    /// Material of every IP.
+    pub material: Material,
+    /// IPs whose position (scene units) lies in one of these boxes are pinned.
+    pub pins: Vec<PinBox>,
+    /// Drop 6-connected components of occupied cells holding less than this fraction of the
+    /// total volume (floaters); `None` keeps everything.
+    pub min_speck_fraction: Option<f64>,
+}
+
+impl Default for SamplingOptions {
+    fn default() -> Self {
+        Self {
+            spacing: None,
+            scale: 1.0,
+            threshold: DEFAULT_ALPHA_THRESHOLD,
+            delta: DEFAULT_ALPHA_STEP,
+            subsamples: DEFAULT_SUBSAMPLES,
+            boundary_subsamples: DEFAULT_BOUNDARY_SUBSAMPLES,
+            material: Material::default(),
+            pins: Vec::new(),
+            min_speck_fraction: None,
+        }
+    }
+}
+
+impl SamplingOptions {
+    /// The density above which a point is occupied, −ln(1 − α)/δ, 1/scene unit.
+    pub fn density_threshold(&self) -> f64 {
+        -(1.0 - self.threshold).ln() / self.delta
+    }
+
+    fn validate(&self) -> Result<()> {
+        let bad = |r: String| Err(Error::Invalid(r));
+        if let Some(h) = self.spacing
+            && !(h.is_finite() && h > 0.0)
+        {
+            return bad(format!("IP spacing {h} must be positive"));
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return bad(format!("scale {} must be positive", self.scale));
+        }
+        if !(self.threshold > 0.0 && self.threshold < 1.0) {
+            return bad(format!("opacity threshold {} must lie in (0, 1)", self.threshold));
+        }
+        if !(self.delta.is_finite() && self.delta > 0.0) {
+            return bad(format!("ray step {} must be positive", self.delta));
+        }
+        let (s, b) = (self.subsamples, self.boundary_subsamples);
+        if !(1..=MAX_SUBSAMPLES).contains(&s) || !(s..=MAX_SUBSAMPLES).contains(&b) {
+            return bad(format!("subsamples {s}, boundary {b}: need 1 ≤ s ≤ b ≤ {MAX_SUBSAMPLES}"));
+        }
+        if let Some(f) = self.min_speck_fraction
+            && !(0.0..1.0).contains(&f)
+        {
+            return bad(format!("speck fraction {f} must lie in [0, 1)"));
+        }
+        for p in &self.pins {
+            if !(0..3).all(|i| p.min[i].is_finite() && p.max[i].is_finite() && p.min[i] <= p.max[i]) {
+                return bad(format!("pin box {:?}..{:?} is not a finite box", p.min, p.max));
+            }
+        }
+        self.material.validate().map_err(|r| Error::Invalid(format!("material: {r}")))
+    }
+}
+
+/// What [`sample_field`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SamplingReport {
+    /// Lattice cell edge used, scene units.
+    pub spacing: f64,
+    /// Lattice cells along x, y, z.
+    pub dims: [usize; 3],
+    /// Lattice cells in all.
+    pub cells: usize,
+    /// Cells that became IPs (after speck removal).
+    pub occupied_cells: usize,
+    /// Cells resampled as partly occupied.
+    pub boundary_cells: usize,
+    /// Sum of IP volumes, m³.
+    pub total_volume: f64,
+    /// Connected components dropped as specks.
+    pub dropped_specks: usize,
+    /// Cells in the dropped specks.
+    pub dropped_cells: usize,
+    /// Volume of the dropped specks, m³.
+    pub dropped_volume: f64,
+    /// Occupancy density threshold used, 1/scene unit.
+    pub density_threshold: f64,
+    /// Largest density seen at any sample, 1/scene unit.
+    pub max_density: f64,
+    /// Wall-clock time, s.
+    pub seconds: f64,
+}
+
+/// The cell lattice: cell (i, j, k) spans `origin + [i, i+1]·h` etc., linear index
+/// `(k·ny + j)·nx + i`.
+#[derive(Clone, Copy, Debug)]
+struct Lattice {
+    origin: [f64; 3],
+    h: f64,
+    dims: [usize; 3],
+}
+
+impl Lattice {
+    fn cover(field: &dyn RadianceField, spacing: Option<f64>) -> Result<Self> {
+        let b = field.bbox();
+        let ext = b.extent();
+        if !(0..3).all(|a| b.min[a].is_finite() && b.max[a].is_finite() && ext[a] > 0.0) {
+            return Err(Error::Invalid(format!("field box {:?}..{:?} is degenerate", b.min, b.max)));
+        }
+        let h = spacing.unwrap_or(ext.max() / DEFAULT_CELLS_ALONG_LONGEST as f64);
+        let per_axis = [0, 1, 2].map(|a| (ext[a] / h).ceil().max(1.0));
+        let cells: f64 = per_axis.iter().product();
+        if cells > MAX_CELLS as f64 {
+            return Err(Error::Invalid(format!(
+                "IP spacing {h} gives {cells:.3e} cells over the box {ext:?} (limit {MAX_CELLS})"
+            )));
+        }
+        let dims = per_axis.map(|n| n as usize);
+        let c = b.center();
+        Ok(Self {
+            origin: [0, 1, 2].map(|a| c[a] - 0.5 * dims[a] as f64 * h),
+            h,
+            dims,
+        })
+    }
+
+    fn count(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    fn coords(&self, cell: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.dims;
+        [cell % nx, (cell / nx) % ny, cell / (nx * ny)]
+    }
+
+    /// The `n³` stratified points of `cell`, x fastest.
+    fn points(&self, cell: usize, n: usize, out: &mut Vec<Point3<f64>>) {
+        let ijk = self.coords(cell);
+        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
+        let step = self.h / n as f64;
+        out.clear();
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let off = [i, j, k].map(|m| (m as f64 + 0.5) * step);
+                    out.push(Point3::new(lo[0] + off[0], lo[1] + off[1], lo[2] + off[2]));
+                }
+            }
+        }
+    }
+}
+
+/// One occupied cell.
+#[derive(Clone, Copy, Debug)]
+struct CellSample {
+    cell: usize,
+    /// Occupied fraction of the cell in (0, 1].
+    fraction: f64,
+    /// Centroid of the occupied samples, scene units.
+    centroid: [f64; 3],
+}
+
+/// Per-thread buffers for sampling cells.
+#[derive(Default)]
+struct Scratch {
+    points: Vec<Point3<f64>>,
+    sigma: Vec<f64>,
+}
+
+/// What sampling one cell found.
+#[derive(Default)]
+struct CellOutcome {
+    sample: Option<CellSample>,
+    boundary: bool,
+    max_density: f64,
+}
+
+/// Occupied count, centroid and largest σ of the `n³` samples of `cell`.
+fn probe(field: &dyn RadianceField, lat: &Lattice, cell: usize, n: usize, sigma_min: f64, s: &mut Scratch) -> (usize, [f64; 3], f64) {
+    lat.points(cell, n, &mut s.points);
+    s.sigma.resize(s.points.len(), 0.0);
+    field.density_batch(&s.points, &mut s.sigma);
+    let mut count = 0;
+    let mut sum = [0.0; 3];
+    let mut max = 0.0f64;
+    for (p, &d) in s.points.iter().zip(&s.sigma) {
+        max = max.max(d);
+        if d > sigma_min {
+            count += 1;
+            sum = [sum[0] + p.x, sum[1] + p.y, sum[2] + p.z];
+        }
+    }
+    (count, sum.map(|v| v / count.max(1) as f64), max)
+}
+
+fn sample_cell(field: &dyn RadianceField, lat: &Lattice, cell: usize, opts: &SamplingOptions, sigma_min: f64, s: &mut Scratch) -> CellOutcome {
+    let n = opts.subsamples;
+    let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, n, sigma_min, s);
+    let mut total = n.pow(3);
+    let boundary = count > 0 && count < total;
+    if boundary && opts.boundary_subsamples > n {
+        let b = opts.boundary_subsamples;
+        let fine = probe(field, lat, cell, b, sigma_min, s);
+        (count, centroid, total) = (fine.0, fine.1, b.pow(3));
+        max_density = max_density.max(fine.2);
+    }
+    let sample = (count > 0).then(|| CellSample {
+        cell,
+        fraction: count as f64 / total as f64,
+        centroid,
+    });
+    CellOutcome {
+        sample,
+        boundary,
+        max_density,
+    }
+}
+
+/// Samples every cell of the lattice in parallel (one task per x-row of cells).
+fn sample_cells(field: &dyn RadianceField, lat: &Lattice, opts: &SamplingOptions, sigma_min: f64) -> (Vec<CellSample>, usize, f64) {
+    let nx = lat.dims[0];
+    let rows: Vec<(Vec<CellSample>, usize, f64)> = (0..lat.count() / nx)
+        .into_par_iter()
+        .map_init(Scratch::default, |scratch, row| {
+            let mut out = (Vec::new(), 0, 0.0f64);
+            for cell in row * nx..(row + 1) * nx {
+                let o = sample_cell(field, lat, cell, opts, sigma_min, scratch);
+                out.0.extend(o.sample);
+                out.1 += o.boundary as usize;
+                out.2 = out.2.max(o.max_density);
+            }
+            out
+        })
+        .collect();
+    let boundary = rows.iter().map(|r| r.1).sum();
+    let max = rows.iter().map(|r| r.2).fold(0.0, f64::max);
+    (rows.into_iter().flat_map(|r| r.0).collect(), boundary, max)
+}
+
+/// Labels the 6-connected components of the occupied cells; returns the component of each sample.
+fn components(lat: &Lattice, samples: &[CellSample]) -> (Vec<usize>, usize) {
+    const NONE: u32 = u32::MAX;
+    let mut index = vec![NONE; lat.count()];
+    for (i, s) in samples.iter().enumerate() {
+        index[s.cell] = i as u32;
+    }
+    let mut label = vec![usize::MAX; samples.len()];
+    let mut n = 0;
+    let mut stack = Vec::new();
+    for seed in 0..samples.len() {
+        if label[seed] != usize::MAX {
+            continue;
+        }
+        label[seed] = n;
+        stack.push(seed);
+        while let Some(i) = stack.pop() {
+            let c = lat.coords(samples[i].cell);
+            for (a, d) in [(0, -1), (0, 1), (1, -1), (1, 1), (2, -1), (2, 1)] {
+                let v = c[a] as i64 + d;
+                if v < 0 || v >= lat.dims[a] as i64 {
+                    continue;
+                }
+                let mut nc = c;
+                nc[a] = v as usize;
+                let j = index[(nc[2] * lat.dims[1] + nc[1]) * lat.dims[0] + nc[0]];
+                if j != NONE && label[j as usize] == usize::MAX {
+                    label[j as usize] = n;
+                    stack.push(j as usize);
+                }
+            }
+        }
+        n += 1;
+    }
+    (label, n)
+}
+
+/// Drops components below `fraction` of the total occupied volume; fills the report's speck fields.
+fn remove_specks(lat: &Lattice, samples: Vec<CellSample>, fraction: f64, scale: f64, report: &mut SamplingReport) -> Vec<CellSample> {
+    let (label, n) = components(lat, &samples);
+    let mut volume = vec![0.0; n];
+    for (s, &l) in samples.iter().zip(&label) {
+        volume[l] += s.fraction;
+    }
+    let total: f64 = volume.iter().sum();
+    let keep: Vec<bool> = volume.iter().map(|&v| v >= fraction * total).collect();
+    report.dropped_specks = keep.iter().filter(|k| !**k).count();
+    let cell_volume = (lat.h * scale).powi(3);
+    let mut kept = Vec::with_capacity(samples.len());
+    for (s, &l) in samples.into_iter().zip(&label) {
+        if keep[l] {
+            kept.push(s);
+        } else {
+            report.dropped_cells += 1;
+            report.dropped_volume += s.fraction * cell_volume;
+        }
+    }
+    kept
+}
+
+/// Places integration points in the occupied part of `field` (see the comment above
+/// [`DEFAULT_CELLS_ALONG_LONGEST`] for the method). Positions, volumes and extents are returned
+/// in metres (`opts.scale` metres per scene unit); pin boxes are tested in scene units.
+pub fn sample_field(field: &dyn RadianceField, opts: &SamplingOptions) -> Result<(IntegrationPoints, SamplingReport)> {
+    let start = Instant::now();
+    opts.validate()?;
+    let lat = Lattice::cover(field, opts.spacing)?;
+    let sigma_min = opts.density_threshold();
+    let (mut samples, boundary_cells, max_density) = sample_cells(field, &lat, opts, sigma_min);
+    let mut report = SamplingReport {
+        spacing: lat.h,
+        dims: lat.dims,
+        cells: lat.count(),
+        boundary_cells,
+        density_threshold: sigma_min,
+        max_density,
+        ..Default::default()
+    };
+    if samples.is_empty() {
+        return Err(Error::Invalid(format!(
+            "no occupied cells: the largest sampled density {max_density:.4} is below the threshold \
+             {sigma_min:.4} (α {}, step {}); lower the threshold or raise the step",
+            opts.threshold, opts.delta
+        )));
+    }
+    if let Some(f) = opts.min_speck_fraction {
+        samples = remove_specks(&lat, samples, f, opts.scale, &mut report);
+        if samples.is_empty() {
+            return Err(Error::Invalid(format!("speck removal at fraction {f} dropped every cell")));
+        }
+    }
+    let ips = to_integration_points(&samples, lat.h, opts);
+    report.occupied_cells = ips.len();
+    report.total_volume = ips.volume.iter().sum();
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok((ips, report))
+}
+
+fn to_integration_points(samples: &[CellSample], h: f64, opts: &SamplingOptions) -> IntegrationPoints {
+    let (mu, lambda) = opts.material.lame();
+    let s = opts.scale;
+    let n = samples.len();
+    let mut ips = IntegrationPoints {
+        mu: vec![mu; n],
+        lambda: vec![lambda; n],
+        density: vec![opts.material.density; n],
+        ..Default::default()
+    };
+    for c in samples {
+        ips.position.push(c.centroid.map(|v| v * s));
+        ips.volume.push(c.fraction * (h * s).powi(3));
+        ips.extent.push([h * s * c.fraction.cbrt(); 3]);
+        ips.pinned.push(opts.pins.iter().any(|b| b.contains(c.centroid)));
+    }
+    ips
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pienerf_runtime::field::{Aabb, RadianceGrid};
+
+    /// An analytic density field for tests.
+    struct FnField<F> {
+        f: F,
+        bbox: Aabb,
+    }
+
+    impl<F: Fn(&Point3<f64>) -> f64 + Send + Sync> RadianceField for FnField<F> {
+        fn density(&self, x: &Point3<f64>) -> f64 {
+            if self.bbox.contains(x) { (self.f)(x) } else { 0.0 }
+        }
+        fn rgb(&self, _: &Point3<f64>) -> [f64; 3] {
+            [0.5; 3]
+        }
+        fn bbox(&self) -> Aabb {
+            self.bbox
+        }
+    }
+
+    fn unit_box() -> Aabb {
+        Aabb::new(Point3::origin(), Point3::new(1.0, 1.0, 1.0))
+    }
+
+    fn in_box(p: &Point3<f64>, lo: [f64; 3], hi: [f64; 3]) -> bool {
+        (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
+    }
+
+    const LO: [f64; 3] = [0.13, 0.21, 0.33];
+    const HI: [f64; 3] = [0.87, 0.58, 0.71];
+
+    fn box_volume(lo: [f64; 3], hi: [f64; 3]) -> f64 {
+        (0..3).map(|a| hi[a] - lo[a]).product()
+    }
+
+    fn box_field() -> FnField<impl Fn(&Point3<f64>) -> f64 + Send + Sync> {
+        FnField {
+            f: |p: &Point3<f64>| if in_box(p, LO, HI) { 1000.0 } else { 0.0 },
+            bbox: unit_box(),
+        }
+    }
+
+    #[test]
+    fn analytic_box_volume_positions_and_materials() {
+        let opts = SamplingOptions {
+            spacing: Some(0.05),
+            scale: 2.0,
+            ..Default::default()
+        };
+        let (ips, rep) = sample_field(&box_field(), &opts).unwrap();
+        let exact = box_volume(LO, HI) * 8.0;
+        let err = (rep.total_volume - exact).abs() / exact;
+        println!("analytic box: {} IPs, {} boundary, volume {:.6} vs {exact:.6} (rel err {err:.2e}), {:.3} s", ips.len(), rep.boundary_cells, rep.total_volume, rep.seconds);
+        assert!(err < 0.005, "{err}");
+        assert_eq!(rep.occupied_cells, ips.len());
+        assert_eq!(rep.dims, [20, 20, 20]);
+        let (mu, lambda) = opts.material.lame();
+        for i in 0..ips.len() {
+            let p = Point3::from(ips.position[i].map(|v| v / 2.0));
+            assert!(in_box(&p, LO, HI), "{p:?}");
+            let cuboid: f64 = ips.extent[i].iter().product();
+            assert!((cuboid - ips.volume[i]).abs() < 1e-12 * ips.volume[i]);
+            assert!(ips.volume[i] <= (0.1f64).powi(3) * (1.0 + 1e-12));
+            assert_eq!((ips.mu[i], ips.lambda[i], ips.density[i]), (mu, lambda, opts.material.density));
+        }
+    }
+
+    #[test]
+    fn box_shaped_grid_volume_within_half_a_percent() {
+        // A 64³ grid with σ = 2·threshold in the cells of [0.25, 0.75]³ and 0 elsewhere: the
+        // trilinear iso-surface σ = threshold passes through the faces of the cell block.
+        let n = 64;
+        let sigma_in = 2.0 * SamplingOptions::default().density_threshold();
+        let mut density = vec![0.0f32; n * n * n];
+        let inside = |i: usize| (16..48).contains(&i);
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    if inside(x) && inside(y) && inside(z) {
+                        density[(z * n + y) * n + x] = sigma_in as f32;
+                    }
+                }
+            }
+        }
+        let grid = RadianceGrid::new([n; 3], unit_box(), density, vec![0.5; 3 * n * n * n]).unwrap();
+        let opts = SamplingOptions {
+            spacing: Some(1.0 / 30.0),
+            ..Default::default()
+        };
+        let (_, rep) = sample_field(&grid, &opts).unwrap();
+        let err = (rep.total_volume - 0.125).abs() / 0.125;
+        println!("grid box: {} IPs, volume {:.6} vs 0.125 (rel err {err:.2e}), {:.3} s", rep.occupied_cells, rep.total_volume, rep.seconds);
+        assert!(err < 0.005, "{err}");
+    }
+
+    fn sphere_error(spacing: f64, boundary: usize) -> f64 {
+        let r = 0.3;
+        let field = FnField {
+            f: move |p: &Point3<f64>| if (p - Point3::new(0.5, 0.5, 0.5)).norm() < r { 50.0 } else { 0.0 },
+            bbox: unit_box(),
+        };
+        let opts = SamplingOptions {
+            spacing: Some(spacing),
+            boundary_subsamples: boundary,
+            ..Default::default()
+        };
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * r.powi(3);
+        (sample_field(&field, &opts).unwrap().1.total_volume - exact).abs() / exact
+    }
+
+    #[test]
+    fn sphere_volume_converges_with_spacing() {
+        let errors: Vec<f64> = [0.2, 0.1, 0.05, 0.025].iter().map(|&h| sphere_error(h, 8)).collect();
+        let plain: Vec<f64> = [0.2, 0.1, 0.05, 0.025].iter().map(|&h| sphere_error(h, 4)).collect();
+        println!("sphere rel. volume error, h = 0.2 0.1 0.05 0.025: refined {errors:?}, unrefined {plain:?}");
+        assert!(errors[3] < errors[0] && errors[2] < errors[0] && errors[3] < errors[1]);
+        assert!(errors[3] < 1e-3, "{errors:?}");
+    }
+
+    #[test]
+    fn pin_boxes_pin_exactly_the_ips_inside() {
+        let pin = PinBox {
+            min: [0.0, 0.0, 0.0],
+            max: [0.3, 1.0, 1.0],
+        };
+        let opts = SamplingOptions {
+            spacing: Some(0.04),
+            scale: 0.5,
+            pins: vec![pin],
+            ..Default::default()
+        };
+        let (ips, _) = sample_field(&box_field(), &opts).unwrap();
+        let pinned = ips.pinned.iter().filter(|p| **p).count();
+        assert!(pinned > 10 && pinned < ips.len(), "{pinned} of {}", ips.len());
+        for (p, &is_pinned) in ips.position.iter().zip(&ips.pinned) {
+            assert_eq!(pin.contains(p.map(|v| v / 0.5)), is_pinned);
+        }
+    }
+
+    #[test]
+    fn specks_are_removed_and_reported() {
+        let speck_lo = [0.02, 0.02, 0.02];
+        let speck_hi = [0.08, 0.08, 0.08];
+        let field = FnField {
+            f: move |p: &Point3<f64>| if in_box(p, LO, HI) || in_box(p, speck_lo, speck_hi) { 1000.0 } else { 0.0 },
+            bbox: unit_box(),
+        };
+        let base = SamplingOptions {
+            spacing: Some(0.05),
+            ..Default::default()
+        };
+        let (all, rep_all) = sample_field(&field, &base).unwrap();
+        assert_eq!(rep_all.dropped_specks, 0);
+        let opts = SamplingOptions {
+            min_speck_fraction: Some(0.01),
+            ..base
+        };
+        let (kept, rep) = sample_field(&field, &opts).unwrap();
+        println!("specks: dropped {} component(s), {} cells, volume {:.3e} (speck {:.3e})", rep.dropped_specks, rep.dropped_cells, rep.dropped_volume, box_volume(speck_lo, speck_hi));
+        assert_eq!(rep.dropped_specks, 1);
+        assert_eq!(kept.len() + rep.dropped_cells, all.len());
+        // The speck spans 1.2 cells, so its sampled volume is quantised at h/8 per face.
+        assert!((rep.dropped_volume - box_volume(speck_lo, speck_hi)).abs() < 0.2 * box_volume(speck_lo, speck_hi));
+        let in_speck = |p: &[f64; 3]| p.iter().all(|&c| c < 0.1);
+        assert_eq!(all.position.iter().filter(|p| in_speck(p)).count(), rep.dropped_cells);
+        assert!((rep.total_volume + rep.dropped_volume - rep_all.total_volume).abs() < 1e-12);
+        assert!(kept.position.iter().all(|p| p[0] > 0.1));
+    }
+
+    #[test]
+    fn default_spacing_and_bad_settings() {
+        let (_, rep) = sample_field(&box_field(), &SamplingOptions::default()).unwrap();
+        assert_eq!(rep.spacing, 1.0 / DEFAULT_CELLS_ALONG_LONGEST as f64);
+        let empty = FnField {
+            f: |_: &Point3<f64>| 1.0,
+            bbox: unit_box(),
+        };
+        let msg = sample_field(&empty, &SamplingOptions::default()).unwrap_err().to_string();
+        assert!(msg.contains("no occupied cells") && msg.contains("1.0000"), "{msg}");
+        let bad = [
+            SamplingOptions { spacing: Some(0.0), ..Default::default() },
+            SamplingOptions { spacing: Some(-1.0), ..Default::default() },
+            SamplingOptions { spacing: Some(1e-4), ..Default::default() },
+            SamplingOptions { threshold: 1.0, ..Default::default() },
+            SamplingOptions { delta: 0.0, ..Default::default() },
+            SamplingOptions { subsamples: 0, ..Default::default() },
+            SamplingOptions { boundary_subsamples: 2, ..Default::default() },
+            SamplingOptions { scale: f64::NAN, ..Default::default() },
+            SamplingOptions { min_speck_fraction: Some(1.0), ..Default::default() },
+            SamplingOptions { material: Material { poisson: 0.5, ..Default::default() }, ..Default::default() },
+            SamplingOptions { pins: vec![PinBox { min: [1.0; 3], max: [0.0; 3] }], ..Default::default() },
+        ];
+        for opts in bad {
+            let err = sample_field(&box_field(), &opts).unwrap_err();
+            assert!(matches!(err, Error::Invalid(_)), "{opts:?}: {err}");
+        }
+        let flat = FnField {
+            f: |_: &Point3<f64>| 1000.0,
+            bbox: Aabb::new(Point3::origin(), Point3::new(1.0, 0.0, 1.0)),
+        };
+        assert!(sample_field(&flat, &SamplingOptions::default()).is_err());
     }
 }
