@@ -22,7 +22,8 @@ const VERTEX_PROPERTIES: [&str; 6] = ["x", "y", "z", "red", "green", "blue"];
 /// Reads a PLY triangle/polygon mesh.
 pub fn read_ply_mesh(path: &Path) -> Result<TriangleMesh> {
     let ply = read_ply_filtered(path, &|e, p| {
-        (e == "vertex" && VERTEX_PROPERTIES.contains(&p)) || (e == "face" && FACE_INDEX_PROPERTIES.contains(&p))
+        (e == "vertex" && VERTEX_PROPERTIES.contains(&p))
+            || (e == "face" && FACE_INDEX_PROPERTIES.contains(&p))
     })?;
     let vertices = read_vertices(&ply)?;
     let vertex_colors = read_colors(&ply)?;
@@ -58,13 +59,27 @@ fn read_colors(ply: &Ply) -> Result<Option<Vec<[f32; 3]>>> {
     for n in names {
         let ty = match vertex.property(n).map(|p| p.kind) {
             Some(PropertyKind::Scalar(t)) => t,
-            _ => return Err(Error::input(&ply.path, format!("vertex colour '{n}' is a list"))),
+            _ => {
+                return Err(Error::input(
+                    &ply.path,
+                    format!("vertex colour '{n}' is a list"),
+                ));
+            }
         };
         let divisor = colour_divisor(ty);
         let values = ply.finite_scalar("vertex", n)?;
-        channels.push(values.iter().map(move |v| (v / divisor).clamp(0.0, 1.0) as f32).collect::<Vec<_>>());
+        channels.push(
+            values
+                .iter()
+                .map(move |v| (v / divisor).clamp(0.0, 1.0) as f32)
+                .collect::<Vec<_>>(),
+        );
     }
-    Ok(Some((0..vertex.count).map(|i| [channels[0][i], channels[1][i], channels[2][i]]).collect()))
+    Ok(Some(
+        (0..vertex.count)
+            .map(|i| [channels[0][i], channels[1][i], channels[2][i]])
+            .collect(),
+    ))
 }
 
 /// Full-scale value of a colour channel stored as `ty`.
@@ -87,7 +102,10 @@ fn read_triangles(ply: &Ply, n_vertices: usize) -> Result<Vec<[u32; 3]>> {
     let mut triangles = Vec::with_capacity(lists.len());
     for (f, row) in lists.iter().enumerate() {
         if row.len() < 3 {
-            return Err(Error::input(&ply.path, format!("face {f} has {} vertices (need ≥ 3)", row.len())));
+            return Err(Error::input(
+                &ply.path,
+                format!("face {f} has {} vertices (need ≥ 3)", row.len()),
+            ));
         }
         let mut idx = Vec::with_capacity(row.len());
         for &v in row {
@@ -109,7 +127,13 @@ mod tests {
     use super::*;
     use pienerf_runtime::ply::{Element, PlyFormat, write_ply};
 
-    fn write_mesh(path: &Path, format: PlyFormat, colour: Option<ScalarType>, faces: &[Vec<f64>], list_name: &str) {
+    fn write_mesh(
+        path: &Path,
+        format: PlyFormat,
+        colour: Option<ScalarType>,
+        faces: &[Vec<f64>],
+        list_name: &str,
+    ) {
         let x = vec![0.0, 1.0, 1.0, 0.0, 0.5];
         let y = vec![0.0, 0.0, 1.0, 1.0, 0.5];
         let mut vertex = Element::new("vertex", 5)
@@ -124,7 +148,12 @@ mod tests {
                 vertex = vertex.with_scalar(n, t, vec![v; 5]);
             }
         }
-        let face = Element::new("face", faces.len()).with_list(list_name, ScalarType::U8, ScalarType::I32, faces);
+        let face = Element::new("face", faces.len()).with_list(
+            list_name,
+            ScalarType::U8,
+            ScalarType::I32,
+            faces,
+        );
         write_ply(path, format, &[], &[vertex, face]).unwrap();
     }
 
@@ -132,7 +161,14 @@ mod tests {
     fn reads_meshes_with_and_without_colours_and_fans_polygons() {
         let dir = tempfile::tempdir().unwrap();
         let faces = vec![vec![0.0, 1.0, 2.0, 3.0], vec![0.0, 1.0, 4.0]];
-        for (i, format) in [PlyFormat::Ascii, PlyFormat::BinaryLittleEndian, PlyFormat::BinaryBigEndian].into_iter().enumerate() {
+        for (i, format) in [
+            PlyFormat::Ascii,
+            PlyFormat::BinaryLittleEndian,
+            PlyFormat::BinaryBigEndian,
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let path = dir.path().join(format!("m{i}.ply"));
             let colour = [Some(ScalarType::U8), Some(ScalarType::F32), None][i];
             write_mesh(&path, format, colour, &faces, FACE_INDEX_PROPERTIES[i % 2]);
@@ -143,7 +179,10 @@ mod tests {
             match colour {
                 Some(_) => {
                     let c = m.vertex_colors.unwrap()[0];
-                    assert!((c[0] - 1.0).abs() < 1e-6 && c[1] == 0.0 && (c[2] - 0.2).abs() < 0.003, "{c:?}");
+                    assert!(
+                        (c[0] - 1.0).abs() < 1e-6 && c[1] == 0.0 && (c[2] - 0.2).abs() < 0.003,
+                        "{c:?}"
+                    );
                 }
                 None => assert!(m.vertex_colors.is_none()),
             }
@@ -161,9 +200,18 @@ mod tests {
         ];
         for (i, (faces, needle)) in cases.iter().enumerate() {
             let path = dir.path().join(format!("bad{i}.ply"));
-            write_mesh(&path, PlyFormat::BinaryLittleEndian, None, faces, "vertex_indices");
+            write_mesh(
+                &path,
+                PlyFormat::BinaryLittleEndian,
+                None,
+                faces,
+                "vertex_indices",
+            );
             let msg = read_ply_mesh(&path).unwrap_err().to_string();
-            assert!(msg.contains(needle) && msg.contains(&format!("bad{i}.ply")), "{msg}");
+            assert!(
+                msg.contains(needle) && msg.contains(&format!("bad{i}.ply")),
+                "{msg}"
+            );
         }
         let path = dir.path().join("nofaces.ply");
         let vertex = Element::new("vertex", 1)
@@ -171,6 +219,11 @@ mod tests {
             .with_scalar("y", ScalarType::F32, vec![0.0])
             .with_scalar("z", ScalarType::F32, vec![f64::NAN]);
         write_ply(&path, PlyFormat::Ascii, &[], &[vertex]).unwrap();
-        assert!(read_ply_mesh(&path).unwrap_err().to_string().contains("must be finite"));
+        assert!(
+            read_ply_mesh(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("must be finite")
+        );
     }
 }

@@ -73,18 +73,34 @@ pub fn classify_ply(path: &Path) -> Result<PlyKind> {
 
 /// Reads a PIE-NeRF point cloud as integration points (see the module documentation).
 /// `scale` is metres per scene unit; `pins` are in scene units.
-pub fn read_point_cloud(path: &Path, scale: f64, default_material: Material, pins: &[PinBox]) -> Result<IntegrationPoints> {
+pub fn read_point_cloud(
+    path: &Path,
+    scale: f64,
+    default_material: Material,
+    pins: &[PinBox],
+) -> Result<IntegrationPoints> {
     if !(scale.is_finite() && scale > 0.0) {
         return Err(Error::Invalid(format!("scale {scale} must be positive")));
     }
-    default_material.validate().map_err(|r| Error::Invalid(format!("material: {r}")))?;
+    default_material
+        .validate()
+        .map_err(|r| Error::Invalid(format!("material: {r}")))?;
     let ply = read_ply_filtered(path, &|e, p| e == "vertex" && POINT_PROPERTIES.contains(&p))?;
     let [x, y, z] = ["x", "y", "z"].map(|n| ply.finite_scalar("vertex", n));
     let (x, y, z) = (x?, y?, z?);
     let opt = |n: &str| ply.optional_finite_scalar("vertex", n);
-    let (vp, mass, mu, lam, pin) = (opt("vp")?, opt("mass")?, opt("mu")?, opt("lam")?, opt("pin")?);
+    let (vp, mass, mu, lam, pin) = (
+        opt("vp")?,
+        opt("mass")?,
+        opt("mu")?,
+        opt("lam")?,
+        opt("pin")?,
+    );
     if vp.is_none() && mass.is_none() {
-        return Err(Error::input(path, "point cloud needs a 'vp' (volume) or 'mass' vertex property"));
+        return Err(Error::input(
+            path,
+            "point cloud needs a 'vp' (volume) or 'mass' vertex property",
+        ));
     }
     if x.is_empty() {
         return Err(Error::input(path, "the point cloud is empty"));
@@ -110,7 +126,9 @@ pub fn read_point_cloud(path: &Path, scale: f64, default_material: Material, pin
         }
         let (m, l) = (mu.map_or(mu0, |v| v[i]), lam.map_or(lam0, |v| v[i]));
         if !(m > 0.0 && l + 2.0 * m / 3.0 > 0.0) {
-            return Err(fail(format!("mu {m} Pa, lam {l} Pa: need mu > 0 and lam + 2mu/3 > 0")));
+            return Err(fail(format!(
+                "mu {m} Pa, lam {l} Pa: need mu > 0 and lam + 2mu/3 > 0"
+            )));
         }
         let p = [x[i], y[i], z[i]];
         let pinned = pin.is_some_and(|v| v[i] != 0.0) || pins.iter().any(|b| b.contains(p));
@@ -181,11 +199,17 @@ mod tests {
         assert_eq!(ips.len(), N);
         let (mu, lam) = mat.lame();
         for i in 0..N {
-            assert_eq!(ips.position[i], [2.0 * i as f64, 4.0 * i as f64, -2.0 * i as f64]);
+            assert_eq!(
+                ips.position[i],
+                [2.0 * i as f64, 4.0 * i as f64, -2.0 * i as f64]
+            );
             let v = value("vp", i) * 8.0;
             assert!((ips.volume[i] - v).abs() < 1e-15);
             assert!((ips.extent[i].iter().product::<f64>() - v).abs() < 1e-12 * v);
-            assert_eq!((ips.mu[i], ips.lambda[i], ips.density[i]), (mu, lam, mat.density));
+            assert_eq!(
+                (ips.mu[i], ips.lambda[i], ips.density[i]),
+                (mu, lam, mat.density)
+            );
             assert_eq!(ips.pinned[i], i >= 2);
         }
     }
@@ -193,8 +217,16 @@ mod tests {
     #[test]
     fn simulator_and_mixed_forms_read_per_point_materials() {
         let dir = tempfile::tempdir().unwrap();
-        let sim = write(dir.path(), "sim.ply", cloud(&["mass", "mu", "lam", "pin"], value));
-        let mixed = write(dir.path(), "mixed.ply", cloud(&["vp", "pin", "lam", "mu", "mass"], value));
+        let sim = write(
+            dir.path(),
+            "sim.ply",
+            cloud(&["mass", "mu", "lam", "pin"], value),
+        );
+        let mixed = write(
+            dir.path(),
+            "mixed.ply",
+            cloud(&["vp", "pin", "lam", "mu", "mass"], value),
+        );
         let mat = Material::default();
         let a = read_point_cloud(&sim, 1.0, mat, &[]).unwrap();
         let b = read_point_cloud(&mixed, 1.0, mat, &[]).unwrap();
@@ -206,7 +238,10 @@ mod tests {
             assert!((b.volume[i] - value("vp", i)).abs() < 1e-18);
             assert!((b.density[i] - value("mass", i) / value("vp", i)).abs() < 1e-9);
             for ips in [&a, &b] {
-                assert_eq!((ips.mu[i], ips.lambda[i]), (value("mu", i), value("lam", i)));
+                assert_eq!(
+                    (ips.mu[i], ips.lambda[i]),
+                    (value("mu", i), value("lam", i))
+                );
                 assert_eq!(ips.pinned[i], i % 2 == 1);
             }
         }
@@ -218,29 +253,66 @@ mod tests {
         let mat = Material::default();
         let err = |name: &str, extra: &[&str], f: &dyn Fn(&str, usize) -> f64| {
             let path = write(dir.path(), name, cloud(extra, f));
-            read_point_cloud(&path, 1.0, mat, &[]).unwrap_err().to_string()
+            read_point_cloud(&path, 1.0, mat, &[])
+                .unwrap_err()
+                .to_string()
         };
-        assert!(err("neg.ply", &["vp"], &|n, i| if n == "vp" && i == 2 { -1.0 } else { value(n, i) }).contains("vertex 2"));
-        assert!(err("nan.ply", &["vp"], &|n, i| if n == "y" && i == 1 { f64::NAN } else { value(n, i) }).contains("vertex 1"));
-        assert!(err("mu.ply", &["vp", "mu"], &|n, i| if n == "mu" { 0.0 } else { value(n, i) }).contains("mu > 0"));
+        assert!(
+            err("neg.ply", &["vp"], &|n, i| if n == "vp" && i == 2 {
+                -1.0
+            } else {
+                value(n, i)
+            })
+            .contains("vertex 2")
+        );
+        assert!(
+            err("nan.ply", &["vp"], &|n, i| if n == "y" && i == 1 {
+                f64::NAN
+            } else {
+                value(n, i)
+            })
+            .contains("vertex 1")
+        );
+        assert!(
+            err("mu.ply", &["vp", "mu"], &|n, i| if n == "mu" {
+                0.0
+            } else {
+                value(n, i)
+            })
+            .contains("mu > 0")
+        );
         assert!(err("novol.ply", &["pin"], &value).contains("'vp' (volume) or 'mass'"));
         let ok = write(dir.path(), "ok.ply", cloud(&["vp"], value));
         assert!(read_point_cloud(&ok, 0.0, mat, &[]).is_err());
-        let bad_mat = Material { poisson: 0.5, ..mat };
+        let bad_mat = Material {
+            poisson: 0.5,
+            ..mat
+        };
         assert!(read_point_cloud(&ok, 1.0, bad_mat, &[]).is_err());
     }
 
     #[test]
     fn classifies_the_three_kinds() {
         let dir = tempfile::tempdir().unwrap();
-        let gs_names = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"];
+        let gs_names = [
+            "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1",
+            "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+        ];
         let mut gs = Element::new("vertex", 1);
         for n in gs_names {
             gs = gs.with_scalar(n, ScalarType::F32, vec![1.0]);
         }
-        assert_eq!(classify_ply(&write(dir.path(), "gs.ply", gs)).unwrap(), PlyKind::Gaussians);
+        assert_eq!(
+            classify_ply(&write(dir.path(), "gs.ply", gs)).unwrap(),
+            PlyKind::Gaussians
+        );
         let vertex = cloud(&[], value);
-        let face = Element::new("face", 1).with_list("vertex_indices", ScalarType::U8, ScalarType::U32, &[vec![0.0, 1.0, 2.0]]);
+        let face = Element::new("face", 1).with_list(
+            "vertex_indices",
+            ScalarType::U8,
+            ScalarType::U32,
+            &[vec![0.0, 1.0, 2.0]],
+        );
         let mesh = dir.path().join("mesh.ply");
         write_ply(&mesh, PlyFormat::Ascii, &[], &[vertex.clone(), face]).unwrap();
         assert_eq!(classify_ply(&mesh).unwrap(), PlyKind::Mesh);

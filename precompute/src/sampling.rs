@@ -75,7 +75,10 @@ impl Material {
             return Err(format!("Young's modulus {} must be positive", self.young));
         }
         if !(self.poisson > -1.0 && self.poisson < 0.5) {
-            return Err(format!("Poisson's ratio {} must lie in (-1, 0.5)", self.poisson));
+            return Err(format!(
+                "Poisson's ratio {} must lie in (-1, 0.5)",
+                self.poisson
+            ));
         }
         if !(self.density.is_finite() && self.density > 0.0) {
             return Err(format!("density {} must be positive", self.density));
@@ -187,14 +190,19 @@ impl SamplingOptions {
             return bad(format!("scale {} must be positive", self.scale));
         }
         if !(self.threshold > 0.0 && self.threshold < 1.0) {
-            return bad(format!("opacity threshold {} must lie in (0, 1)", self.threshold));
+            return bad(format!(
+                "opacity threshold {} must lie in (0, 1)",
+                self.threshold
+            ));
         }
         if !(self.delta.is_finite() && self.delta > 0.0) {
             return bad(format!("ray step {} must be positive", self.delta));
         }
         let (s, b) = (self.subsamples, self.boundary_subsamples);
         if !(1..=MAX_SUBSAMPLES).contains(&s) || !(s..=MAX_SUBSAMPLES).contains(&b) {
-            return bad(format!("subsamples {s}, boundary {b}: need 1 ≤ s ≤ b ≤ {MAX_SUBSAMPLES}"));
+            return bad(format!(
+                "subsamples {s}, boundary {b}: need 1 ≤ s ≤ b ≤ {MAX_SUBSAMPLES}"
+            ));
         }
         if let Some(f) = self.min_speck_fraction
             && !(0.0..1.0).contains(&f)
@@ -202,11 +210,17 @@ impl SamplingOptions {
             return bad(format!("speck fraction {f} must lie in [0, 1)"));
         }
         for p in &self.pins {
-            if !(0..3).all(|i| p.min[i].is_finite() && p.max[i].is_finite() && p.min[i] <= p.max[i]) {
-                return bad(format!("pin box {:?}..{:?} is not a finite box", p.min, p.max));
+            if !(0..3).all(|i| p.min[i].is_finite() && p.max[i].is_finite() && p.min[i] <= p.max[i])
+            {
+                return bad(format!(
+                    "pin box {:?}..{:?} is not a finite box",
+                    p.min, p.max
+                ));
             }
         }
-        self.material.validate().map_err(|r| Error::Invalid(format!("material: {r}")))
+        self.material
+            .validate()
+            .map_err(|r| Error::Invalid(format!("material: {r}")))
     }
 }
 
@@ -253,7 +267,10 @@ impl Lattice {
         let b = field.bbox();
         let ext = b.extent();
         if !(0..3).all(|a| b.min[a].is_finite() && b.max[a].is_finite() && ext[a] > 0.0) {
-            return Err(Error::Invalid(format!("field box {:?}..{:?} is degenerate", b.min, b.max)));
+            return Err(Error::Invalid(format!(
+                "field box {:?}..{:?} is degenerate",
+                b.min, b.max
+            )));
         }
         let h = spacing.unwrap_or(ext.max() / DEFAULT_CELLS_ALONG_LONGEST as f64);
         let per_axis = [0, 1, 2].map(|a| (ext[a] / h).ceil().max(1.0));
@@ -324,7 +341,14 @@ struct CellOutcome {
 }
 
 /// Occupied count, centroid and largest σ of the `n³` samples of `cell`.
-fn probe(field: &dyn RadianceField, lat: &Lattice, cell: usize, n: usize, sigma_min: f64, s: &mut Scratch) -> (usize, [f64; 3], f64) {
+fn probe(
+    field: &dyn RadianceField,
+    lat: &Lattice,
+    cell: usize,
+    n: usize,
+    sigma_min: f64,
+    s: &mut Scratch,
+) -> (usize, [f64; 3], f64) {
     lat.points(cell, n, &mut s.points);
     s.sigma.resize(s.points.len(), 0.0);
     field.density_batch(&s.points, &mut s.sigma);
@@ -341,7 +365,14 @@ fn probe(field: &dyn RadianceField, lat: &Lattice, cell: usize, n: usize, sigma_
     (count, sum.map(|v| v / count.max(1) as f64), max)
 }
 
-fn sample_cell(field: &dyn RadianceField, lat: &Lattice, cell: usize, opts: &SamplingOptions, sigma_min: f64, s: &mut Scratch) -> CellOutcome {
+fn sample_cell(
+    field: &dyn RadianceField,
+    lat: &Lattice,
+    cell: usize,
+    opts: &SamplingOptions,
+    sigma_min: f64,
+    s: &mut Scratch,
+) -> CellOutcome {
     let n = opts.subsamples;
     let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, n, sigma_min, s);
     let mut total = n.pow(3);
@@ -365,7 +396,12 @@ fn sample_cell(field: &dyn RadianceField, lat: &Lattice, cell: usize, opts: &Sam
 }
 
 /// Samples every cell of the lattice in parallel (one task per x-row of cells).
-fn sample_cells(field: &dyn RadianceField, lat: &Lattice, opts: &SamplingOptions, sigma_min: f64) -> (Vec<CellSample>, usize, f64) {
+fn sample_cells(
+    field: &dyn RadianceField,
+    lat: &Lattice,
+    opts: &SamplingOptions,
+    sigma_min: f64,
+) -> (Vec<CellSample>, usize, f64) {
     let nx = lat.dims[0];
     let rows: Vec<(Vec<CellSample>, usize, f64)> = (0..lat.count() / nx)
         .into_par_iter()
@@ -423,7 +459,13 @@ fn components(lat: &Lattice, samples: &[CellSample]) -> (Vec<usize>, usize) {
 }
 
 /// Drops components below `fraction` of the total occupied volume; fills the report's speck fields.
-fn remove_specks(lat: &Lattice, samples: Vec<CellSample>, fraction: f64, scale: f64, report: &mut SamplingReport) -> Vec<CellSample> {
+fn remove_specks(
+    lat: &Lattice,
+    samples: Vec<CellSample>,
+    fraction: f64,
+    scale: f64,
+    report: &mut SamplingReport,
+) -> Vec<CellSample> {
     let (label, n) = components(lat, &samples);
     let mut volume = vec![0.0; n];
     for (s, &l) in samples.iter().zip(&label) {
@@ -448,7 +490,10 @@ fn remove_specks(lat: &Lattice, samples: Vec<CellSample>, fraction: f64, scale: 
 /// Places integration points in the occupied part of `field` (see the comment above
 /// [`DEFAULT_CELLS_ALONG_LONGEST`] for the method). Positions, volumes and extents are returned
 /// in metres (`opts.scale` metres per scene unit); pin boxes are tested in scene units.
-pub fn sample_field(field: &dyn RadianceField, opts: &SamplingOptions) -> Result<(IntegrationPoints, SamplingReport)> {
+pub fn sample_field(
+    field: &dyn RadianceField,
+    opts: &SamplingOptions,
+) -> Result<(IntegrationPoints, SamplingReport)> {
     let start = Instant::now();
     opts.validate()?;
     let lat = Lattice::cover(field, opts.spacing)?;
@@ -473,7 +518,9 @@ pub fn sample_field(field: &dyn RadianceField, opts: &SamplingOptions) -> Result
     if let Some(f) = opts.min_speck_fraction {
         samples = remove_specks(&lat, samples, f, opts.scale, &mut report);
         if samples.is_empty() {
-            return Err(Error::Invalid(format!("speck removal at fraction {f} dropped every cell")));
+            return Err(Error::Invalid(format!(
+                "speck removal at fraction {f} dropped every cell"
+            )));
         }
     }
     let ips = to_integration_points(&samples, lat.h, opts);
@@ -483,7 +530,11 @@ pub fn sample_field(field: &dyn RadianceField, opts: &SamplingOptions) -> Result
     Ok((ips, report))
 }
 
-fn to_integration_points(samples: &[CellSample], h: f64, opts: &SamplingOptions) -> IntegrationPoints {
+fn to_integration_points(
+    samples: &[CellSample],
+    h: f64,
+    opts: &SamplingOptions,
+) -> IntegrationPoints {
     let (mu, lambda) = opts.material.lame();
     let s = opts.scale;
     let n = samples.len();
@@ -497,7 +548,8 @@ fn to_integration_points(samples: &[CellSample], h: f64, opts: &SamplingOptions)
         ips.position.push(c.centroid.map(|v| v * s));
         ips.volume.push(c.fraction * (h * s).powi(3));
         ips.extent.push([h * s * c.fraction.cbrt(); 3]);
-        ips.pinned.push(opts.pins.iter().any(|b| b.contains(c.centroid)));
+        ips.pinned
+            .push(opts.pins.iter().any(|b| b.contains(c.centroid)));
     }
     ips
 }
@@ -515,7 +567,11 @@ mod tests {
 
     impl<F: Fn(&Point3<f64>) -> f64 + Send + Sync> RadianceField for FnField<F> {
         fn density(&self, x: &Point3<f64>) -> f64 {
-            if self.bbox.contains(x) { (self.f)(x) } else { 0.0 }
+            if self.bbox.contains(x) {
+                (self.f)(x)
+            } else {
+                0.0
+            }
         }
         fn rgb(&self, _: &Point3<f64>) -> [f64; 3] {
             [0.5; 3]
@@ -557,7 +613,13 @@ mod tests {
         let (ips, rep) = sample_field(&box_field(), &opts).unwrap();
         let exact = box_volume(LO, HI) * 8.0;
         let err = (rep.total_volume - exact).abs() / exact;
-        println!("analytic box: {} IPs, {} boundary, volume {:.6} vs {exact:.6} (rel err {err:.2e}), {:.3} s", ips.len(), rep.boundary_cells, rep.total_volume, rep.seconds);
+        println!(
+            "analytic box: {} IPs, {} boundary, volume {:.6} vs {exact:.6} (rel err {err:.2e}), {:.3} s",
+            ips.len(),
+            rep.boundary_cells,
+            rep.total_volume,
+            rep.seconds
+        );
         assert!(err < 0.005, "{err}");
         assert_eq!(rep.occupied_cells, ips.len());
         assert_eq!(rep.dims, [20, 20, 20]);
@@ -568,7 +630,10 @@ mod tests {
             let cuboid: f64 = ips.extent[i].iter().product();
             assert!((cuboid - ips.volume[i]).abs() < 1e-12 * ips.volume[i]);
             assert!(ips.volume[i] <= (0.1f64).powi(3) * (1.0 + 1e-12));
-            assert_eq!((ips.mu[i], ips.lambda[i], ips.density[i]), (mu, lambda, opts.material.density));
+            assert_eq!(
+                (ips.mu[i], ips.lambda[i], ips.density[i]),
+                (mu, lambda, opts.material.density)
+            );
         }
     }
 
@@ -589,21 +654,31 @@ mod tests {
                 }
             }
         }
-        let grid = RadianceGrid::new([n; 3], unit_box(), density, vec![0.5; 3 * n * n * n]).unwrap();
+        let grid =
+            RadianceGrid::new([n; 3], unit_box(), density, vec![0.5; 3 * n * n * n]).unwrap();
         let opts = SamplingOptions {
             spacing: Some(1.0 / 30.0),
             ..Default::default()
         };
         let (_, rep) = sample_field(&grid, &opts).unwrap();
         let err = (rep.total_volume - 0.125).abs() / 0.125;
-        println!("grid box: {} IPs, volume {:.6} vs 0.125 (rel err {err:.2e}), {:.3} s", rep.occupied_cells, rep.total_volume, rep.seconds);
+        println!(
+            "grid box: {} IPs, volume {:.6} vs 0.125 (rel err {err:.2e}), {:.3} s",
+            rep.occupied_cells, rep.total_volume, rep.seconds
+        );
         assert!(err < 0.005, "{err}");
     }
 
     fn sphere_error(spacing: f64, boundary: usize) -> f64 {
         let r = 0.3;
         let field = FnField {
-            f: move |p: &Point3<f64>| if (p - Point3::new(0.5, 0.5, 0.5)).norm() < r { 50.0 } else { 0.0 },
+            f: move |p: &Point3<f64>| {
+                if (p - Point3::new(0.5, 0.5, 0.5)).norm() < r {
+                    50.0
+                } else {
+                    0.0
+                }
+            },
             bbox: unit_box(),
         };
         let opts = SamplingOptions {
@@ -617,9 +692,17 @@ mod tests {
 
     #[test]
     fn sphere_volume_converges_with_spacing() {
-        let errors: Vec<f64> = [0.2, 0.1, 0.05, 0.025].iter().map(|&h| sphere_error(h, 8)).collect();
-        let plain: Vec<f64> = [0.2, 0.1, 0.05, 0.025].iter().map(|&h| sphere_error(h, 4)).collect();
-        println!("sphere rel. volume error, h = 0.2 0.1 0.05 0.025: refined {errors:?}, unrefined {plain:?}");
+        let errors: Vec<f64> = [0.2, 0.1, 0.05, 0.025]
+            .iter()
+            .map(|&h| sphere_error(h, 8))
+            .collect();
+        let plain: Vec<f64> = [0.2, 0.1, 0.05, 0.025]
+            .iter()
+            .map(|&h| sphere_error(h, 4))
+            .collect();
+        println!(
+            "sphere rel. volume error, h = 0.2 0.1 0.05 0.025: refined {errors:?}, unrefined {plain:?}"
+        );
         assert!(errors[3] < errors[0] && errors[2] < errors[0] && errors[3] < errors[1]);
         assert!(errors[3] < 1e-3, "{errors:?}");
     }
@@ -638,7 +721,11 @@ mod tests {
         };
         let (ips, _) = sample_field(&box_field(), &opts).unwrap();
         let pinned = ips.pinned.iter().filter(|p| **p).count();
-        assert!(pinned > 10 && pinned < ips.len(), "{pinned} of {}", ips.len());
+        assert!(
+            pinned > 10 && pinned < ips.len(),
+            "{pinned} of {}",
+            ips.len()
+        );
         for (p, &is_pinned) in ips.position.iter().zip(&ips.pinned) {
             assert_eq!(pin.contains(p.map(|v| v / 0.5)), is_pinned);
         }
@@ -649,7 +736,13 @@ mod tests {
         let speck_lo = [0.02, 0.02, 0.02];
         let speck_hi = [0.08, 0.08, 0.08];
         let field = FnField {
-            f: move |p: &Point3<f64>| if in_box(p, LO, HI) || in_box(p, speck_lo, speck_hi) { 1000.0 } else { 0.0 },
+            f: move |p: &Point3<f64>| {
+                if in_box(p, LO, HI) || in_box(p, speck_lo, speck_hi) {
+                    1000.0
+                } else {
+                    0.0
+                }
+            },
             bbox: unit_box(),
         };
         let base = SamplingOptions {
@@ -663,13 +756,25 @@ mod tests {
             ..base
         };
         let (kept, rep) = sample_field(&field, &opts).unwrap();
-        println!("specks: dropped {} component(s), {} cells, volume {:.3e} (speck {:.3e})", rep.dropped_specks, rep.dropped_cells, rep.dropped_volume, box_volume(speck_lo, speck_hi));
+        println!(
+            "specks: dropped {} component(s), {} cells, volume {:.3e} (speck {:.3e})",
+            rep.dropped_specks,
+            rep.dropped_cells,
+            rep.dropped_volume,
+            box_volume(speck_lo, speck_hi)
+        );
         assert_eq!(rep.dropped_specks, 1);
         assert_eq!(kept.len() + rep.dropped_cells, all.len());
         // The speck spans 1.2 cells, so its sampled volume is quantised at h/8 per face.
-        assert!((rep.dropped_volume - box_volume(speck_lo, speck_hi)).abs() < 0.2 * box_volume(speck_lo, speck_hi));
+        assert!(
+            (rep.dropped_volume - box_volume(speck_lo, speck_hi)).abs()
+                < 0.2 * box_volume(speck_lo, speck_hi)
+        );
         let in_speck = |p: &[f64; 3]| p.iter().all(|&c| c < 0.1);
-        assert_eq!(all.position.iter().filter(|p| in_speck(p)).count(), rep.dropped_cells);
+        assert_eq!(
+            all.position.iter().filter(|p| in_speck(p)).count(),
+            rep.dropped_cells
+        );
         assert!((rep.total_volume + rep.dropped_volume - rep_all.total_volume).abs() < 1e-12);
         assert!(kept.position.iter().all(|p| p[0] > 0.1));
     }
@@ -682,20 +787,64 @@ mod tests {
             f: |_: &Point3<f64>| 1.0,
             bbox: unit_box(),
         };
-        let msg = sample_field(&empty, &SamplingOptions::default()).unwrap_err().to_string();
-        assert!(msg.contains("no occupied cells") && msg.contains("1.0000"), "{msg}");
+        let msg = sample_field(&empty, &SamplingOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("no occupied cells") && msg.contains("1.0000"),
+            "{msg}"
+        );
         let bad = [
-            SamplingOptions { spacing: Some(0.0), ..Default::default() },
-            SamplingOptions { spacing: Some(-1.0), ..Default::default() },
-            SamplingOptions { spacing: Some(1e-4), ..Default::default() },
-            SamplingOptions { threshold: 1.0, ..Default::default() },
-            SamplingOptions { delta: 0.0, ..Default::default() },
-            SamplingOptions { subsamples: 0, ..Default::default() },
-            SamplingOptions { boundary_subsamples: 2, ..Default::default() },
-            SamplingOptions { scale: f64::NAN, ..Default::default() },
-            SamplingOptions { min_speck_fraction: Some(1.0), ..Default::default() },
-            SamplingOptions { material: Material { poisson: 0.5, ..Default::default() }, ..Default::default() },
-            SamplingOptions { pins: vec![PinBox { min: [1.0; 3], max: [0.0; 3] }], ..Default::default() },
+            SamplingOptions {
+                spacing: Some(0.0),
+                ..Default::default()
+            },
+            SamplingOptions {
+                spacing: Some(-1.0),
+                ..Default::default()
+            },
+            SamplingOptions {
+                spacing: Some(1e-4),
+                ..Default::default()
+            },
+            SamplingOptions {
+                threshold: 1.0,
+                ..Default::default()
+            },
+            SamplingOptions {
+                delta: 0.0,
+                ..Default::default()
+            },
+            SamplingOptions {
+                subsamples: 0,
+                ..Default::default()
+            },
+            SamplingOptions {
+                boundary_subsamples: 2,
+                ..Default::default()
+            },
+            SamplingOptions {
+                scale: f64::NAN,
+                ..Default::default()
+            },
+            SamplingOptions {
+                min_speck_fraction: Some(1.0),
+                ..Default::default()
+            },
+            SamplingOptions {
+                material: Material {
+                    poisson: 0.5,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
+            SamplingOptions {
+                pins: vec![PinBox {
+                    min: [1.0; 3],
+                    max: [0.0; 3],
+                }],
+                ..Default::default()
+            },
         ];
         for opts in bad {
             let err = sample_field(&box_field(), &opts).unwrap_err();
@@ -706,5 +855,61 @@ mod tests {
             bbox: Aabb::new(Point3::origin(), Point3::new(1.0, 0.0, 1.0)),
         };
         assert!(sample_field(&flat, &SamplingOptions::default()).is_err());
+    }
+
+    /// Timing on a synthetic splat scene (run with `--ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn gaussian_scene_sampling_speed() {
+        use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP, Splat};
+        let mut state = 1u64;
+        let mut r = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // 200k small splats filling a ball of radius 1.
+        let splats: Vec<Splat> = (0..200_000)
+            .map(|_| {
+                let p = loop {
+                    let p = [2.0 * r() - 1.0, 2.0 * r() - 1.0, 2.0 * r() - 1.0];
+                    if p.iter().map(|v| v * v).sum::<f64>() < 1.0 {
+                        break p;
+                    }
+                };
+                Splat {
+                    position: p,
+                    log_scale: [
+                        (0.01 + 0.02 * r()).ln(),
+                        (0.01 + 0.02 * r()).ln(),
+                        (0.01 + 0.02 * r()).ln(),
+                    ],
+                    rotation: [r(), r(), r(), r()],
+                    opacity_logit: 2.0,
+                    f_dc: [0.0; 3],
+                }
+            })
+            .collect();
+        let t = Instant::now();
+        let field = GaussianField::new(&splats).unwrap();
+        let build = t.elapsed().as_secs_f64();
+        let opts = SamplingOptions {
+            delta: SUGGESTED_ALPHA_STEP,
+            min_speck_fraction: Some(0.001),
+            ..Default::default()
+        };
+        let (ips, rep) = sample_field(&field, &opts).unwrap();
+        let ball = 4.0 / 3.0 * std::f64::consts::PI;
+        println!(
+            "200k splats: build {build:.2} s; sampling {} cells, {} IPs, {} boundary, volume {:.4} (ball {ball:.4}), {} specks dropped, {:.2} s",
+            rep.cells,
+            ips.len(),
+            rep.boundary_cells,
+            rep.total_volume,
+            rep.dropped_specks,
+            rep.seconds
+        );
+        assert!(rep.total_volume > 0.8 * ball && rep.total_volume < 1.2 * ball);
     }
 }

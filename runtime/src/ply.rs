@@ -201,7 +201,10 @@ impl ScalarType {
 pub enum PropertyKind {
     Scalar(ScalarType),
     /// A list: an integer `count` followed by that many `item` values.
-    List { count: ScalarType, item: ScalarType },
+    List {
+        count: ScalarType,
+        item: ScalarType,
+    },
 }
 
 impl PropertyKind {
@@ -240,7 +243,10 @@ impl ElementDef {
 
     /// Fewest bytes one row takes in a binary body (every list empty).
     fn min_row_bytes(&self) -> usize {
-        self.properties.iter().map(|p| p.kind.min_binary_size()).sum()
+        self.properties
+            .iter()
+            .map(|p| p.kind.min_binary_size())
+            .sum()
     }
 }
 
@@ -343,7 +349,13 @@ impl Element {
     }
 
     /// Adds a list property (builder style), one `Vec` per row.
-    pub fn with_list(mut self, name: &str, count: ScalarType, item: ScalarType, rows: &[Vec<f64>]) -> Self {
+    pub fn with_list(
+        mut self,
+        name: &str,
+        count: ScalarType,
+        item: ScalarType,
+        rows: &[Vec<f64>],
+    ) -> Self {
         let mut offsets = Vec::with_capacity(rows.len() + 1);
         offsets.push(0);
         let mut values = Vec::new();
@@ -385,7 +397,10 @@ impl Ply {
 
     fn property(&self, element: &str, name: &str) -> Result<&Property> {
         self.element(element)?.property(name).ok_or_else(|| {
-            Error::invalid(&self.path, format!("element '{element}' has no property '{name}'"))
+            Error::invalid(
+                &self.path,
+                format!("element '{element}' has no property '{name}'"),
+            )
         })
     }
 
@@ -407,7 +422,10 @@ impl Ply {
             None => Ok(v),
             Some(i) => Err(Error::invalid(
                 &self.path,
-                format!("{element} {i}: property '{name}' is {} (must be finite)", v[i]),
+                format!(
+                    "{element} {i}: property '{name}' is {} (must be finite)",
+                    v[i]
+                ),
             )),
         }
     }
@@ -578,7 +596,11 @@ struct Site<'a> {
 
 impl std::fmt::Display for Site<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} {}, property '{}'", self.element, self.row, self.property)
+        write!(
+            f,
+            "{} {}, property '{}'",
+            self.element, self.row, self.property
+        )
     }
 }
 
@@ -653,7 +675,11 @@ fn read_binary_body(
     big: bool,
     keep: &dyn Fn(&str, &str) -> bool,
 ) -> Result<Vec<Element>> {
-    let mut src = BinarySource { bytes: body, pos: 0, big };
+    let mut src = BinarySource {
+        bytes: body,
+        pos: 0,
+        big,
+    };
     let min_row = |e: &ElementDef| e.min_row_bytes();
     read_body(path, header, &mut src, &min_row, keep)
 }
@@ -664,7 +690,8 @@ fn read_ascii_body(
     body: &[u8],
     keep: &dyn Fn(&str, &str) -> bool,
 ) -> Result<Vec<Element>> {
-    let text = std::str::from_utf8(body).map_err(|_| Error::format(path, "ascii body is not text"))?;
+    let text =
+        std::str::from_utf8(body).map_err(|_| Error::format(path, "ascii body is not text"))?;
     let mut src = AsciiSource { text, pos: 0 };
     // Each value is at least one character followed by one separator.
     let min_row = |e: &ElementDef| 2 * e.properties.len();
@@ -708,7 +735,11 @@ fn read_element(
     if def.properties.is_empty() {
         return Ok(Element::new(&def.name, def.count));
     }
-    let kept: Vec<bool> = def.properties.iter().map(|p| keep(&def.name, &p.name)).collect();
+    let kept: Vec<bool> = def
+        .properties
+        .iter()
+        .map(|p| keep(&def.name, &p.name))
+        .collect();
     let mut columns: Vec<Column> = def
         .properties
         .iter()
@@ -779,7 +810,9 @@ fn read_value(
             }
             let n = n as usize;
             if n.saturating_mul(src.min_value_bytes(item)) > src.remaining() + 1 {
-                return Err(format!("list of {n} items at {site} runs past the end of the file"));
+                return Err(format!(
+                    "list of {n} items at {site} runs past the end of the file"
+                ));
             }
             match col {
                 Some(Column::List { offsets, values }) => {
@@ -807,12 +840,15 @@ pub fn encode_ply(format: PlyFormat, comments: &[&str], elements: &[Element]) ->
         out.extend_from_slice(format!("comment {c}\n").as_bytes());
     }
     for e in elements {
-        check_element(e).map_err(|r| Error::Other(format!("PLY encode: element '{}': {r}", e.name)))?;
+        check_element(e)
+            .map_err(|r| Error::Other(format!("PLY encode: element '{}': {r}", e.name)))?;
         out.extend_from_slice(format!("element {} {}\n", e.name, e.count).as_bytes());
         for p in &e.properties {
             let decl = match p.kind {
                 PropertyKind::Scalar(t) => t.name().to_string(),
-                PropertyKind::List { count, item } => format!("list {} {}", count.name(), item.name()),
+                PropertyKind::List { count, item } => {
+                    format!("list {} {}", count.name(), item.name())
+                }
             };
             out.extend_from_slice(format!("property {decl} {}\n", p.name).as_bytes());
         }
@@ -825,7 +861,12 @@ pub fn encode_ply(format: PlyFormat, comments: &[&str], elements: &[Element]) ->
 }
 
 /// Writes `elements` to `path` (a temporary file in the same folder, renamed at the end).
-pub fn write_ply(path: &Path, format: PlyFormat, comments: &[&str], elements: &[Element]) -> Result<()> {
+pub fn write_ply(
+    path: &Path,
+    format: PlyFormat,
+    comments: &[&str],
+    elements: &[Element],
+) -> Result<()> {
     let bytes = encode_ply(format, comments, elements)?;
     let tmp = temp_sibling(path);
     std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
@@ -834,23 +875,39 @@ pub fn write_ply(path: &Path, format: PlyFormat, comments: &[&str], elements: &[
 
 /// `dir/.name.tmp-PID` beside `path`.
 fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
 fn check_element(e: &Element) -> std::result::Result<(), String> {
     for p in &e.properties {
         if p.data.rows() != e.count {
-            return Err(format!("property '{}' has {} rows, expected {}", p.name, p.data.rows(), e.count));
+            return Err(format!(
+                "property '{}' has {} rows, expected {}",
+                p.name,
+                p.data.rows(),
+                e.count
+            ));
         }
         let (count_ty, item_ty, values) = match (&p.kind, &p.data) {
             (PropertyKind::Scalar(t), Column::Scalar(v)) => (None, *t, v),
-            (PropertyKind::List { count, item }, Column::List { values, .. }) => (Some(*count), *item, values),
-            _ => return Err(format!("property '{}': data does not match its kind", p.name)),
+            (PropertyKind::List { count, item }, Column::List { values, .. }) => {
+                (Some(*count), *item, values)
+            }
+            _ => {
+                return Err(format!(
+                    "property '{}': data does not match its kind",
+                    p.name
+                ));
+            }
         };
         if let (Some(ct), Column::List { offsets, .. }) = (count_ty, &p.data) {
             for w in offsets.windows(2) {
-                ct.check((w[1] - w[0]) as f64).map_err(|r| format!("'{}' list length: {r}", p.name))?;
+                ct.check((w[1] - w[0]) as f64)
+                    .map_err(|r| format!("'{}' list length: {r}", p.name))?;
             }
         }
         for &v in values {
@@ -902,7 +959,11 @@ mod tests {
         ScalarType::F32,
         ScalarType::F64,
     ];
-    const FORMATS: [PlyFormat; 3] = [PlyFormat::Ascii, PlyFormat::BinaryLittleEndian, PlyFormat::BinaryBigEndian];
+    const FORMATS: [PlyFormat; 3] = [
+        PlyFormat::Ascii,
+        PlyFormat::BinaryLittleEndian,
+        PlyFormat::BinaryBigEndian,
+    ];
 
     /// Values that each type holds exactly, including the extremes of the integer types.
     fn sample_values(t: ScalarType) -> Vec<f64> {
@@ -922,7 +983,12 @@ mod tests {
         let faces = vec![vec![0.0, 1.0, 2.0], vec![], vec![4.0, 3.0, 2.0, 1.0]];
         let face = Element::new("face", 3)
             .with_list("vertex_indices", ScalarType::U8, ScalarType::I32, &faces)
-            .with_list("weights", ScalarType::U16, ScalarType::F64, &[vec![0.5], vec![1.0, 2.0], vec![]])
+            .with_list(
+                "weights",
+                ScalarType::U16,
+                ScalarType::F64,
+                &[vec![0.5], vec![1.0, 2.0], vec![]],
+            )
             .with_scalar("flag", ScalarType::U8, vec![1.0, 0.0, 255.0]);
         vec![vertex, face]
     }
@@ -959,8 +1025,14 @@ mod tests {
         assert!(ply.element("vertex").unwrap().properties.is_empty());
         assert_eq!(ply.scalar("face", "flag").unwrap(), &[1.0, 0.0, 255.0]);
         assert!(ply.list("face", "weights").is_err());
-        assert!(matches!(ply.scalar("vertex", "p_float"), Err(Error::Invalid { .. })));
-        assert!(matches!(ply.list("face", "flag"), Err(Error::Invalid { .. })));
+        assert!(matches!(
+            ply.scalar("vertex", "p_float"),
+            Err(Error::Invalid { .. })
+        ));
+        assert!(matches!(
+            ply.list("face", "flag"),
+            Err(Error::Invalid { .. })
+        ));
     }
 
     #[test]
@@ -971,7 +1043,10 @@ mod tests {
         let ply = parse_ply(Path::new("t.ply"), text.as_bytes(), &|_, _| true).unwrap();
         assert_eq!(ply.scalar("vertex", "x").unwrap(), &[1.5, -2.0]);
         assert_eq!(ply.scalar("vertex", "c").unwrap(), &[7.0, 255.0]);
-        assert_eq!(ply.list("face", "vertex_index").unwrap().get(0), &[0.0, 1.0, 1.0]);
+        assert_eq!(
+            ply.list("face", "vertex_index").unwrap().get(0),
+            &[0.0, 1.0, 1.0]
+        );
     }
 
     fn parse_err(bytes: &[u8]) -> Error {
@@ -1013,11 +1088,18 @@ mod tests {
         let elements = sample_elements();
         for format in FORMATS {
             let bytes = encode_ply(format, &[], &elements).unwrap();
-            let header_len = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+            let header_len = bytes
+                .windows(11)
+                .position(|w| w == b"end_header\n")
+                .unwrap()
+                + 11;
             // Cut in the middle of the body, and before the last value ("255\n" in ASCII).
             for cut in [header_len + (bytes.len() - header_len) / 2, bytes.len() - 5] {
                 let err = parse_err(&bytes[..cut]);
-                assert!(matches!(err, Error::Format { .. }), "{format:?} {cut}: {err}");
+                assert!(
+                    matches!(err, Error::Format { .. }),
+                    "{format:?} {cut}: {err}"
+                );
             }
         }
     }
@@ -1026,20 +1108,42 @@ mod tests {
     fn malformed_headers_and_values_are_errors() {
         let cases: [(&str, &str); 10] = [
             ("PLY?\n", "no 'ply' magic"),
-            ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "no 'end_header'"),
+            (
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n",
+                "no 'end_header'",
+            ),
             ("ply\nformat ebcdic 1.0\nend_header\n", "unsupported format"),
             ("ply\nelement vertex 1\nend_header\n", "no 'format'"),
-            ("ply\nformat ascii 1.0\nproperty float x\nend_header\n", "before any element"),
-            ("ply\nformat ascii 1.0\nelement vertex -3\nend_header\n", "bad element count"),
-            ("ply\nformat ascii 1.0\nelement v 1\nproperty quad x\nend_header\n0\n", "bad property"),
-            ("ply\nformat ascii 1.0\nelement v 1\nproperty float x\nproperty int x\nend_header\n", "duplicate"),
-            ("ply\nformat ascii 1.0\nelement v 2\nproperty float x\nend_header\n1.0 abc\n", "cannot parse 'abc'"),
-            ("ply\nformat ascii 1.0\nelement v 1\nproperty uchar x\nend_header\n256\n", "cannot parse '256'"),
+            (
+                "ply\nformat ascii 1.0\nproperty float x\nend_header\n",
+                "before any element",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement vertex -3\nend_header\n",
+                "bad element count",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement v 1\nproperty quad x\nend_header\n0\n",
+                "bad property",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement v 1\nproperty float x\nproperty int x\nend_header\n",
+                "duplicate",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement v 2\nproperty float x\nend_header\n1.0 abc\n",
+                "cannot parse 'abc'",
+            ),
+            (
+                "ply\nformat ascii 1.0\nelement v 1\nproperty uchar x\nend_header\n256\n",
+                "cannot parse '256'",
+            ),
         ];
         for (text, needle) in cases {
             assert_format_error(text.as_bytes(), needle);
         }
-        let list_float_count = "ply\nformat ascii 1.0\nelement f 1\nproperty list float int i\nend_header\n";
+        let list_float_count =
+            "ply\nformat ascii 1.0\nelement f 1\nproperty list float int i\nend_header\n";
         assert_format_error(list_float_count.as_bytes(), "bad property");
     }
 
@@ -1050,7 +1154,10 @@ mod tests {
         let ply = parse_ply(Path::new("nan.ply"), text.as_bytes(), &|_, _| true).unwrap();
         assert!(ply.scalar("vertex", "x").unwrap()[1].is_nan());
         let err = ply.finite_scalar("vertex", "x").unwrap_err().to_string();
-        assert!(err.contains("nan.ply") && err.contains("vertex 1") && err.contains("'x'"), "{err}");
+        assert!(
+            err.contains("nan.ply") && err.contains("vertex 1") && err.contains("'x'"),
+            "{err}"
+        );
         let err = ply.finite_scalar("vertex", "y").unwrap_err().to_string();
         assert!(err.contains("vertex 2") && err.contains("inf"), "{err}");
         assert!(ply.optional_finite_scalar("vertex", "z").unwrap().is_none());

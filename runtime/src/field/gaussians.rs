@@ -49,14 +49,19 @@ const MIN_QUATERNION_NORM: f64 = 1e-12;
 /// Upper bound on the number of acceleration cells.
 const MAX_ACCEL_CELLS: usize = 1 << 21;
 
+/// Acceleration cell edge as a multiple of the median truncated-splat width: a query visits
+/// the splats whose boxes overlap its cell, ≈ density × (width + cell)³, so smaller cells visit
+/// fewer; each splat is stored in ≈ (1 + 1/ratio)³ cells (27 at 0.5: 108 bytes per splat).
+const ACCEL_CELL_PER_WIDTH: f64 = 0.5;
+
 /// A splat overlapping more acceleration cells than this is kept in a list tested by every
 /// query instead of being copied into each cell (large background splats).
 const MAX_CELLS_PER_SPLAT: usize = 4096;
 
 /// The vertex properties a 3DGS file must have.
 const REQUIRED: [&str; 14] = [
-    "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1",
-    "rot_2", "rot_3",
+    "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+    "rot_0", "rot_1", "rot_2", "rot_3",
 ];
 
 /// One splat as stored in the file (scene units; `log_scale` = ln of standard deviations).
@@ -87,7 +92,12 @@ struct Kernel {
 
 impl Kernel {
     fn new(s: &Splat) -> std::result::Result<Self, String> {
-        let all = s.position.iter().chain(&s.log_scale).chain(&s.rotation).chain(&s.f_dc);
+        let all = s
+            .position
+            .iter()
+            .chain(&s.log_scale)
+            .chain(&s.rotation)
+            .chain(&s.f_dc);
         if !all.chain([&s.opacity_logit]).all(|v| v.is_finite()) {
             return Err(format!("non-finite value in {s:?}"));
         }
@@ -100,7 +110,14 @@ impl Kernel {
         let inv = |i: usize, j: usize| (0..3).map(|k| r[i][k] / var[k] * r[j][k]).sum::<f64>();
         Ok(Self {
             mean: s.position,
-            inv_cov: [inv(0, 0), inv(1, 1), inv(2, 2), inv(0, 1), inv(0, 2), inv(1, 2)],
+            inv_cov: [
+                inv(0, 0),
+                inv(1, 1),
+                inv(2, 2),
+                inv(0, 1),
+                inv(0, 2),
+                inv(1, 2),
+            ],
             weight: 1.0 / (1.0 + (-s.opacity_logit).exp()),
             rgb: s.f_dc.map(|f| (0.5 + SH_C0 * f).clamp(0.0, 1.0)),
             half: [0, 1, 2].map(|a| CUTOFF_SIGMAS * cov(a, a).sqrt()),
@@ -132,9 +149,21 @@ fn rotation_matrix(q: [f64; 4]) -> std::result::Result<[[f64; 3]; 3], String> {
     }
     let [w, x, y, z] = q.map(|v| v / n);
     Ok([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ])
 }
 
@@ -154,10 +183,13 @@ struct AccelGrid {
 impl AccelGrid {
     fn build(kernels: &[Kernel], bbox: &Aabb) -> std::result::Result<Self, String> {
         let ext = bbox.extent();
-        let mut widths: Vec<f64> = kernels.iter().map(|k| 2.0 * k.half.iter().fold(0.0f64, |a, &b| a.max(b))).collect();
+        let mut widths: Vec<f64> = kernels
+            .iter()
+            .map(|k| 2.0 * k.half.iter().fold(0.0f64, |a, &b| a.max(b)))
+            .collect();
         let mid = widths.len() / 2;
         let median = *widths.select_nth_unstable_by(mid, f64::total_cmp).1;
-        let mut cell = median.max(ext.max() / MAX_ACCEL_CELLS as f64);
+        let mut cell = (ACCEL_CELL_PER_WIDTH * median).max(ext.max() / MAX_ACCEL_CELLS as f64);
         let dims = loop {
             let dims = [0, 1, 2].map(|a| ((ext[a] / cell).ceil() as usize).max(1));
             if dims.iter().product::<usize>() <= MAX_ACCEL_CELLS {
@@ -234,7 +266,8 @@ impl AccelGrid {
 
     /// Splats that may be non-zero at `p` (inside the box).
     fn candidates(&self, p: &Point3<f64>) -> impl Iterator<Item = usize> + '_ {
-        let c = (self.coord(2, p.z) * self.dims[1] + self.coord(1, p.y)) * self.dims[0] + self.coord(0, p.x);
+        let c = (self.coord(2, p.z) * self.dims[1] + self.coord(1, p.y)) * self.dims[0]
+            + self.coord(0, p.x);
         let cell = &self.items[self.start[c] as usize..self.start[c + 1] as usize];
         cell.iter().chain(&self.large).map(|&i| i as usize)
     }
@@ -270,7 +303,10 @@ impl GaussianField {
             }
         }
         if kernels.is_empty() {
-            return Err(format!("none of the {} splats has a non-zero opacity", splats.len()));
+            return Err(format!(
+                "none of the {} splats has a non-zero opacity",
+                splats.len()
+            ));
         }
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
@@ -282,7 +318,11 @@ impl GaussianField {
         }
         let bbox = Aabb::new(Point3::from(lo), Point3::from(hi));
         let accel = AccelGrid::build(&kernels, &bbox)?;
-        Ok(Self { kernels, bbox, accel })
+        Ok(Self {
+            kernels,
+            bbox,
+            accel,
+        })
     }
 
     /// Number of splats kept (non-zero opacity).
@@ -372,7 +412,12 @@ mod tests {
     use super::*;
     use crate::ply::{Element, PlyFormat, ScalarType, write_ply};
 
-    fn splat(position: [f64; 3], log_scale: [f64; 3], rotation: [f64; 4], opacity_logit: f64) -> Splat {
+    fn splat(
+        position: [f64; 3],
+        log_scale: [f64; 3],
+        rotation: [f64; 4],
+        opacity_logit: f64,
+    ) -> Splat {
         Splat {
             position,
             log_scale,
@@ -389,7 +434,13 @@ mod tests {
     #[test]
     fn single_isotropic_splat_has_the_expected_density() {
         let s = 0.1f64;
-        let f = GaussianField::new(&[splat([1.0, 2.0, 3.0], [s.ln(); 3], [1.0, 0.0, 0.0, 0.0], 0.7)]).unwrap();
+        let f = GaussianField::new(&[splat(
+            [1.0, 2.0, 3.0],
+            [s.ln(); 3],
+            [1.0, 0.0, 0.0, 0.0],
+            0.7,
+        )])
+        .unwrap();
         let c = Point3::new(1.0, 2.0, 3.0);
         assert!((f.density(&c) - sigmoid(0.7)).abs() < 1e-14);
         let off = Point3::new(1.0, 2.0 + s, 3.0);
@@ -405,7 +456,12 @@ mod tests {
     fn rotation_turns_the_long_axis() {
         // 90° about z, given unnormalised: the splat's x axis (std 0.2) points along world y.
         let h = std::f64::consts::FRAC_1_SQRT_2 * 3.0;
-        let g = splat([0.0; 3], [0.2f64.ln(), 0.05f64.ln(), 0.05f64.ln()], [h, 0.0, 0.0, h], 0.0);
+        let g = splat(
+            [0.0; 3],
+            [0.2f64.ln(), 0.05f64.ln(), 0.05f64.ln()],
+            [h, 0.0, 0.0, h],
+            0.0,
+        );
         let f = GaussianField::new(&[g]).unwrap();
         let along_y = f.density(&Point3::new(0.0, 0.2, 0.0));
         assert!((along_y - 0.5 * (-0.5f64).exp()).abs() < 1e-12, "{along_y}");
@@ -435,7 +491,9 @@ mod tests {
 
     /// A small deterministic generator for test data (64-bit LCG), values in [0, 1).
     fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (*state >> 11) as f64 / (1u64 << 53) as f64
     }
 
@@ -447,7 +505,11 @@ mod tests {
                 let mut r = || lcg(&mut st);
                 splat(
                     [r() * 4.0, r() * 2.0, r()],
-                    [(0.01 + 0.1 * r()).ln(), (0.01 + 0.1 * r()).ln(), (0.01 + 0.05 * r()).ln()],
+                    [
+                        (0.01 + 0.1 * r()).ln(),
+                        (0.01 + 0.1 * r()).ln(),
+                        (0.01 + 0.05 * r()).ln(),
+                    ],
                     [r() - 0.5, r() - 0.5, r() - 0.5, r() - 0.5],
                     4.0 * r() - 2.0,
                 )
@@ -455,7 +517,12 @@ mod tests {
             .collect();
         // Two huge splats land in the "large" list.
         splats.push(splat([2.0, 1.0, 0.5], [1.0; 3], [1.0, 0.0, 0.0, 0.0], -3.0));
-        splats.push(splat([0.0, 0.0, 0.0], [0.8, 0.5, 0.3], [0.3, 0.1, 0.9, 0.2], -2.0));
+        splats.push(splat(
+            [0.0, 0.0, 0.0],
+            [0.8, 0.5, 0.3],
+            [0.3, 0.1, 0.9, 0.2],
+            -2.0,
+        ));
         let f = GaussianField::new(&splats).unwrap();
         assert_eq!(f.accel.large.len(), 2, "cells {:?}", f.accel.dims);
         let b = f.bbox();
@@ -466,29 +533,50 @@ mod tests {
                 b.min.z + lcg(&mut st) * b.extent().z,
             );
             let brute: f64 = f.kernels.iter().map(|k| k.eval(&p)).sum();
-            assert!((f.density(&p) - brute).abs() <= 1e-12 * brute.max(1.0), "{p:?}");
+            assert!(
+                (f.density(&p) - brute).abs() <= 1e-12 * brute.max(1.0),
+                "{p:?}"
+            );
         }
     }
 
     /// The Inria property list with `rest` f_rest coefficients.
     fn inria_names(rest: usize) -> Vec<String> {
-        let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
-            .map(String::from)
-            .to_vec();
+        let mut names: Vec<String> = [
+            "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+        ]
+        .map(String::from)
+        .to_vec();
         names.extend((0..rest).map(|i| format!("f_rest_{i}")));
-        names.extend(["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"].map(String::from));
+        names.extend(
+            [
+                "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+            ]
+            .map(String::from),
+        );
         names
     }
 
     /// Writes a binary 3DGS file with `n` splats; property j of splat i is `value(i, j)`.
-    fn write_inria(path: &Path, n: usize, rest: usize, value: impl Fn(usize, &str) -> f64) -> Vec<String> {
+    fn write_inria(
+        path: &Path,
+        n: usize,
+        rest: usize,
+        value: impl Fn(usize, &str) -> f64,
+    ) -> Vec<String> {
         let names = inria_names(rest);
         let mut vertex = Element::new("vertex", n);
         for name in &names {
             let v = (0..n).map(|i| value(i, name) as f32 as f64).collect();
             vertex = vertex.with_scalar(name, ScalarType::F32, v);
         }
-        write_ply(path, PlyFormat::BinaryLittleEndian, &["3dgs test"], &[vertex]).unwrap();
+        write_ply(
+            path,
+            PlyFormat::BinaryLittleEndian,
+            &["3dgs test"],
+            &[vertex],
+        )
+        .unwrap();
         names
     }
 
@@ -529,10 +617,17 @@ mod tests {
             }
             let f = GaussianField::from_ply(&path).unwrap();
             assert_eq!(f.len(), 20);
-            let p = Point3::new(splats[3].position[0], splats[3].position[1], splats[3].position[2]);
+            let p = Point3::new(
+                splats[3].position[0],
+                splats[3].position[1],
+                splats[3].position[2],
+            );
             assert!(f.density(&p) >= sigmoid(splats[3].opacity_logit));
             let c = f.rgb(&p);
-            assert!((c[0] - (0.5 + SH_C0 * (0.3f32 as f64))).abs() < 1e-9, "{c:?}");
+            assert!(
+                (c[0] - (0.5 + SH_C0 * (0.3f32 as f64))).abs() < 1e-9,
+                "{c:?}"
+            );
         }
         assert_eq!(inria_names(45).len(), 62);
     }
@@ -541,24 +636,60 @@ mod tests {
     fn bad_splats_are_errors() {
         let dir = tempfile::tempdir().unwrap();
         let zero_rot = dir.path().join("zero_rot.ply");
-        write_inria(&zero_rot, 5, 0, |i, n| if i == 3 && n.starts_with("rot_") { 0.0 } else { inria_value(i, n) });
+        write_inria(&zero_rot, 5, 0, |i, n| {
+            if i == 3 && n.starts_with("rot_") {
+                0.0
+            } else {
+                inria_value(i, n)
+            }
+        });
         let msg = GaussianField::from_ply(&zero_rot).unwrap_err().to_string();
-        assert!(msg.contains("zero_rot.ply") && msg.contains("vertex 3") && msg.contains("quaternion"), "{msg}");
+        assert!(
+            msg.contains("zero_rot.ply") && msg.contains("vertex 3") && msg.contains("quaternion"),
+            "{msg}"
+        );
         let nan = dir.path().join("nan.ply");
-        write_inria(&nan, 5, 9, |i, n| if i == 2 && n == "opacity" { f64::NAN } else { inria_value(i, n) });
+        write_inria(&nan, 5, 9, |i, n| {
+            if i == 2 && n == "opacity" {
+                f64::NAN
+            } else {
+                inria_value(i, n)
+            }
+        });
         let msg = GaussianField::from_ply(&nan).unwrap_err().to_string();
         assert!(msg.contains("vertex 2") && msg.contains("opacity"), "{msg}");
         let inf = dir.path().join("inf.ply");
-        write_inria(&inf, 5, 0, |i, n| if i == 1 && n == "scale_1" { f64::INFINITY } else { inria_value(i, n) });
-        assert!(GaussianField::from_ply(&inf).unwrap_err().to_string().contains("scale_1"));
+        write_inria(&inf, 5, 0, |i, n| {
+            if i == 1 && n == "scale_1" {
+                f64::INFINITY
+            } else {
+                inria_value(i, n)
+            }
+        });
+        assert!(
+            GaussianField::from_ply(&inf)
+                .unwrap_err()
+                .to_string()
+                .contains("scale_1")
+        );
         let missing = dir.path().join("missing.ply");
         let vertex = Element::new("vertex", 1).with_scalar("x", ScalarType::F32, vec![0.0]);
         write_ply(&missing, PlyFormat::Ascii, &[], &[vertex]).unwrap();
-        assert!(GaussianField::from_ply(&missing).unwrap_err().to_string().contains("no property 'y'"));
+        assert!(
+            GaussianField::from_ply(&missing)
+                .unwrap_err()
+                .to_string()
+                .contains("no property 'y'")
+        );
         let huge = splat([0.0; 3], [60.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], 0.0);
         assert!(GaussianField::new(&[huge]).is_err());
         let transparent = splat([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0, 0.0], -1e4);
-        assert!(GaussianField::new(&[transparent]).unwrap_err().to_string().contains("non-zero opacity"));
+        assert!(
+            GaussianField::new(&[transparent])
+                .unwrap_err()
+                .to_string()
+                .contains("non-zero opacity")
+        );
         assert!(GaussianField::new(&[]).is_err());
     }
 }

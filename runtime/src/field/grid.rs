@@ -57,17 +57,35 @@ impl RadianceGrid {
             .and_then(|v| v.checked_mul(nz))
             .ok_or_else(|| format!("dims {:?} overflow", self.dims))?;
         if self.density.len() != n {
-            return Err(format!("density has {} values, dims {:?} need {n}", self.density.len(), self.dims));
+            return Err(format!(
+                "density has {} values, dims {:?} need {n}",
+                self.density.len(),
+                self.dims
+            ));
         }
         if self.rgb.len() != 3 * n {
-            return Err(format!("rgb has {} values, dims {:?} need {}", self.rgb.len(), self.dims, 3 * n));
+            return Err(format!(
+                "rgb has {} values, dims {:?} need {}",
+                self.rgb.len(),
+                self.dims,
+                3 * n
+            ));
         }
         let (lo, hi) = (self.bbox.min, self.bbox.max);
         if !(0..3).all(|i| lo[i].is_finite() && hi[i].is_finite() && hi[i] > lo[i]) {
-            return Err(format!("bounding box {lo:?}..{hi:?} is not finite and non-degenerate"));
+            return Err(format!(
+                "bounding box {lo:?}..{hi:?} is not finite and non-degenerate"
+            ));
         }
-        if let Some(i) = self.density.iter().position(|d| !(d.is_finite() && *d >= 0.0)) {
-            return Err(format!("density[{i}] = {} must be finite and ≥ 0", self.density[i]));
+        if let Some(i) = self
+            .density
+            .iter()
+            .position(|d| !(d.is_finite() && *d >= 0.0))
+        {
+            return Err(format!(
+                "density[{i}] = {} must be finite and ≥ 0",
+                self.density[i]
+            ));
         }
         if let Some(i) = self.rgb.iter().position(|c| !c.is_finite()) {
             return Err(format!("rgb[{i}] = {} must be finite", self.rgb[i]));
@@ -83,7 +101,11 @@ impl RadianceGrid {
     /// Cell edge lengths along x, y, z, scene units.
     pub fn cell_size(&self) -> Vector3<f64> {
         let e = self.bbox.extent();
-        Vector3::new(e.x / self.dims[0] as f64, e.y / self.dims[1] as f64, e.z / self.dims[2] as f64)
+        Vector3::new(
+            e.x / self.dims[0] as f64,
+            e.y / self.dims[1] as f64,
+            e.z / self.dims[2] as f64,
+        )
     }
 
     /// Index into `density` of cell (x, y, z); `rgb` starts at 3× this.
@@ -95,7 +117,9 @@ impl RadianceGrid {
     pub fn cell_center(&self, x: usize, y: usize, z: usize) -> Point3<f64> {
         let h = self.cell_size();
         let ijk = [x, y, z];
-        Point3::from(Vector3::from_fn(|a, _| self.bbox.min[a] + (ijk[a] as f64 + 0.5) * h[a]))
+        Point3::from(Vector3::from_fn(|a, _| {
+            self.bbox.min[a] + (ijk[a] as f64 + 0.5) * h[a]
+        }))
     }
 
     /// Samples `field` at the cell centres of a `dims` grid over `bbox` (in parallel).
@@ -110,7 +134,11 @@ impl RadianceGrid {
         let values: Vec<(f32, [f32; 3])> = (0..n)
             .into_par_iter()
             .map(|i| {
-                let (x, y, z) = (i % dims[0], (i / dims[0]) % dims[1], i / (dims[0] * dims[1]));
+                let (x, y, z) = (
+                    i % dims[0],
+                    (i / dims[0]) % dims[1],
+                    i / (dims[0] * dims[1]),
+                );
                 let p = shell.cell_center(x, y, z);
                 let c = field.rgb(&p);
                 (field.density(&p) as f32, c.map(|v| v as f32))
@@ -142,7 +170,11 @@ impl RadianceGrid {
         let mut w = [0.0; 8];
         for c in 0..8 {
             let pick = |(i0, i1, t): (usize, usize, f64), bit: usize| {
-                if c >> bit & 1 == 1 { (i1, t) } else { (i0, 1.0 - t) }
+                if c >> bit & 1 == 1 {
+                    (i1, t)
+                } else {
+                    (i0, 1.0 - t)
+                }
             };
             let ((x, wx), (y, wy), (z, wz)) = (pick(ax, 0), pick(ay, 1), pick(az, 2));
             idx[c] = self.index(x, y, z);
@@ -152,7 +184,10 @@ impl RadianceGrid {
     }
 
     fn density_at(&self, (idx, w): &Stencil) -> f64 {
-        idx.iter().zip(w).map(|(&i, &w)| w * self.density[i] as f64).sum()
+        idx.iter()
+            .zip(w)
+            .map(|(&i, &w)| w * self.density[i] as f64)
+            .sum()
     }
 
     fn rgb_at(&self, (idx, w): &Stencil) -> [f64; 3] {
@@ -224,7 +259,11 @@ mod tests {
     fn trilinear_reproduces_affine_fields_between_centres() {
         let g = affine_grid([4, 5, 6]);
         let h = g.cell_size();
-        for p in [Point3::new(0.3, 0.7, 1.9), Point3::new(0.5, 1.0, 2.0), g.cell_center(1, 2, 3)] {
+        for p in [
+            Point3::new(0.3, 0.7, 1.9),
+            Point3::new(0.5, 1.0, 2.0),
+            g.cell_center(1, 2, 3),
+        ] {
             let expect = 1.0 + p.x + 2.0 * p.y + 3.0 * p.z;
             assert!((g.density(&p) - expect).abs() < 1e-5, "{p:?}");
         }
@@ -266,12 +305,20 @@ mod tests {
             ok(vec![-1.0; 8], vec![0.0; 24], [2, 2, 2], b),
             ok(vec![f32::NAN; 8], vec![0.0; 24], [2, 2, 2], b),
             ok(vec![1.0; 8], vec![f32::INFINITY; 24], [2, 2, 2], b),
-            ok(vec![1.0; 8], vec![0.0; 24], [2, 2, 2], Aabb::new(b.min, Point3::new(1.0, 0.0, 1.0))),
+            ok(
+                vec![1.0; 8],
+                vec![0.0; 24],
+                [2, 2, 2],
+                Aabb::new(b.min, Point3::new(1.0, 0.0, 1.0)),
+            ),
             ok(vec![1.0; 8], vec![0.0; 24], [usize::MAX, 2, 2], b),
         ];
         for c in cases {
             let msg = c.unwrap_err().to_string();
-            assert!(msg.starts_with("radiance grid:") && !msg.contains('\n'), "{msg}");
+            assert!(
+                msg.starts_with("radiance grid:") && !msg.contains('\n'),
+                "{msg}"
+            );
         }
     }
 

@@ -53,13 +53,19 @@ pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
     let rgb_ds = open_dataset(path, &file, "rgb")?;
     let shape = density_ds.shape();
     if shape.len() != 3 {
-        return Err(Error::format(path, format!("/density has shape {shape:?}, expected [Z, Y, X]")));
+        return Err(Error::format(
+            path,
+            format!("/density has shape {shape:?}, expected [Z, Y, X]"),
+        ));
     }
     let rgb_shape = rgb_ds.shape();
     if rgb_shape != [shape[0], shape[1], shape[2], 3] {
         return Err(Error::format(
             path,
-            format!("/rgb has shape {rgb_shape:?}, expected {:?}", [shape[0], shape[1], shape[2], 3]),
+            format!(
+                "/rgb has shape {rgb_shape:?}, expected {:?}",
+                [shape[0], shape[1], shape[2], 3]
+            ),
         ));
     }
     let grid = RadianceGrid {
@@ -90,7 +96,10 @@ pub fn write_grid(path: &Path, grid: &RadianceGrid) -> Result<()> {
 
 /// `dir/name.tmp` beside `path`.
 fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
     path.with_file_name(format!("{name}.tmp"))
 }
 
@@ -110,11 +119,21 @@ fn write_grid_file(path: &Path, grid: &RadianceGrid) -> hdf5::Result<()> {
     density.create("density")?.write_raw(&grid.density)?;
     rgb.create("rgb")?.write_raw(&grid.rgb)?;
     let (lo, hi) = (grid.bbox.min, grid.bbox.max);
-    for (name, v) in [("bbox_min", [lo.x, lo.y, lo.z]), ("bbox_max", [hi.x, hi.y, hi.z])] {
-        file.new_attr::<f64>().shape(3).create(name)?.write_raw(&v[..])?;
+    for (name, v) in [
+        ("bbox_min", [lo.x, lo.y, lo.z]),
+        ("bbox_max", [hi.x, hi.y, hi.z]),
+    ] {
+        file.new_attr::<f64>()
+            .shape(3)
+            .create(name)?
+            .write_raw(&v[..])?;
     }
-    let format: VarLenUnicode = GRID_FORMAT.parse().map_err(|e| hdf5::Error::from(format!("{e}")))?;
-    file.new_attr::<VarLenUnicode>().create("format")?.write_scalar(&format)?;
+    let format: VarLenUnicode = GRID_FORMAT
+        .parse()
+        .map_err(|e| hdf5::Error::from(format!("{e}")))?;
+    file.new_attr::<VarLenUnicode>()
+        .create("format")?
+        .write_scalar(&format)?;
     file.close()
 }
 
@@ -139,8 +158,12 @@ fn check_format_attr(path: &Path, file: &hdf5::File) -> Result<()> {
     let Ok(attr) = file.attr("format") else {
         return Ok(());
     };
-    let value = read_string_attr(&attr)
-        .map_err(|e| Error::format(path, format!("root attribute 'format' is not a string: {e}")))?;
+    let value = read_string_attr(&attr).map_err(|e| {
+        Error::format(
+            path,
+            format!("root attribute 'format' is not a string: {e}"),
+        )
+    })?;
     if value != GRID_FORMAT {
         return Err(Error::format(
             path,
@@ -175,8 +198,12 @@ fn read_vec3_attr(path: &Path, file: &hdf5::File, name: &str) -> Result<[f64; 3]
     let v = attr
         .read_raw::<f64>()
         .map_err(|e| Error::format(path, format!("root attribute '{name}' is not numeric: {e}")))?;
-    <[f64; 3]>::try_from(v.as_slice())
-        .map_err(|_| Error::format(path, format!("root attribute '{name}' has {} values, expected 3", v.len())))
+    <[f64; 3]>::try_from(v.as_slice()).map_err(|_| {
+        Error::format(
+            path,
+            format!("root attribute '{name}' has {} values, expected 3", v.len()),
+        )
+    })
 }
 
 fn open_dataset(path: &Path, file: &hdf5::File, name: &str) -> Result<hdf5::Dataset> {
@@ -199,7 +226,13 @@ mod tests {
     }
 
     /// Writes a grid file by hand, as an outside tool would, with the given parts.
-    fn write_raw_file(path: &Path, density_shape: &[usize], density: &[f32], rgb_shape: &[usize], attrs: &[(&str, &[f64])]) {
+    fn write_raw_file(
+        path: &Path,
+        density_shape: &[usize],
+        density: &[f32],
+        rgb_shape: &[usize],
+        attrs: &[(&str, &[f64])],
+    ) {
         let file = hdf5::File::create(path).unwrap();
         file.new_dataset::<f32>()
             .shape(density_shape)
@@ -208,13 +241,26 @@ mod tests {
             .write_raw(density)
             .unwrap();
         let rgb = vec![0.5f32; rgb_shape.iter().product()];
-        file.new_dataset::<f32>().shape(rgb_shape).create("rgb").unwrap().write_raw(&rgb).unwrap();
+        file.new_dataset::<f32>()
+            .shape(rgb_shape)
+            .create("rgb")
+            .unwrap()
+            .write_raw(&rgb)
+            .unwrap();
         for (name, v) in attrs {
-            file.new_attr::<f64>().shape(v.len()).create(*name).unwrap().write_raw(*v).unwrap();
+            file.new_attr::<f64>()
+                .shape(v.len())
+                .create(*name)
+                .unwrap()
+                .write_raw(*v)
+                .unwrap();
         }
     }
 
-    const BOX: [(&str, &[f64]); 2] = [("bbox_min", &[0.0, 0.0, 0.0]), ("bbox_max", &[1.0, 1.0, 1.0])];
+    const BOX: [(&str, &[f64]); 2] = [
+        ("bbox_min", &[0.0, 0.0, 0.0]),
+        ("bbox_max", &[1.0, 1.0, 1.0]),
+    ];
 
     #[test]
     fn round_trip_preserves_everything() {
@@ -265,13 +311,28 @@ mod tests {
         nan[3] = f32::NAN;
         write_raw_file(&p("nan.h5"), &[2, 2, 2], &nan, &[2, 2, 2, 3], &BOX);
         assert!(read_err(&p("nan.h5")).contains("density[3]"));
-        write_raw_file(&p("noattr.h5"), &[2, 2, 2], &[1.0; 8], &[2, 2, 2, 3], &BOX[..1]);
+        write_raw_file(
+            &p("noattr.h5"),
+            &[2, 2, 2],
+            &[1.0; 8],
+            &[2, 2, 2, 3],
+            &BOX[..1],
+        );
         assert!(read_err(&p("noattr.h5")).contains("missing root attribute 'bbox_max'"));
         let short = [("bbox_min", &[0.0, 0.0][..]), BOX[1]];
         write_raw_file(&p("short.h5"), &[2, 2, 2], &[1.0; 8], &[2, 2, 2, 3], &short);
         assert!(read_err(&p("short.h5")).contains("2 values"));
-        let flipped = [("bbox_min", &[1.0, 0.0, 0.0][..]), ("bbox_max", &[0.0, 1.0, 1.0][..])];
-        write_raw_file(&p("flip.h5"), &[2, 2, 2], &[1.0; 8], &[2, 2, 2, 3], &flipped);
+        let flipped = [
+            ("bbox_min", &[1.0, 0.0, 0.0][..]),
+            ("bbox_max", &[0.0, 1.0, 1.0][..]),
+        ];
+        write_raw_file(
+            &p("flip.h5"),
+            &[2, 2, 2],
+            &[1.0; 8],
+            &[2, 2, 2, 3],
+            &flipped,
+        );
         assert!(read_err(&p("flip.h5")).contains("bounding box"));
         std::fs::write(p("text.h5"), "density = 1\n").unwrap();
         assert!(read_err(&p("text.h5")).contains("not an HDF5 file"));
@@ -286,15 +347,27 @@ mod tests {
         {
             let file = hdf5::File::open_rw(&path).unwrap();
             let v: VarLenUnicode = "pienerf-model".parse().unwrap();
-            file.new_attr::<VarLenUnicode>().create("format").unwrap().write_scalar(&v).unwrap();
+            file.new_attr::<VarLenUnicode>()
+                .create("format")
+                .unwrap()
+                .write_scalar(&v)
+                .unwrap();
         }
         assert!(read_err(&path).contains("expected 'pienerf-radiance-grid'"));
         let path = dir.path().join("nodensity.h5");
         {
             let file = hdf5::File::create(&path).unwrap();
-            file.new_dataset::<f32>().shape([1, 1, 1, 3]).create("rgb").unwrap();
+            file.new_dataset::<f32>()
+                .shape([1, 1, 1, 3])
+                .create("rgb")
+                .unwrap();
             for (name, v) in BOX {
-                file.new_attr::<f64>().shape(3).create(name).unwrap().write_raw(v).unwrap();
+                file.new_attr::<f64>()
+                    .shape(3)
+                    .create(name)
+                    .unwrap()
+                    .write_raw(v)
+                    .unwrap();
             }
         }
         assert!(read_err(&path).contains("missing dataset '/density'"));
