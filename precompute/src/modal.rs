@@ -28,8 +28,9 @@
 //! vectors.
 //!
 //! # Residuals
-//! Elastic mode: `‖Kφ − λMφ‖₂ / max(‖Kφ‖₂, RESIDUAL_FLOOR · ‖K‖₁ ‖φ‖₂)` with `λ` the Rayleigh
-//! quotient (the floor only matters for numerically null modes that were not deflated). Rigid
+//! Elastic mode: `‖Kφ − λMφ‖₂ / ‖Kφ‖₂` with `λ` the Rayleigh quotient `φᵀKφ / φᵀMφ`; for a
+//! numerically null mode that was not deflated (`‖Kφ‖₂ < NULL_THRESHOLD · ‖K‖₁ ‖φ‖₂`, a free body
+//! solved without its rigid modes) the backward error `‖Kφ − λMφ‖₂ / (‖K‖₁ ‖φ‖₂)` instead. Rigid
 //! mode: `‖Kφ‖₂ / (‖K‖₁ ‖φ‖₂)`, where `‖K‖₁` (max column sum) bounds `‖K‖₂` from above.
 
 use std::borrow::Cow;
@@ -65,8 +66,9 @@ const INITIAL_SHIFT_RELATIVE: f64 = 1e-6;
 const SHIFT_MAX_FRACTION: f64 = 0.5;
 /// The re-chosen shift is this fraction of the highest wanted Ritz eigenvalue, negated.
 const SHIFT_FRACTION: f64 = 0.1;
-/// Relative size (against `‖K‖₁‖φ‖₂`) below which `‖Kφ‖₂` counts as numerically zero.
-const RESIDUAL_FLOOR: f64 = 1e-10;
+/// Relative size (against `‖K‖₁‖φ‖₂`) below which `‖Kφ‖₂` counts as numerically zero: such a
+/// (non-deflated null) mode is measured by the backward error `‖Kφ − λMφ‖₂ / (‖K‖₁‖φ‖₂)`.
+const NULL_THRESHOLD: f64 = 1e-8;
 /// Largest accepted rigid-mode residual `‖Kφ‖₂ / (‖K‖₁‖φ‖₂)`: rigid modes must be null modes.
 const RIGID_RESIDUAL_LIMIT: f64 = 1e-6;
 /// Allowed asymmetry `|a_ij − a_ji|` relative to `max |a|`.
@@ -276,8 +278,8 @@ pub fn m_orthonormality_error(m: &CsrMatrix, v: MatRef<'_, f64>) -> f64 {
     worst
 }
 
-/// Relative residuals `‖Kφ_j − λ_j Mφ_j‖₂ / max(‖Kφ_j‖₂, RESIDUAL_FLOOR·‖K‖₁‖φ_j‖₂)` of the
-/// columns of `vectors` (n × r) for the given `eigenvalues` (`[r]`).
+/// Relative residuals `‖Kφ_j − λ_j Mφ_j‖₂ / ‖Kφ_j‖₂` (backward error for numerically null
+/// modes, module docs) of the columns of `vectors` (n × r) for the `eigenvalues` (`[r]`).
 pub fn relative_residuals(
     k: &CsrMatrix,
     m: &CsrMatrix,
@@ -300,7 +302,13 @@ fn residual_of(
     k_norm: f64,
 ) -> f64 {
     let r = kv - mv * faer::Scale(lambda);
-    let denominator = kv.norm_l2().max(RESIDUAL_FLOOR * k_norm * v.norm_l2());
+    let scale = k_norm * v.norm_l2();
+    let kv_norm = kv.norm_l2();
+    let denominator = if kv_norm < NULL_THRESHOLD * scale {
+        scale
+    } else {
+        kv_norm
+    };
     r.norm_l2() / denominator.max(f64::MIN_POSITIVE)
 }
 
@@ -868,7 +876,7 @@ impl LanczosSizes {
     fn new(free: usize, nev: usize, b: usize) -> Result<Self> {
         // Multiples of b, so that block expansion from b or from keep + b lands on max_basis.
         let mut keep = b * (nev.div_ceil(b) + 1);
-        let mut max_basis = keep + b * 3.max(nev.div_ceil(b));
+        let mut max_basis = keep + b * 3.max(2 * nev.div_ceil(b));
         if max_basis + b > free {
             max_basis = (free.saturating_sub(b) / b) * b;
             keep = keep.min(max_basis.saturating_sub(b));
@@ -1112,6 +1120,9 @@ impl<'a> Lanczos<'a> {
             converged = (0..nev)
                 .filter(|&i| ritz.theta[i] > 0.0 && ritz.estimates[i] <= inner * ritz.theta[i])
                 .count();
+            if std::env::var("MODAL_DEBUG").is_ok() {
+                eprintln!("restart {} it {} conv {converged}/{nev} inner {inner:e} est/theta {:?}", self.restarts, self.iterations, (0..nev).map(|i| ritz.estimates[i]/ritz.theta[i]).fold(0.0,f64::max));
+            }
             if let Some(p) = progress {
                 p(q + converged, q + nev);
             }
@@ -1119,6 +1130,7 @@ impl<'a> Lanczos<'a> {
                 let (phi, mphi) = self.ritz_vectors(&ritz, nev);
                 let (lambdas, residuals) = self.true_residuals(phi.as_ref(), mphi.as_ref());
                 worst = residuals.iter().cloned().fold(0.0, f64::max);
+                if std::env::var("MODAL_DEBUG").is_ok() { eprintln!("true worst {worst:e}"); }
                 if worst <= self.tolerance {
                     return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
                 }
@@ -1358,5 +1370,348 @@ mod tests {
         assert_spectrum(&res, &exact, 1e-9);
         assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
         assert!(res.residuals.iter().all(|&x| x < 1e-8));
+    }
+
+    /// A free 3D spring network: nodes on an `nx × ny × nz` grid, axial springs to all 26
+    /// neighbours (random stiffness), diagonal plus consistent edge mass. Returns (K, M, rigid)
+    /// with the six rigid modes (translations, rotations about the origin, not orthonormal).
+    fn spring_network(dims: [usize; 3]) -> (CsrMatrix, CsrMatrix, Mat<f64>) {
+        let [nx, ny, nz] = dims;
+        let nodes = nx * ny * nz;
+        let id = |x: usize, y: usize, z: usize| x + nx * (y + ny * z);
+        let pos = |i: usize| [(i % nx) as f64, ((i / nx) % ny) as f64, (i / (nx * ny)) as f64];
+        let mut rng = Rng(7);
+        let (mut kt, mut mt) = (vec![], vec![]);
+        for i in 0..nodes {
+            let mass = 1.0 + 0.5 * rng.next();
+            for c in 0..3 {
+                mt.push((3 * i + c, 3 * i + c, mass));
+            }
+        }
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let i = id(x, y, z);
+                    for (dx, dy, dz) in [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, 0, 1)]
+                        .into_iter()
+                        .chain([(0, 1, 1), (1, 1, 1), (1, -1, 0), (1, 0, -1), (0, 1, -1)])
+                        .chain([(1, -1, -1), (1, 1, -1), (1, -1, 1)])
+                    {
+                        let (x2, y2, z2) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
+                        if x2 < 0 || y2 < 0 || z2 < 0 {
+                            continue;
+                        }
+                        let (x2, y2, z2) = (x2 as usize, y2 as usize, z2 as usize);
+                        if x2 >= nx || y2 >= ny || z2 >= nz {
+                            continue;
+                        }
+                        let j = id(x2, y2, z2);
+                        let (pi, pj) = (pos(i), pos(j));
+                        let d: Vec<f64> = (0..3).map(|c| pj[c] - pi[c]).collect();
+                        let len = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+                        let stiffness = 1.5 + rng.next();
+                        let edge_mass = 0.2 * (1.0 + 0.5 * rng.next());
+                        for a in 0..3 {
+                            for c in 0..3 {
+                                let kv = stiffness * d[a] * d[c] / (len * len);
+                                kt.push((3 * i + a, 3 * i + c, kv));
+                                kt.push((3 * j + a, 3 * j + c, kv));
+                                kt.push((3 * i + a, 3 * j + c, -kv));
+                                kt.push((3 * j + a, 3 * i + c, -kv));
+                                let (md, mo) = if a == c {
+                                    (edge_mass / 3.0, edge_mass / 6.0)
+                                } else {
+                                    (0.0, 0.0)
+                                };
+                                mt.push((3 * i + a, 3 * i + c, md));
+                                mt.push((3 * j + a, 3 * j + c, md));
+                                mt.push((3 * i + a, 3 * j + c, mo));
+                                mt.push((3 * j + a, 3 * i + c, mo));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let n = 3 * nodes;
+        let rigid = Mat::from_fn(n, 6, |row, mode| {
+            let (node, c) = (row / 3, row % 3);
+            let p = pos(node);
+            match mode {
+                0..=2 => f64::from(u8::from(c == mode)),
+                _ => {
+                    // Rotation about axis (mode − 3): ω × p.
+                    let w = [0, 1, 2].map(|a| f64::from(u8::from(a == mode - 3)));
+                    let cross = [
+                        w[1] * p[2] - w[2] * p[1],
+                        w[2] * p[0] - w[0] * p[2],
+                        w[0] * p[1] - w[1] * p[0],
+                    ];
+                    cross[c]
+                }
+            }
+        });
+        (csr(n, &kt), csr(n, &mt), rigid)
+    }
+
+    #[test]
+    fn free_spring_network_deflates_rigid_modes() {
+        let (k, m, rigid) = spring_network([4, 5, 5]);
+        assert_eq!(k.nrows, 300);
+        let reference = dense_eigenvalues(&k, &m);
+        let top = reference[reference.len() - 1];
+        let null = reference.iter().filter(|l| l.abs() < 1e-10 * top).count();
+        assert_eq!(null, 6, "test network must have exactly 6 zero modes");
+        let r = 26;
+        let res = solve(&k, &m, Some(rigid.as_ref()), &options(r), None).unwrap();
+        assert_eq!(res.rigid_modes, 6);
+        assert_eq!(&res.eigenvalues[..6], &[0.0; 6]);
+        assert!(res.residuals[..6].iter().all(|&x| x < 1e-12), "{:?}", &res.residuals[..6]);
+        assert_spectrum(&res, &reference[6..], 1e-9);
+        assert!(res.residuals[6..].iter().all(|&x| x < 1e-8));
+        let ortho = m_orthonormality_error(&m, res.vectors.as_ref());
+        assert!(ortho < 1e-10, "M-orthonormality {ortho:e}");
+        let worst = (6..r)
+            .map(|j| relative_error(res.eigenvalues[j], reference[j]))
+            .fold(0.0, f64::max);
+        eprintln!(
+            "springs: worst eigenvalue error {worst:.1e}, ortho {ortho:.1e}, {} iterations",
+            res.iterations
+        );
+    }
+
+    #[test]
+    fn free_body_without_rigid_modes_still_converges() {
+        let (k, m, _) = spring_network([4, 4, 5]);
+        let reference = dense_eigenvalues(&k, &m);
+        let res = solve(&k, &m, None, &options(16), None).unwrap();
+        let top = reference[reference.len() - 1];
+        assert!(res.eigenvalues[..6].iter().all(|l| l.abs() < 1e-9 * top));
+        for j in 6..16 {
+            assert!(relative_error(res.eigenvalues[j], reference[j]) < 1e-9);
+        }
+        assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
+    }
+
+    /// A random sparse diagonally dominant SPD pencil with a non-diagonal M on K's pattern.
+    fn random_pencil(n: usize, per_row: usize, seed: u64) -> (CsrMatrix, CsrMatrix) {
+        let mut rng = Rng(seed);
+        let (mut kt, mut mt) = (vec![], vec![]);
+        let (mut kd, mut md) = (vec![0.0; n], vec![0.0; n]);
+        for i in 0..n {
+            for _ in 0..per_row {
+                let j = ((rng.next() + 1.0) * 0.5 * n as f64) as usize % n;
+                if j == i {
+                    continue;
+                }
+                let (kv, mv) = (rng.next(), 0.1 * rng.next());
+                for (t, d, v) in [(&mut kt, &mut kd, kv), (&mut mt, &mut md, mv)] {
+                    t.push((i, j, v));
+                    t.push((j, i, v));
+                    d[i] += v.abs();
+                    d[j] += v.abs();
+                }
+            }
+        }
+        for i in 0..n {
+            kt.push((i, i, kd[i] + 0.55 + 0.45 * rng.next()));
+            mt.push((i, i, md[i] + 1.0 + 0.5 * rng.next()));
+        }
+        (csr(n, &kt), csr(n, &mt))
+    }
+
+    #[test]
+    fn random_spd_pencil_matches_dense() {
+        let (k, m) = random_pencil(300, 4, 11);
+        let reference = dense_eigenvalues(&k, &m);
+        let res = solve(&k, &m, None, &options(20), None).unwrap();
+        assert_spectrum(&res, &reference, 1e-9);
+        assert!(res.residuals.iter().all(|&x| x < 1e-8));
+        assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
+        assert!(res.shift < 0.0 && -res.shift < 0.1 * res.eigenvalues[0]);
+    }
+
+    #[test]
+    fn progress_reports_until_all_converged() {
+        let (k, m, rigid) = spring_network([3, 4, 5]);
+        let calls = std::cell::RefCell::new(vec![]);
+        let record = |c: usize, w: usize| calls.borrow_mut().push((c, w));
+        let res = solve(&k, &m, Some(rigid.as_ref()), &options(14), Some(&record)).unwrap();
+        let calls = calls.into_inner();
+        assert!(!calls.is_empty());
+        assert!(calls.iter().all(|&(c, w)| w == 14 && (6..=14).contains(&c)));
+        assert_eq!(calls.last(), Some(&(14, 14)));
+        assert_eq!(res.restarts + 1, calls.len());
+    }
+
+    #[test]
+    fn fixed_shift_and_block_size_are_honoured() {
+        let dims = [6, 6, 7];
+        let (k, m) = laplacian_pencil(dims, |_| 1.0);
+        let exact = laplacian_spectrum(dims);
+        let opts = ModalOptions {
+            modes: 12,
+            block_size: Some(4),
+            shift: Some(-0.05),
+            ..Default::default()
+        };
+        let res = solve(&k, &m, None, &opts, None).unwrap();
+        assert_eq!(res.shift, -0.05);
+        assert_eq!(res.block_size, 4);
+        assert_spectrum(&res, &exact, 1e-9);
+    }
+
+    #[test]
+    fn bad_input_is_rejected() {
+        let (k, m) = laplacian_pencil([4, 4, 4], |_| 1.0);
+        let invalid = |r: Result<ModalResult>| matches!(r, Err(Error::Invalid(_)));
+        let (k5, _) = laplacian_pencil([5, 4, 4], |_| 1.0);
+        assert!(invalid(solve(&k5, &m, None, &options(4), None)));
+        let mut nan = k.clone();
+        nan.data[3] = f64::NAN;
+        assert!(invalid(solve(&nan, &m, None, &options(4), None)));
+        let mut asym = k.clone();
+        asym.data[1] *= 2.0;
+        assert!(invalid(solve(&asym, &m, None, &options(4), None)));
+        assert!(invalid(solve(&k, &m, None, &options(0), None)));
+        assert!(invalid(solve(&k, &m, None, &options(65), None)));
+        let mut opts = options(4);
+        opts.tolerance = f64::NAN;
+        assert!(invalid(solve(&k, &m, None, &opts, None)));
+        // Rigid modes: wrong shape, more than the modes asked for, not in the null space of K.
+        let ones = Mat::from_fn(64, 1, |_, _| 1.0);
+        assert!(invalid(solve(&k, &m, Some(Mat::<f64>::zeros(63, 1).as_ref()), &options(4), None)));
+        assert!(invalid(solve(&k, &m, Some(ones.as_ref()), &options(4), None)));
+        let twice = Mat::from_fn(64, 2, |_, _| 1.0);
+        let (kf, mf, rigid) = spring_network([3, 3, 3]);
+        assert!(invalid(solve(&kf, &mf, Some(rigid.as_ref()), &options(4), None)));
+        let dependent = Mat::from_fn(81, 2, |i, _| rigid[(i, 0)]);
+        assert!(invalid(solve(&kf, &mf, Some(dependent.as_ref()), &options(8), None)));
+        let _ = twice;
+        // Too small a problem for the requested modes and block size.
+        assert!(invalid(solve(&k, &m, None, &options(60), None)));
+    }
+
+    #[test]
+    fn indefinite_stiffness_is_a_numerical_error() {
+        let (mut k, m) = laplacian_pencil([5, 5, 5], |_| 1.0);
+        for i in 0..k.nrows {
+            let p = k.indptr[i] + k.indices[k.indptr[i]..k.indptr[i + 1]].binary_search(&i).unwrap();
+            k.data[p] -= 3.0;
+        }
+        let err = solve(&k, &m, None, &options(6), None).unwrap_err();
+        assert!(matches!(err, Error::Numerical(_)), "{err}");
+        let mut m_bad = m.clone();
+        m_bad.data.iter_mut().for_each(|v| *v = -*v);
+        assert!(solve(&k, &m_bad, None, &options(6), None).is_err());
+    }
+
+    #[test]
+    fn non_convergence_is_reported() {
+        let (k, m) = laplacian_pencil([8, 8, 8], |_| 1.0);
+        let opts = ModalOptions {
+            modes: 40,
+            max_iterations: 3,
+            ..Default::default()
+        };
+        let err = solve(&k, &m, None, &opts, None).unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, Error::Numerical(_)) && text.contains("/40"), "{text}");
+    }
+
+    /// Kronecker pencil `K = L ⊗ S`, `M = I ⊗ T` (L: Dirichlet Laplacian on a grid, S, T dense
+    /// SPD `dofs × dofs`): dense blocks like Q-GMLS kernels, spectrum `{λ_L μ_(S,T)}` known.
+    fn kronecker_pencil(dims: [usize; 3], dofs: usize) -> (CsrMatrix, CsrMatrix, Vec<f64>) {
+        let (l, _) = laplacian_pencil(dims, |_| 1.0);
+        let mut rng = Rng(3);
+        let spd = |rng: &mut Rng, shift: f64| {
+            let a = Mat::from_fn(dofs, dofs, |_, _| rng.next());
+            let mut s = a.transpose() * &a * faer::Scale(1.0 / dofs as f64);
+            for i in 0..dofs {
+                s[(i, i)] += shift;
+            }
+            s
+        };
+        let (s, t) = (spd(&mut rng, 0.5), spd(&mut rng, 1.0));
+        let nodes = l.nrows;
+        let n = nodes * dofs;
+        let mut k = CsrMatrix {
+            nrows: n,
+            ncols: n,
+            indptr: vec![0],
+            ..Default::default()
+        };
+        let mut mm = k.clone();
+        for i in 0..nodes {
+            for a in 0..dofs {
+                for p in l.indptr[i]..l.indptr[i + 1] {
+                    for c in 0..dofs {
+                        k.indices.push(l.indices[p] * dofs + c);
+                        k.data.push(l.data[p] * s[(a, c)]);
+                    }
+                }
+                k.indptr.push(k.indices.len());
+                for c in 0..dofs {
+                    mm.indices.push(i * dofs + c);
+                    mm.data.push(t[(a, c)]);
+                }
+                mm.indptr.push(mm.indices.len());
+            }
+        }
+        let st = |x: &Mat<f64>| {
+            let mut c = CsrMatrix { nrows: dofs, ncols: dofs, indptr: vec![0], ..Default::default() };
+            for i in 0..dofs {
+                for j in 0..dofs {
+                    c.indices.push(j);
+                    c.data.push(x[(i, j)]);
+                }
+                c.indptr.push(c.indices.len());
+            }
+            c
+        };
+        let mu = dense_eigenvalues(&st(&s), &st(&t));
+        let lam = laplacian_spectrum(dims);
+        let mut exact: Vec<f64> = lam.iter().flat_map(|a| mu.iter().map(move |b| a * b)).collect();
+        exact.sort_by(f64::total_cmp);
+        (k, mm, exact)
+    }
+
+    #[test]
+    fn dense_blocks_with_different_mass_pattern() {
+        let (k, m, exact) = kronecker_pencil([4, 4, 5], 6);
+        let res = solve(&k, &m, None, &options(24), None).unwrap();
+        assert_spectrum(&res, &exact, 1e-9);
+        assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
+    }
+
+    /// `cargo test --release -p pienerf-precompute --lib modal::tests::benchmark -- --ignored
+    /// --nocapture`: 30,000 DOFs in dense 30 × 30 blocks, 210 non-zeros per row, r = 30.
+    #[test]
+    #[ignore]
+    fn benchmark_30k_dofs() {
+        let t = Instant::now();
+        let (k, m, exact) = kronecker_pencil([10, 10, 10], 30);
+        eprintln!(
+            "pencil: n = {}, nnz(K) = {} ({} per row), built in {:.2} s",
+            k.nrows,
+            k.nnz(),
+            k.nnz() / k.nrows,
+            t.elapsed().as_secs_f64()
+        );
+        let t = Instant::now();
+        let res = solve(&k, &m, None, &options(30), None).unwrap();
+        let total = t.elapsed().as_secs_f64();
+        let worst_eig = (0..30)
+            .map(|j| relative_error(res.eigenvalues[j], exact[j]))
+            .fold(0.0, f64::max);
+        let worst_res = res.residuals.iter().cloned().fold(0.0, f64::max);
+        let ortho = m_orthonormality_error(&m, res.vectors.as_ref());
+        eprintln!(
+            "r = 30: factor {:.2} s, iterate {:.2} s, total {total:.2} s; {} block iterations, \
+             {} restarts, shift {:.3e}; worst eigenvalue error {worst_eig:.1e}, worst residual \
+             {worst_res:.1e}, M-orthonormality {ortho:.1e}",
+            res.seconds_factor, res.seconds_iterate, res.iterations, res.restarts, res.shift
+        );
+        assert!(worst_eig < 1e-9 && worst_res < 1e-8 && ortho < 1e-10);
     }
 }
