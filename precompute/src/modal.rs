@@ -38,11 +38,11 @@ use std::time::Instant;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::matmul::matmul;
+use faer::prelude::{Reborrow, ReborrowMut};
 use faer::sparse::linalg::cholesky::{
     LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Accum, Conj, Mat, MatMut, MatRef, Par, Side};
 use pienerf_runtime::sparse::CsrMatrix;
 use rayon::prelude::*;
@@ -76,8 +76,16 @@ const SYMMETRY_TOLERANCE: f64 = 1e-10;
 /// A block direction whose M-norm after projection is below this fraction of the block's norm
 /// before projection is dropped (the Krylov space became invariant) and replaced at random.
 const DROP_TOLERANCE: f64 = 1e-10;
+/// The Ritz residual estimates (shift-invert space, relative to θ) must first reach this fraction
+/// of the tolerance before true residuals are computed: true residuals run about 10× higher.
+const INNER_TOLERANCE_INITIAL: f64 = 0.1;
 /// Each time the Ritz estimates pass but true residuals do not, the inner tolerance shrinks so.
 const INNER_TOLERANCE_REDUCTION: f64 = 1e-2;
+/// Between restarts the basis grows by `EXPANSION_FACTOR × ⌈nev/b⌉` blocks (ARPACK's `ncv ≈ 2 nev`
+/// rule for the part beyond the kept Ritz vectors), and by at least `MIN_EXPANSION_BLOCKS`.
+const EXPANSION_FACTOR: usize = 2;
+/// Smallest basis growth between restarts, in blocks.
+const MIN_EXPANSION_BLOCKS: usize = 3;
 /// Rows per rayon task in the sparse × dense products.
 const ROWS_PER_TASK: usize = 256;
 
@@ -378,7 +386,9 @@ fn validate_options(opts: &ModalOptions, n: usize, q: usize, b: usize) -> Result
         )));
     }
     if b == 0 {
-        return Err(Error::Invalid("modal: block size must be at least 1".into()));
+        return Err(Error::Invalid(
+            "modal: block size must be at least 1".into(),
+        ));
     }
     if opts.max_iterations == 0 {
         return Err(Error::Invalid(
@@ -876,7 +886,7 @@ impl LanczosSizes {
     fn new(free: usize, nev: usize, b: usize) -> Result<Self> {
         // Multiples of b, so that block expansion from b or from keep + b lands on max_basis.
         let mut keep = b * (nev.div_ceil(b) + 1);
-        let mut max_basis = keep + b * 3.max(2 * nev.div_ceil(b));
+        let mut max_basis = keep + b * MIN_EXPANSION_BLOCKS.max(EXPANSION_FACTOR * nev.div_ceil(b));
         if max_basis + b > free {
             max_basis = (free.saturating_sub(b) / b) * b;
             keep = keep.min(max_basis.saturating_sub(b));
@@ -981,11 +991,9 @@ impl<'a> Lanczos<'a> {
     /// Sets the basis to the single block `w` (n × b, any), M-orthonormalised.
     fn start(&mut self, mut w: Mat<f64>) -> Result<()> {
         let b = self.sizes.b;
-        let (_, _, mw) = self.ortho.orthonormalize(
-            self.v.subcols(0, 0),
-            self.mv.subcols(0, 0),
-            &mut w,
-        )?;
+        let (_, _, mw) =
+            self.ortho
+                .orthonormalize(self.v.subcols(0, 0), self.mv.subcols(0, 0), &mut w)?;
         self.v.as_mut().subcols_mut(0, b).copy_from(&w);
         self.mv.as_mut().subcols_mut(0, b).copy_from(&mw);
         self.h.fill(0.0);
@@ -1000,7 +1008,6 @@ impl<'a> Lanczos<'a> {
             let j0 = self.filled - b;
             let mut w = self.mv.subcols(j0, b).to_owned();
             factor.solve_in_place(w.as_mut());
-            self.ortho.deflation.project(w.as_mut(), None);
             let (c, bm, mw) = self.ortho.orthonormalize(
                 self.v.subcols(0, self.filled),
                 self.mv.subcols(0, self.filled),
@@ -1067,10 +1074,7 @@ impl<'a> Lanczos<'a> {
     fn ritz_vectors(&self, ritz: &RitzStep, count: usize) -> (Mat<f64>, Mat<f64>) {
         let size = self.filled - self.sizes.b;
         let yk = ritz.y.subcols(0, count);
-        (
-            self.v.subcols(0, size) * yk,
-            self.mv.subcols(0, size) * yk,
-        )
+        (self.v.subcols(0, size) * yk, self.mv.subcols(0, size) * yk)
     }
 
     /// Rayleigh quotients and true residuals of the Ritz vectors `phi` (with `mphi = M phi`).
@@ -1078,8 +1082,8 @@ impl<'a> Lanczos<'a> {
         let kphi = csr_mul_mat(self.k, phi);
         (0..phi.ncols())
             .map(|j| {
-                let lambda = (phi.col(j).transpose() * kphi.col(j))
-                    / (phi.col(j).transpose() * mphi.col(j));
+                let lambda =
+                    (phi.col(j).transpose() * kphi.col(j)) / (phi.col(j).transpose() * mphi.col(j));
                 let res = residual_of(kphi.col(j), mphi.col(j), phi.col(j), lambda, self.k_norm);
                 (lambda, res)
             })
@@ -1097,7 +1101,7 @@ impl<'a> Lanczos<'a> {
         let q = self.ortho.deflation.count();
         let init = Mat::from_fn(n, b, |_, _| self.ortho.rng.next());
         self.start(init)?;
-        let mut inner = self.tolerance;
+        let mut inner = INNER_TOLERANCE_INITIAL * self.tolerance;
         let mut reshift_pending = reshift_allowed;
         let mut seconds_factor = 0.0;
         let mut worst = f64::INFINITY;
@@ -1120,9 +1124,6 @@ impl<'a> Lanczos<'a> {
             converged = (0..nev)
                 .filter(|&i| ritz.theta[i] > 0.0 && ritz.estimates[i] <= inner * ritz.theta[i])
                 .count();
-            if std::env::var("MODAL_DEBUG").is_ok() {
-                eprintln!("restart {} it {} conv {converged}/{nev} inner {inner:e} est/theta {:?}", self.restarts, self.iterations, (0..nev).map(|i| ritz.estimates[i]/ritz.theta[i]).fold(0.0,f64::max));
-            }
             if let Some(p) = progress {
                 p(q + converged, q + nev);
             }
@@ -1130,7 +1131,6 @@ impl<'a> Lanczos<'a> {
                 let (phi, mphi) = self.ritz_vectors(&ritz, nev);
                 let (lambdas, residuals) = self.true_residuals(phi.as_ref(), mphi.as_ref());
                 worst = residuals.iter().cloned().fold(0.0, f64::max);
-                if std::env::var("MODAL_DEBUG").is_ok() { eprintln!("true worst {worst:e}"); }
                 if worst <= self.tolerance {
                     return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
                 }
@@ -1348,7 +1348,11 @@ mod tests {
             .any(|w| relative_error(w[0], w[5]) < 1e-12);
         assert!(six_fold, "test spectrum lacks a 6-fold eigenvalue");
         assert_spectrum(&res, &exact, 1e-9);
-        assert!(res.residuals.iter().all(|&x| x < 1e-8), "{:?}", res.residuals);
+        assert!(
+            res.residuals.iter().all(|&x| x < 1e-8),
+            "{:?}",
+            res.residuals
+        );
         let ortho = m_orthonormality_error(&m, res.vectors.as_ref());
         assert!(ortho < 1e-10, "M-orthonormality {ortho:e}");
         let recomputed = relative_residuals(&k, &m, &res.eigenvalues, res.vectors.as_ref());
@@ -1379,7 +1383,13 @@ mod tests {
         let [nx, ny, nz] = dims;
         let nodes = nx * ny * nz;
         let id = |x: usize, y: usize, z: usize| x + nx * (y + ny * z);
-        let pos = |i: usize| [(i % nx) as f64, ((i / nx) % ny) as f64, (i / (nx * ny)) as f64];
+        let pos = |i: usize| {
+            [
+                (i % nx) as f64,
+                ((i / nx) % ny) as f64,
+                (i / (nx * ny)) as f64,
+            ]
+        };
         let mut rng = Rng(7);
         let (mut kt, mut mt) = (vec![], vec![]);
         for i in 0..nodes {
@@ -1466,7 +1476,11 @@ mod tests {
         let res = solve(&k, &m, Some(rigid.as_ref()), &options(r), None).unwrap();
         assert_eq!(res.rigid_modes, 6);
         assert_eq!(&res.eigenvalues[..6], &[0.0; 6]);
-        assert!(res.residuals[..6].iter().all(|&x| x < 1e-12), "{:?}", &res.residuals[..6]);
+        assert!(
+            res.residuals[..6].iter().all(|&x| x < 1e-12),
+            "{:?}",
+            &res.residuals[..6]
+        );
         assert_spectrum(&res, &reference[6..], 1e-9);
         assert!(res.residuals[6..].iter().all(|&x| x < 1e-8));
         let ortho = m_orthonormality_error(&m, res.vectors.as_ref());
@@ -1487,8 +1501,8 @@ mod tests {
         let res = solve(&k, &m, None, &options(16), None).unwrap();
         let top = reference[reference.len() - 1];
         assert!(res.eigenvalues[..6].iter().all(|l| l.abs() < 1e-9 * top));
-        for j in 6..16 {
-            assert!(relative_error(res.eigenvalues[j], reference[j]) < 1e-9);
+        for (got, want) in res.eigenvalues[6..].iter().zip(&reference[6..16]) {
+            assert!(relative_error(*got, *want) < 1e-9, "{got} vs {want}");
         }
         assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
     }
@@ -1580,13 +1594,37 @@ mod tests {
         assert!(invalid(solve(&k, &m, None, &opts, None)));
         // Rigid modes: wrong shape, more than the modes asked for, not in the null space of K.
         let ones = Mat::from_fn(64, 1, |_, _| 1.0);
-        assert!(invalid(solve(&k, &m, Some(Mat::<f64>::zeros(63, 1).as_ref()), &options(4), None)));
-        assert!(invalid(solve(&k, &m, Some(ones.as_ref()), &options(4), None)));
+        assert!(invalid(solve(
+            &k,
+            &m,
+            Some(Mat::<f64>::zeros(63, 1).as_ref()),
+            &options(4),
+            None
+        )));
+        assert!(invalid(solve(
+            &k,
+            &m,
+            Some(ones.as_ref()),
+            &options(4),
+            None
+        )));
         let twice = Mat::from_fn(64, 2, |_, _| 1.0);
         let (kf, mf, rigid) = spring_network([3, 3, 3]);
-        assert!(invalid(solve(&kf, &mf, Some(rigid.as_ref()), &options(4), None)));
+        assert!(invalid(solve(
+            &kf,
+            &mf,
+            Some(rigid.as_ref()),
+            &options(4),
+            None
+        )));
         let dependent = Mat::from_fn(81, 2, |i, _| rigid[(i, 0)]);
-        assert!(invalid(solve(&kf, &mf, Some(dependent.as_ref()), &options(8), None)));
+        assert!(invalid(solve(
+            &kf,
+            &mf,
+            Some(dependent.as_ref()),
+            &options(8),
+            None
+        )));
         let _ = twice;
         // Too small a problem for the requested modes and block size.
         assert!(invalid(solve(&k, &m, None, &options(60), None)));
@@ -1596,7 +1634,10 @@ mod tests {
     fn indefinite_stiffness_is_a_numerical_error() {
         let (mut k, m) = laplacian_pencil([5, 5, 5], |_| 1.0);
         for i in 0..k.nrows {
-            let p = k.indptr[i] + k.indices[k.indptr[i]..k.indptr[i + 1]].binary_search(&i).unwrap();
+            let p = k.indptr[i]
+                + k.indices[k.indptr[i]..k.indptr[i + 1]]
+                    .binary_search(&i)
+                    .unwrap();
             k.data[p] -= 3.0;
         }
         let err = solve(&k, &m, None, &options(6), None).unwrap_err();
@@ -1616,7 +1657,10 @@ mod tests {
         };
         let err = solve(&k, &m, None, &opts, None).unwrap_err();
         let text = err.to_string();
-        assert!(matches!(err, Error::Numerical(_)) && text.contains("/40"), "{text}");
+        assert!(
+            matches!(err, Error::Numerical(_)) && text.contains("/40"),
+            "{text}"
+        );
     }
 
     /// Kronecker pencil `K = L ⊗ S`, `M = I ⊗ T` (L: Dirichlet Laplacian on a grid, S, T dense
@@ -1659,7 +1703,12 @@ mod tests {
             }
         }
         let st = |x: &Mat<f64>| {
-            let mut c = CsrMatrix { nrows: dofs, ncols: dofs, indptr: vec![0], ..Default::default() };
+            let mut c = CsrMatrix {
+                nrows: dofs,
+                ncols: dofs,
+                indptr: vec![0],
+                ..Default::default()
+            };
             for i in 0..dofs {
                 for j in 0..dofs {
                     c.indices.push(j);
@@ -1671,7 +1720,10 @@ mod tests {
         };
         let mu = dense_eigenvalues(&st(&s), &st(&t));
         let lam = laplacian_spectrum(dims);
-        let mut exact: Vec<f64> = lam.iter().flat_map(|a| mu.iter().map(move |b| a * b)).collect();
+        let mut exact: Vec<f64> = lam
+            .iter()
+            .flat_map(|a| mu.iter().map(move |b| a * b))
+            .collect();
         exact.sort_by(f64::total_cmp);
         (k, mm, exact)
     }
@@ -1682,6 +1734,19 @@ mod tests {
         let res = solve(&k, &m, None, &options(24), None).unwrap();
         assert_spectrum(&res, &exact, 1e-9);
         assert!(m_orthonormality_error(&m, res.vectors.as_ref()) < 1e-10);
+    }
+
+    #[test]
+    fn badly_scaled_initial_shift_is_corrected() {
+        // One nearly pinned DOF makes max K_ii/M_ii ≈ 1e9, so σ₀ ≈ −1e3 ≫ the wanted λ ≲ 3.
+        let (mut k, m) = laplacian_pencil([6, 6, 6], |_| 1.0);
+        k.data[0] += 1e9;
+        let reference = dense_eigenvalues(&k, &m);
+        let res = solve(&k, &m, None, &options(12), None).unwrap();
+        // Re-chosen from the Ritz estimate of λ_12 (an upper bound): small against the spectrum.
+        assert!(res.shift < 0.0 && -res.shift < SHIFT_MAX_FRACTION * reference[0]);
+        assert_spectrum(&res, &reference, 1e-9);
+        assert!(res.residuals.iter().all(|&x| x < 1e-8));
     }
 
     /// `cargo test --release -p pienerf-precompute --lib modal::tests::benchmark -- --ignored
