@@ -17,6 +17,7 @@ pub mod pointcloud;
 pub mod qgmls;
 pub mod sampling;
 pub mod scene;
+pub mod statics;
 pub mod voxelize;
 pub mod winding;
 

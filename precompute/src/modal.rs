@@ -543,7 +543,7 @@ impl<'a> PencilPattern<'a> {
 }
 
 /// Sparse `LLᵀ` of `K − σM`: symbolic once, numeric per shift.
-struct ShiftedFactor<'a> {
+pub struct ShiftedFactor<'a> {
     k: &'a CsrMatrix,
     m: &'a CsrMatrix,
     pattern: PencilPattern<'a>,
@@ -554,7 +554,7 @@ struct ShiftedFactor<'a> {
 }
 
 impl<'a> ShiftedFactor<'a> {
-    fn analyse(k: &'a CsrMatrix, m: &'a CsrMatrix) -> Result<Self> {
+    pub fn analyse(k: &'a CsrMatrix, m: &'a CsrMatrix) -> Result<Self> {
         let pattern = PencilPattern::new(k, m);
         let n = k.nrows;
         let symbolic_a =
@@ -580,7 +580,7 @@ impl<'a> ShiftedFactor<'a> {
     }
 
     /// Numeric factorisation of `K − σM`.
-    fn factorize(&mut self, sigma: f64) -> Result<()> {
+    pub fn factorize(&mut self, sigma: f64) -> Result<()> {
         self.pattern
             .values(self.k, self.m, sigma, &mut self.a_values);
         let n = self.k.nrows;
@@ -622,7 +622,7 @@ impl<'a> ShiftedFactor<'a> {
     }
 
     /// `x ← (K − σM)⁻¹ x` for a dense block `x` (n × b).
-    fn solve_in_place(&self, x: MatMut<'_, f64>) {
+    pub fn solve_in_place(&self, x: MatMut<'_, f64>) {
         let req = self
             .symbolic
             .solve_in_place_scratch::<f64>(x.ncols(), par());

@@ -114,7 +114,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         progress: opts.progress,
     };
     let loaded = times.time("import", || scene::load(&opts.scene))?;
-    let ips = times.time("sample", || scene::integration_points(&loaded, &opts.scene, &settings))?;
+    let ips = times.time("sample", || scene::integration_points(loaded, &opts.scene, &settings))?;
     let ips = &ips;
     let positions = &ips.position;
     let kernels = times.time("kernels", || {

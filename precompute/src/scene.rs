@@ -3,7 +3,7 @@
 //! | input | recognised by | becomes |
 //! |---|---|---|
 //! | radiance grid `.h5` | extension `.h5`/`.hdf5` | trilinear [`RadianceGrid`] field, sampled |
-//! | 3DGS `.ply` | PLY header with `opacity`, `scale_0`, `rot_0` | Gaussian field, sampled |
+//! | 3DGS `.ply` | PLY header with `opacity`, `scale_0`, `rot_0` | Gaussian field, sampled with δ = 1 |
 //! | PIE-NeRF points `.ply` | PLY vertices with `vp` or `mass`, no faces | IPs as they are |
 //! | mesh `.ply` | PLY with a face element | mesh field (winding number), sampled |
 //! | mesh `.obj`, `.off` | extension | mesh field (winding number), sampled |
@@ -11,6 +11,7 @@
 use std::path::Path;
 
 use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP};
 
 use crate::error::{Error, Result};
 use crate::mesh::TriangleMesh;
@@ -18,8 +19,10 @@ use crate::sampling::{IntegrationPoints, Material, PinBox, SamplingOptions};
 
 /// A loaded scene.
 pub enum Scene {
-    /// A density/colour field to sample (grid or Gaussians).
+    /// A radiance grid to sample.
     Field(Box<dyn RadianceField>),
+    /// 3D Gaussian splats to sample (with the α step suited to splat densities).
+    Gaussians(Box<GaussianField>),
     /// A triangle mesh (sampled through its winding-number field).
     Mesh(Box<TriangleMesh>),
     /// A PIE-NeRF point cloud: integration points taken as they are.
@@ -72,9 +75,7 @@ pub fn load(path: &Path) -> Result<Scene> {
 fn load_ply(path: &Path) -> Result<Scene> {
     use crate::pointcloud::PlyKind;
     match crate::pointcloud::classify_ply(path)? {
-        PlyKind::Gaussians => Ok(Scene::Field(Box::new(
-            pienerf_runtime::field::gaussians::GaussianSplats::read_ply(path)?,
-        ))),
+        PlyKind::Gaussians => Ok(Scene::Gaussians(Box::new(GaussianField::from_ply(path)?))),
         PlyKind::PointCloud => Ok(Scene::Points(PointCloudPath(path.to_path_buf()))),
         PlyKind::Mesh => Ok(Scene::Mesh(Box::new(crate::mesh_ply::read_ply_mesh(path)?))),
     }
@@ -82,7 +83,7 @@ fn load_ply(path: &Path) -> Result<Scene> {
 
 /// Integration points of a loaded scene.
 pub fn integration_points(
-    scene: &Scene,
+    scene: Scene,
     path: &Path,
     settings: &SampleSettings,
 ) -> Result<IntegrationPoints> {
@@ -95,8 +96,15 @@ pub fn integration_points(
     };
     let ips = match scene {
         Scene::Field(field) => crate::sampling::sample_field(field.as_ref(), &options)?.0,
+        Scene::Gaussians(field) => {
+            let options = SamplingOptions {
+                delta: SUGGESTED_ALPHA_STEP,
+                ..options
+            };
+            crate::sampling::sample_field(field.as_ref(), &options)?.0
+        }
         Scene::Mesh(mesh) => {
-            let field = crate::voxelize::MeshField::new(mesh)?;
+            let field = crate::voxelize::MeshField::new(*mesh)?;
             crate::sampling::sample_field(&field, &options)?.0
         }
         Scene::Points(p) => crate::pointcloud::read_point_cloud(
