@@ -173,7 +173,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             resolution,
         } => {
             let mesh = pienerf_precompute::scene::load_mesh(&mesh)?;
-            let grid = pienerf_precompute::voxelize::voxelize(&mesh, resolution, None)?;
+            let bar = pipeline::progress_bar(1, "voxelize");
+            let progress = |done: usize, total: usize| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            };
+            let grid =
+                pienerf_precompute::voxelize::voxelize_with_progress(&mesh, resolution, Some(&progress))?;
+            bar.finish_and_clear();
             pienerf_runtime::field::grid_h5::write_grid(&output, &grid)?;
             let [x, y, z] = grid.dims;
             println!("wrote {} ({x}×{y}×{z} cells)", output.display());
