@@ -62,7 +62,8 @@ pub struct KernelOptions {
     /// k of the k-th nearest kernel that sets a kernel's initial radius (default 6).
     pub radius_neighbour: usize,
     /// Initial radius = this × distance to the `radius_neighbour`-th nearest kernel
-    /// (default 1.1, giving a median coverage of about 12–20 in solid parts).
+    /// (default 1.1). Coverage enforcement usually enlarges most radii further; measured median
+    /// coverage 15 (plate) to 20 (Spot).
     pub radius_factor: f64,
 }
 

@@ -297,7 +297,7 @@ pub fn evaluate_at(index: &KernelIndex, basis: Basis, x: [f64; 3]) -> Option<Poi
 
 /// Interpolates a displacement field at IP k from the global DOF vector `q` (layout
 /// `(i·S + a)·3 + c`, length ≥ kernels × 3S): returns `u[c]`, `∂u_c/∂x_j` as `grad[c][j]` and
-/// `∂²u_c/∂x_j∂x_l` as `hess[c][j][l]`.
+/// `∂²u_c/∂x_j∂x_l` as `hess[c][j][l]`. Panics if k or `q` is out of range (internal data).
 #[allow(clippy::type_complexity)]
 pub fn interpolate(
     sf: &ShapeFunctions,
@@ -1045,6 +1045,38 @@ mod tests {
         );
         let index = KernelIndex::new(&kernels).unwrap();
         assert!(evaluate_at(&index, Basis::Quadratic, [2.0, 0.1, 0.1]).is_none());
+    }
+
+    #[test]
+    fn ill_conditioned_fit_is_an_error() {
+        // A tiny kernel at x plus a huge one whose support barely reaches x: G ≈ P_AᵀP_A with
+        // singular values 1, ρ, ρ² for ρ ≈ 2e-4, i.e. a condition number near 1e15.
+        let kernels = Kernels {
+            position: vec![[0.0; 3], [1.0, 0.0, 0.0]],
+            radius: vec![1e-4, 1.0 + 1e-6],
+        };
+        let err = shape_functions(&kernels, &[[0.0; 3]], Basis::Quadratic).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("ill-conditioned") && msg.contains("2 covering"),
+            "{msg}"
+        );
+        let index = KernelIndex::new(&kernels).unwrap();
+        assert!(evaluate_at(&index, Basis::Quadratic, [0.0; 3]).is_none());
+    }
+
+    #[test]
+    fn evaluate_at_agrees_with_shape_functions() {
+        let (points, kernels) = fixture();
+        let (sf, _) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
+        let index = KernelIndex::new(&kernels).unwrap();
+        for k in [0, 17, 1234, points.len() - 1] {
+            let shape = evaluate_at(&index, Basis::Quadratic, points[k]).unwrap();
+            let e = sf.entries(k);
+            assert_eq!(shape.kernels, sf.kernel_index[e.clone()]);
+            assert_eq!(shape.value, sf.value[e.start * 10..e.end * 10]);
+            assert_eq!(shape.hessian, sf.hessian[e.start * 90..e.end * 90]);
+        }
     }
 
     #[test]
