@@ -20,6 +20,12 @@ use crate::scene::{self, SampleSettings};
 /// Default number of modes, rigid ones included (6 rigid + 14 elastic for a free body).
 pub const DEFAULT_MODES: usize = 20;
 
+/// Fewest IPs per kernel accepted. Each IP integrates 6 strain and 18 strain-gradient
+/// components against 30 DOFs per kernel; with fewer IPs than this per kernel the quadrature
+/// leaves spurious near-zero-energy modes (measured: a cantilever with 4 IPs per kernel came out
+/// 17% too soft, with 2 IPs per kernel 130%; see docs/BENCHMARKS.md).
+pub const MIN_IPS_PER_KERNEL: f64 = 8.0;
+
 /// Everything `build` needs to know.
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
@@ -117,6 +123,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let ips = times.time("sample", || scene::integration_points(loaded, &opts.scene, &settings))?;
     let ips = &ips;
     let positions = &ips.position;
+    check_integration_density(ips.len(), opts.kernels.target_count)?;
     let kernels = times.time("kernels", || {
         kernels::place_kernels(positions, &ips.volume, &opts.kernels)
     })?;
@@ -176,6 +183,18 @@ fn validate(opts: &BuildOptions) -> Result<()> {
         return Err(Error::Invalid(format!("--ip-spacing {h} must be positive")));
     }
     check_output_path(&opts.output)
+}
+
+/// Refuses discretisations with too few IPs per kernel (under-integration).
+fn check_integration_density(ips: usize, kernels: usize) -> Result<()> {
+    let ratio = ips as f64 / kernels.max(1) as f64;
+    if ratio < MIN_IPS_PER_KERNEL {
+        return Err(Error::Invalid(format!(
+            "{ips} integration points for {kernels} kernels is {ratio:.1} per kernel, fewer than \
+             {MIN_IPS_PER_KERNEL}: lower --ip-spacing or --kernels"
+        )));
+    }
+    Ok(())
 }
 
 /// The output's folder must exist and the output must not be a directory.

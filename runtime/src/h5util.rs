@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 /// Arrays with at least this many elements are chunked and deflate-compressed.
 pub const COMPRESS_MIN_ELEMENTS: usize = 4096;
 /// Deflate level used for large datasets (1 = fastest, 9 = smallest).
-pub const DEFLATE_LEVEL: u8 = 4;
+pub const DEFLATE_LEVEL: u8 = 1;
 /// Target elements per chunk along the first axis.
 const CHUNK_TARGET_ELEMENTS: usize = 1 << 16;
 

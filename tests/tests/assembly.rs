@@ -124,3 +124,21 @@ fn quadratic_basis_locks_far_less_than_linear_at_equal_dofs() {
     );
     assert!(eq <= el / 5.0, "quadratic error {eq} not ≤ 1/5 of linear {el}");
 }
+
+/// Refinement study of the static cantilever (printed; run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn cantilever_refinement_study() {
+    for (spacing, kernels, basis, h) in [
+        (0.005, 30, Basis::Quadratic, 0.01),
+        (0.005, 75, Basis::Linear, 0.01),
+        (0.005, 60, Basis::Quadratic, 0.01),
+        (0.005, 150, Basis::Linear, 0.01),
+    ] {
+        let (tip, reference) = cantilever_tip(spacing, kernels, basis, 1.0, h);
+        eprintln!(
+            "{basis:?} h {h} spacing {spacing} kernels {kernels}: tip {tip:.5e} Timoshenko {reference:.5e} error {:+.2}%",
+            100.0 * (tip - reference) / reference
+        );
+    }
+}

@@ -259,7 +259,7 @@ mod tests {
         let path = dir.path().join("scene.h5");
         let g = sample_grid();
         write_grid(&path, &g).unwrap();
-        assert!(!temp_sibling(&path).exists());
+        assert!(!crate::atomic::temporary_sibling(&path).exists());
         let r = read_grid(&path).unwrap();
         assert_eq!(r.dims, g.dims);
         assert_eq!(r.bbox, g.bbox);
@@ -371,6 +371,6 @@ mod tests {
         let mut g = sample_grid();
         g.density[0] = -1.0;
         assert!(matches!(write_grid(&path, &g), Err(Error::Invalid { .. })));
-        assert!(!path.exists() && !temp_sibling(&path).exists());
+        assert!(!path.exists() && !crate::atomic::temporary_sibling(&path).exists());
     }
 }
