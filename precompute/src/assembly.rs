@@ -64,9 +64,10 @@ struct LocalShapes {
 }
 
 impl LocalShapes {
-    fn gather(sf: &ShapeFunctions, k: usize) -> Self {
+    /// The shape data of IP k's entries from local entry `first` on.
+    fn gather(sf: &ShapeFunctions, k: usize, first: usize) -> Self {
         let s = sf.basis.slots();
-        let range = sf.entries(k);
+        let range = sf.entries(k).start + first..sf.entries(k).end;
         let count = range.len() * s;
         let mut out = LocalShapes {
             value: Vec::with_capacity(count),
@@ -174,22 +175,29 @@ fn assemble_row_block(
     nbrs.dedup();
     let width = nbrs.len() * 3 * s;
     let mut block = vec![0.0; 3 * s * width];
-    let mut col_of = Vec::new();
+    let mut columns = Vec::new();
+    let mut scratch: [Vec<f64>; 9] = Default::default();
     for &(k, local) in covered {
+        // Entries are sorted by kernel, so those with kernel ≥ i start at i's own entry: only
+        // the upper blocks (j ≥ i) are computed; `stitch_rows` mirrors the lower ones.
         let k = k as usize;
-        let shapes = LocalShapes::gather(sf, k);
+        let local = local as usize;
+        let shapes = LocalShapes::gather(sf, k, local);
         let f = IpFactors::new(ips, k);
-        col_of.clear();
-        col_of.extend(sf.entries(k).map(|e| {
+        columns.clear();
+        for e in sf.entries(k).skip(local) {
             let j = sf.kernel_index[e] as usize;
-            nbrs.binary_search(&j).expect("neighbour listed") * 3 * s
-        }));
+            let col0 = nbrs.binary_search(&j).expect("neighbour listed") * 3 * s;
+            columns.extend((0..s).map(|b| col0 + 3 * b));
+        }
         for a in 0..s {
-            let alpha = local as usize * s + a;
+            let alpha = a;
             let rows = &mut block[(3 * a) * width..(3 * a + 3) * width];
             match op {
-                Operator::Stiffness => add_stiffness_row(rows, width, &shapes, &f, alpha, &col_of, s),
-                Operator::Mass => add_mass_row(rows, width, &shapes, &f, alpha, &col_of, s),
+                Operator::Stiffness => {
+                    add_stiffness_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch)
+                }
+                Operator::Mass => add_mass_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch),
             }
         }
     }
@@ -198,47 +206,49 @@ fn assemble_row_block(
 }
 
 /// Adds `K_αβ` for all β of one IP into the three rows of α (`rows` is `[3][width]`).
+///
+/// Each of the nine entries `(c, d)` of the block is a linear combination, with coefficients
+/// from α, of the IP's 13 per-β vectors (∂_j N, ∂_l∂_j N, N); the combination runs as
+/// contiguous axpys over β (vectorised), then one scatter into the row block.
 fn add_stiffness_row(
     rows: &mut [f64],
     width: usize,
     sh: &LocalShapes,
     f: &IpFactors,
     alpha: usize,
-    col_of: &[usize],
-    s: usize,
+    columns: &[usize],
+    scratch: &mut [Vec<f64>; 9],
 ) {
     let ga: [f64; 3] = std::array::from_fn(|j| sh.grad[j][alpha]);
     let gla: [[f64; 3]; 3] = std::array::from_fn(|l| std::array::from_fn(|j| sh.hess[l][j][alpha]));
     let na = sh.value[alpha];
-    for (local_e, &col0) in col_of.iter().enumerate() {
-        for b in 0..s {
-            let beta = local_e * s + b;
-            let gb: [f64; 3] = std::array::from_fn(|j| sh.grad[j][beta]);
-            let mut diag = f.v_mu * dot3(&ga, &gb) + f.pin * na * sh.value[beta];
-            let mut t = [[0.0; 3]; 3];
-            for c in 0..3 {
-                for d in 0..3 {
-                    t[c][d] = f.v_mu * gb[c] * ga[d] + f.v_lambda * ga[c] * gb[d];
+    for (cd, out) in scratch.iter_mut().enumerate() {
+        let (c, d) = (cd / 3, cd % 3);
+        out.clear();
+        out.resize(columns.len(), 0.0);
+        // μ g_β,c g_α,d + λ g_α,c g_β,d
+        axpy(out, f.v_mu * ga[d], &sh.grad[c]);
+        axpy(out, f.v_lambda * ga[c], &sh.grad[d]);
+        for l in 0..3 {
+            axpy(out, f.w_lambda[l] * gla[l][c], &sh.hess[l][d]);
+        }
+        if c == d {
+            for j in 0..3 {
+                axpy(out, f.v_mu * ga[j], &sh.grad[j]);
+                for l in 0..3 {
+                    axpy(out, f.w_mu[l] * gla[l][j], &sh.hess[l][j]);
                 }
             }
-            for l in 0..3 {
-                let gl = &gla[l];
-                let glb: [f64; 3] = std::array::from_fn(|j| sh.hess[l][j][beta]);
-                diag += f.w_mu[l] * dot3(gl, &glb);
-                for c in 0..3 {
-                    for d in 0..3 {
-                        t[c][d] += f.w_lambda[l] * gl[c] * glb[d];
-                    }
-                }
+            if f.pin != 0.0 {
+                axpy(out, f.pin * na, &sh.value);
             }
-            let col = col0 + 3 * b;
-            for (c, tc) in t.iter().enumerate() {
-                let row = &mut rows[c * width + col..c * width + col + 3];
-                for d in 0..3 {
-                    row[d] += tc[d];
-                }
-                row[c] += diag;
-            }
+        }
+    }
+    for (cd, out) in scratch.iter().enumerate() {
+        let (c, d) = (cd / 3, cd % 3);
+        let row = &mut rows[c * width..(c + 1) * width];
+        for (&col, &v) in columns.iter().zip(out.iter()) {
+            row[col + d] += v;
         }
     }
 }
@@ -250,32 +260,61 @@ fn add_mass_row(
     sh: &LocalShapes,
     f: &IpFactors,
     alpha: usize,
-    col_of: &[usize],
-    s: usize,
+    columns: &[usize],
+    scratch: &mut [Vec<f64>; 9],
 ) {
-    let ga: [f64; 3] = std::array::from_fn(|j| sh.grad[j][alpha]);
-    let na = sh.value[alpha];
-    for (local_e, &col0) in col_of.iter().enumerate() {
-        for b in 0..s {
-            let beta = local_e * s + b;
-            let m = f.rho_v * na * sh.value[beta]
-                + (0..3).map(|l| f.rho_w[l] * ga[l] * sh.grad[l][beta]).sum::<f64>();
-            let col = col0 + 3 * b;
-            for c in 0..3 {
-                rows[c * width + col + c] += m;
-            }
+    let out = &mut scratch[0];
+    out.clear();
+    out.resize(columns.len(), 0.0);
+    axpy(out, f.rho_v * sh.value[alpha], &sh.value);
+    for l in 0..3 {
+        axpy(out, f.rho_w[l] * sh.grad[l][alpha], &sh.grad[l]);
+    }
+    for c in 0..3 {
+        let row = &mut rows[c * width..(c + 1) * width];
+        for (&col, &v) in columns.iter().zip(out.iter()) {
+            row[col + c] += v;
         }
     }
 }
 
-fn dot3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+/// `y += a x`.
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
 }
 
-/// Turns per-kernel row blocks into one CSR matrix, dropping nothing (structural zeros of a
-/// kernel pair's block are kept so that K and M share one pattern).
+/// Turns per-kernel upper row blocks into one full symmetric CSR matrix: block (i, j) for
+/// j ≥ i comes from kernel i's row block, for j < i it is the transpose of block (j, i).
+/// Structural zeros of a kernel pair's block are kept so that K and M share one pattern.
 fn stitch_rows(rows: Vec<(Vec<usize>, Vec<f64>)>, dofs: usize, block: usize) -> CsrMatrix {
-    let nnz: usize = rows.iter().map(|(n, _)| n.len() * block * block).sum();
+    let position = |j: usize, i: usize| rows[j].0.binary_search(&i).expect("symmetric pattern");
+    let parts: Vec<(Vec<usize>, Vec<f64>)> = (0..rows.len())
+        .into_par_iter()
+        .map(|i| {
+            let (nbrs, values) = &rows[i];
+            let width = nbrs.len() * block;
+            let mut indices = Vec::with_capacity(block * width);
+            let mut data = Vec::with_capacity(block * width);
+            for r in 0..block {
+                for (slot, &j) in nbrs.iter().enumerate() {
+                    indices.extend(j * block..(j + 1) * block);
+                    if j >= i {
+                        let start = r * width + slot * block;
+                        data.extend_from_slice(&values[start..start + block]);
+                    } else {
+                        let (other, other_values) = (&rows[j].0, &rows[j].1);
+                        let other_width = other.len() * block;
+                        let col = position(j, i) * block + r;
+                        data.extend((0..block).map(|c| other_values[c * other_width + col]));
+                    }
+                }
+            }
+            (indices, data)
+        })
+        .collect();
+    let nnz: usize = parts.iter().map(|(i, _)| i.len()).sum();
     let mut a = CsrMatrix {
         nrows: dofs,
         ncols: dofs,
@@ -284,15 +323,13 @@ fn stitch_rows(rows: Vec<(Vec<usize>, Vec<f64>)>, dofs: usize, block: usize) -> 
         data: Vec::with_capacity(nnz),
     };
     a.indptr.push(0);
-    for (nbrs, values) in rows {
-        let width = nbrs.len() * block;
+    for ((indices, data), (nbrs, _)) in parts.into_iter().zip(&rows) {
+        let row_len = nbrs.len() * block;
         for r in 0..block {
-            for &j in &nbrs {
-                a.indices.extend(j * block..(j + 1) * block);
-            }
-            a.data.extend_from_slice(&values[r * width..(r + 1) * width]);
-            a.indptr.push(a.indices.len());
+            a.indptr.push(a.indices.len() + (r + 1) * row_len);
         }
+        a.indices.extend(indices);
+        a.data.extend(data);
     }
     a
 }

@@ -72,6 +72,12 @@ pub struct BuildReport {
     pub eigenvalues: Vec<f64>,
     pub rigid_modes: usize,
     pub residuals: Vec<f64>,
+    /// Eigen-solver details: factorisation and iteration seconds, block iterations, restarts.
+    pub modal_seconds_factor: f64,
+    pub modal_seconds_iterate: f64,
+    pub modal_iterations: usize,
+    pub modal_restarts: usize,
+    pub shift: f64,
     pub seconds: StageTimes,
     pub pack: PathBuf,
 }
@@ -101,6 +107,10 @@ impl BuildReport {
             "eigenvalues": self.eigenvalues,
             "frequencies_hz": self.frequencies_hz(),
             "residuals": self.residuals,
+            "modal": { "seconds_factor": self.modal_seconds_factor,
+                       "seconds_iterate": self.modal_seconds_iterate,
+                       "block_iterations": self.modal_iterations,
+                       "restarts": self.modal_restarts, "shift": self.shift },
             "seconds": seconds,
             "pack": self.pack,
         })
@@ -164,6 +174,11 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         eigenvalues: modal.eigenvalues,
         rigid_modes: modal.rigid_modes,
         residuals: modal.residuals,
+        modal_seconds_factor: modal.seconds_factor,
+        modal_seconds_iterate: modal.seconds_iterate,
+        modal_iterations: modal.iterations,
+        modal_restarts: modal.restarts,
+        shift: modal.shift,
         seconds: times,
         pack,
     })
