@@ -613,7 +613,7 @@ fn distance_squared(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 /// Uniform grid over a point set for radius and k-nearest queries.
-pub(crate) struct PointGrid {
+pub struct PointGrid {
     origin: [f64; 3],
     cell: f64,
     dims: [usize; 3],
@@ -626,7 +626,7 @@ pub(crate) struct PointGrid {
 impl PointGrid {
     /// Grid with cell edge at least `cell` (enlarged so there are at most
     /// [`GRID_CELLS_PER_POINT`] cells per point). Points must be finite and non-empty.
-    pub(crate) fn new(points: &[[f64; 3]], cell: f64) -> Self {
+    pub fn new(points: &[[f64; 3]], cell: f64) -> Self {
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
         for p in points {
@@ -684,7 +684,7 @@ impl PointGrid {
     }
 
     /// Calls `f(index, distance²)` for every point within distance r of x (inclusive).
-    pub(crate) fn for_each_within(&self, x: [f64; 3], r: f64, mut f: impl FnMut(usize, f64)) {
+    pub fn for_each_within(&self, x: [f64; 3], r: f64, mut f: impl FnMut(usize, f64)) {
         let lo = self.cell_of([0, 1, 2].map(|a| x[a] - r));
         let hi = self.cell_of([0, 1, 2].map(|a| x[a] + r));
         let clamp = |v: isize, a: usize| v.clamp(0, self.dims[a] as isize - 1);

@@ -18,6 +18,7 @@ pub mod qgmls;
 pub mod sampling;
 pub mod scene;
 pub mod statics;
+pub mod supports;
 pub mod voxelize;
 pub mod winding;
 

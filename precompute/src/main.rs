@@ -59,10 +59,10 @@ struct BuildArgs {
     /// Modes to compute, rigid ones included (a free body has 6).
     #[arg(long, default_value_t = pipeline::DEFAULT_MODES)]
     modes: usize,
-    /// Target number of Q-GMLS kernels.
-    #[arg(long, default_value_t = KernelOptions::default().target_count)]
-    kernels: usize,
-    /// Integration-point grid spacing in scene units (default: longest box edge / 40).
+    /// Number of Q-GMLS kernels [default: 400, or IPs/24 when fewer].
+    #[arg(long)]
+    kernels: Option<usize>,
+    /// Integration-point grid spacing in scene units [default: about 12,000 IPs].
     #[arg(long)]
     ip_spacing: Option<f64>,
     /// Young's modulus, Pa.
@@ -102,10 +102,8 @@ impl BuildArgs {
             scene: self.scene.clone(),
             output: self.output.clone(),
             modes: self.modes,
-            kernels: KernelOptions {
-                target_count: self.kernels,
-                ..KernelOptions::default()
-            },
+            kernels: KernelOptions::default(),
+            kernel_count: self.kernels,
             ip_spacing: self.ip_spacing,
             material: Material {
                 young: self.young,

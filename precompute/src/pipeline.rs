@@ -16,6 +16,7 @@ use crate::modal::{self, ModalOptions};
 use crate::qgmls::{self, Basis};
 use crate::sampling::{IntegrationPoints, Material, PinBox};
 use crate::scene::{self, SampleSettings};
+use crate::supports;
 
 /// Default number of modes, rigid ones included (6 rigid + 14 elastic for a free body).
 pub const DEFAULT_MODES: usize = 20;
@@ -26,6 +27,18 @@ pub const DEFAULT_MODES: usize = 20;
 /// 17% too soft, with 2 IPs per kernel 130%; see docs/BENCHMARKS.md).
 pub const MIN_IPS_PER_KERNEL: f64 = 8.0;
 
+/// IPs per kernel aimed at by the default kernel count.
+pub const DEFAULT_IPS_PER_KERNEL: usize = 24;
+
+/// The default kernel count: the kernel module's default (400), or fewer when there are fewer
+/// than [`DEFAULT_IPS_PER_KERNEL`] IPs per kernel.
+pub fn default_kernel_count(ips: usize) -> usize {
+    KernelOptions::default()
+        .target_count
+        .min(ips / DEFAULT_IPS_PER_KERNEL)
+        .max(1)
+}
+
 /// Everything `build` needs to know.
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
@@ -33,7 +46,10 @@ pub struct BuildOptions {
     pub output: PathBuf,
     /// Modes to compute, rigid ones included.
     pub modes: usize,
+    /// Kernel placement settings; `kernel_count` overrides its target count.
     pub kernels: KernelOptions,
+    /// Kernels wanted (`None`: [`default_kernel_count`]).
+    pub kernel_count: Option<usize>,
     /// IP grid spacing in scene units (`None`: the sampler's default).
     pub ip_spacing: Option<f64>,
     pub material: Material,
@@ -69,6 +85,8 @@ pub struct BuildReport {
     pub dofs: usize,
     pub stiffness_nnz: usize,
     pub coverage: qgmls::CoverageReport,
+    /// (IP, kernel) pairs removed because the support reached the IP only across empty space.
+    pub disconnected_pairs: usize,
     pub eigenvalues: Vec<f64>,
     pub rigid_modes: usize,
     pub residuals: Vec<f64>,
@@ -101,7 +119,8 @@ impl BuildReport {
             "dofs": self.dofs,
             "stiffness_nnz": self.stiffness_nnz,
             "coverage": { "min": self.coverage.min, "median": self.coverage.median,
-                          "max": self.coverage.max, "worst_condition": self.coverage.worst_condition },
+                          "max": self.coverage.max, "worst_condition": self.coverage.worst_condition,
+                          "disconnected_pairs": self.disconnected_pairs },
             "modes": self.eigenvalues.len(),
             "rigid_modes": self.rigid_modes,
             "eigenvalues": self.eigenvalues,
@@ -133,11 +152,20 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let ips = times.time("sample", || scene::integration_points(loaded, &opts.scene, &settings))?;
     let ips = &ips;
     let positions = &ips.position;
-    check_integration_density(ips.len(), opts.kernels.target_count)?;
+    let kernel_opts = KernelOptions {
+        target_count: opts.kernel_count.unwrap_or_else(|| default_kernel_count(ips.len())),
+        ..opts.kernels.clone()
+    };
+    check_integration_density(ips.len(), kernel_opts.target_count)?;
     let kernels = times.time("kernels", || {
-        kernels::place_kernels(positions, &ips.volume, &opts.kernels)
+        kernels::place_kernels(positions, &ips.volume, &kernel_opts)
     })?;
-    let (sf, coverage) = times.time("shape", || qgmls::shape_functions(&kernels, positions, opts.basis))?;
+    let (sf, coverage, cut) = times.time("shape", || {
+        let (allowed, cut) = supports::connected_supports(positions, &ips.volume, &kernels);
+        let (sf, coverage) =
+            qgmls::shape_functions_restricted(&kernels, positions, opts.basis, Some(&allowed))?;
+        Ok((sf, coverage, cut))
+    })?;
     let (k, m) = times.time("assembly", || {
         let k = assembly::assemble(Operator::Stiffness, ips, &kernels, &sf);
         let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
@@ -171,6 +199,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         dofs,
         stiffness_nnz: k.nnz(),
         coverage,
+        disconnected_pairs: cut,
         eigenvalues: modal.eigenvalues,
         rigid_modes: modal.rigid_modes,
         residuals: modal.residuals,

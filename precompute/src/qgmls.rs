@@ -270,6 +270,18 @@ pub fn shape_functions(
     points: &[[f64; 3]],
     basis: Basis,
 ) -> Result<(ShapeFunctions, CoverageReport)> {
+    shape_functions_restricted(kernels, points, basis, None)
+}
+
+/// [`shape_functions`] where point k may only use the kernels in `allowed[k]` (ascending; e.g.
+/// the connected supports of [`crate::supports`]), unless fewer than
+/// [`MIN_RESTRICTED_COVERAGE`] of its covering kernels are allowed.
+pub fn shape_functions_restricted(
+    kernels: &Kernels,
+    points: &[[f64; 3]],
+    basis: Basis,
+    allowed: Option<&[Vec<u32>]>,
+) -> Result<(ShapeFunctions, CoverageReport)> {
     if points.is_empty() {
         return Err(Error::Invalid("shape functions: no points".into()));
     }
@@ -281,8 +293,24 @@ pub fn shape_functions(
     }
     let index = KernelIndex::new(kernels)?;
     match basis {
-        Basis::Quadratic => fill::<10>(&index, points, basis),
-        Basis::Linear => fill::<4>(&index, points, basis),
+        Basis::Quadratic => fill::<10>(&index, points, allowed, basis),
+        Basis::Linear => fill::<4>(&index, points, allowed, basis),
+    }
+}
+
+/// Fewest connected kernels an IP must keep for the restriction of
+/// [`shape_functions_restricted`] to apply; below it the IP keeps all Euclidean kernels.
+pub const MIN_RESTRICTED_COVERAGE: usize = 4;
+
+/// The kernels covering x (ascending), restricted to `allowed` (ascending) when given and when
+/// at least [`MIN_RESTRICTED_COVERAGE`] of them remain.
+fn covering_allowed(index: &KernelIndex, x: [f64; 3], allowed: Option<&[u32]>, out: &mut Vec<u32>) {
+    index.covering(x, out);
+    if let Some(allowed) = allowed {
+        let kept = out.iter().filter(|i| allowed.binary_search(i).is_ok()).count();
+        if kept >= MIN_RESTRICTED_COVERAGE {
+            out.retain(|i| allowed.binary_search(i).is_ok());
+        }
     }
 }
 
@@ -492,9 +520,10 @@ fn functional_matrix<const S: usize>(xi: [f64; 3], rho: f64) -> SMatrix<f64, S, 
 fn fit<const S: usize>(
     index: &KernelIndex,
     x: [f64; 3],
+    allowed: Option<&[u32]>,
     scratch: &mut Scratch<S>,
 ) -> Result<Fit, Failure> {
-    index.covering(x, &mut scratch.covering);
+    covering_allowed(index, x, allowed, &mut scratch.covering);
     let coverage = scratch.covering.len();
     if coverage == 0 {
         return Err(Failure::Uncovered);
@@ -610,7 +639,7 @@ fn evaluate_point<const S: usize>(index: &KernelIndex, x: [f64; 3]) -> Option<Po
         return None;
     }
     let mut scratch = Scratch::<S>::new();
-    let fit = fit(index, x, &mut scratch).ok()?;
+    let fit = fit(index, x, None, &mut scratch).ok()?;
     let m = scratch.covering.len();
     let mut shape = PointShape {
         kernels: scratch.covering.clone(),
@@ -676,6 +705,7 @@ fn split_chunks<'a, const S: usize>(
 fn fill_chunk<const S: usize>(
     index: &KernelIndex,
     points: &[[f64; 3]],
+    allowed: Option<&[Vec<u32>]>,
     offset: &[usize],
     scratch: &mut Scratch<S>,
     chunk: Chunk<'_>,
@@ -683,7 +713,8 @@ fn fill_chunk<const S: usize>(
     let mut worst = (0.0f64, chunk.first);
     let base = offset[chunk.first];
     for k in chunk.first..chunk.first + chunk.count {
-        let fit = fit(index, points[k], scratch).map_err(|f| (k, f))?;
+        let mask = allowed.map(|a| a[k].as_slice());
+        let fit = fit(index, points[k], mask, scratch).map_err(|f| (k, f))?;
         if fit.condition > worst.0 {
             worst = (fit.condition, k);
         }
@@ -703,9 +734,17 @@ fn fill_chunk<const S: usize>(
 fn fill<const S: usize>(
     index: &KernelIndex,
     points: &[[f64; 3]],
+    allowed: Option<&[Vec<u32>]>,
     basis: Basis,
 ) -> Result<(ShapeFunctions, CoverageReport)> {
-    let counts: Vec<usize> = points.par_iter().map(|&x| index.coverage(x)).collect();
+    let counts: Vec<usize> = points
+        .par_iter()
+        .enumerate()
+        .map_init(Vec::new, |buf, (k, &x)| {
+            covering_allowed(index, x, allowed.map(|a| a[k].as_slice()), buf);
+            buf.len()
+        })
+        .collect();
     if let Some(k) = counts.iter().position(|&c| c == 0) {
         return Err(Failure::Uncovered.into_error(k, points[k]));
     }
@@ -734,7 +773,7 @@ fn fill<const S: usize>(
     let results: Vec<_> = chunks
         .into_par_iter()
         .map_init(Scratch::<S>::new, |scratch, chunk| {
-            fill_chunk(index, points, offset, scratch, chunk)
+            fill_chunk(index, points, allowed, offset, scratch, chunk)
         })
         .collect();
     let mut worst = (0.0f64, 0usize);

@@ -487,6 +487,32 @@ fn remove_specks(
     kept
 }
 
+/// IPs wanted by the default spacing (about 12k: enough quadrature for the default 400 kernels
+/// — 30 IPs per kernel — while keeping the Spot build within seconds).
+pub const DEFAULT_TARGET_IPS: usize = 12_000;
+
+/// Cells along the longest box edge of the cheap occupancy pass behind [`default_spacing`].
+pub const ESTIMATE_CELLS_ALONG_LONGEST: usize = 48;
+
+/// The default IP spacing (scene units): a cheap coarse pass (no boundary refinement) estimates
+/// the occupied volume V, and the spacing is `(V / DEFAULT_TARGET_IPS)^⅓`, so thin and compact
+/// shapes alike get about [`DEFAULT_TARGET_IPS`] IPs.
+pub fn default_spacing(field: &dyn RadianceField, opts: &SamplingOptions) -> Result<f64> {
+    let bbox = field.bbox();
+    let longest = bbox.extent().max();
+    let coarse = SamplingOptions {
+        spacing: Some(longest / ESTIMATE_CELLS_ALONG_LONGEST as f64),
+        subsamples: 2,
+        boundary_subsamples: 2,
+        scale: 1.0,
+        pins: Vec::new(),
+        min_speck_fraction: None,
+        ..opts.clone()
+    };
+    let (_, report) = sample_field(field, &coarse)?;
+    Ok((report.total_volume / DEFAULT_TARGET_IPS as f64).cbrt())
+}
+
 /// Places integration points in the occupied part of `field` (see the comment above
 /// [`DEFAULT_CELLS_ALONG_LONGEST`] for the method). Positions, volumes and extents are returned
 /// in metres (`opts.scale` metres per scene unit); pin boxes are tested in scene units.

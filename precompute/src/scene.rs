@@ -87,25 +87,28 @@ pub fn integration_points(
     path: &Path,
     settings: &SampleSettings,
 ) -> Result<IntegrationPoints> {
-    let options = SamplingOptions {
+    let mut options = SamplingOptions {
         spacing: settings.spacing,
         scale: settings.scale,
         material: settings.material,
         pins: settings.pins.clone(),
         ..SamplingOptions::default()
     };
+    let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {
+        if options.spacing.is_none() {
+            options.spacing = Some(crate::sampling::default_spacing(field, options)?);
+        }
+        crate::sampling::sample_field(field, options).map(|(ips, _)| ips)
+    };
     let ips = match scene {
-        Scene::Field(field) => crate::sampling::sample_field(field.as_ref(), &options)?.0,
+        Scene::Field(field) => sample(field.as_ref(), &mut options)?,
         Scene::Gaussians(field) => {
-            let options = SamplingOptions {
-                delta: SUGGESTED_ALPHA_STEP,
-                ..options
-            };
-            crate::sampling::sample_field(field.as_ref(), &options)?.0
+            options.delta = SUGGESTED_ALPHA_STEP;
+            sample(field.as_ref(), &mut options)?
         }
         Scene::Mesh(mesh) => {
             let field = crate::voxelize::MeshField::new(*mesh)?;
-            crate::sampling::sample_field(&field, &options)?.0
+            sample(&field, &mut options)?
         }
         Scene::Points(p) => crate::pointcloud::read_point_cloud(
             &p.0,
