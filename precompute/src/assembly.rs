@@ -43,7 +43,7 @@ use crate::qgmls::ShapeFunctions;
 use crate::sampling::IntegrationPoints;
 
 /// Pin penalty relative to the stiffness of the pinned IP's own cell (dimensionless).
-pub const PIN_PENALTY: f64 = 1.0e4;
+pub const PIN_PENALTY: f64 = 1.0e3;
 
 /// Which matrix to assemble.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -197,7 +197,9 @@ fn assemble_row_block(
                 Operator::Stiffness => {
                     add_stiffness_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch)
                 }
-                Operator::Mass => add_mass_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch),
+                Operator::Mass => {
+                    add_mass_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch)
+                }
             }
         }
     }

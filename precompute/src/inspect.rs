@@ -84,25 +84,64 @@ impl Summary {
         let _ = writeln!(s, "  input        {}", p.input_file);
         let _ = writeln!(s, "  command      {}", p.command_line);
         let pinned = m.ips.pinned.iter().filter(|&&p| p).count();
-        let _ = writeln!(s, "  IPs          {} ({pinned} pinned), volume {:.6} m³, mass {:.6} kg",
-            m.ips.len(), m.ips.volume.iter().sum::<f64>(), m.rigid.mass);
+        let _ = writeln!(
+            s,
+            "  IPs          {} ({pinned} pinned), volume {:.6} m³, mass {:.6} kg",
+            m.ips.len(),
+            m.ips.volume.iter().sum::<f64>(),
+            m.rigid.mass
+        );
         if let Some(f) = &self.full {
-            let _ = writeln!(s, "  kernels      {} ({} basis), {} DOFs, K has {} non-zeros",
-                f.kernel_radius.len(), f.basis, f.stiffness.nrows, f.stiffness.nnz());
+            let _ = writeln!(
+                s,
+                "  kernels      {} ({} basis), {} DOFs, K has {} non-zeros",
+                f.kernel_radius.len(),
+                f.basis,
+                f.stiffness.nrows,
+                f.stiffness.nnz()
+            );
         }
         let _ = writeln!(s, "  cubature     {} points", m.cubature.ip_index.len());
-        let _ = writeln!(s, "  memory       file {:.1} MB, runtime mode data {:.1} MB",
-            self.file_bytes as f64 / 1e6, self.mode_data_bytes() as f64 / 1e6);
+        let _ = writeln!(
+            s,
+            "  memory       file {:.1} MB, runtime mode data {:.1} MB",
+            self.file_bytes as f64 / 1e6,
+            self.mode_data_bytes() as f64 / 1e6
+        );
         if !p.stage_seconds.is_empty() {
-            let stages: Vec<String> = p.stage_seconds.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+            let stages: Vec<String> = p
+                .stage_seconds
+                .iter()
+                .map(|(k, v)| format!("{k} {v:.2}"))
+                .collect();
             let _ = writeln!(s, "  seconds      {}", stages.join(", "));
         }
-        let _ = writeln!(s, "  modes        {} ({} rigid)", m.modes.count(), m.modes.rigid_modes);
-        let _ = writeln!(s, "     #   frequency (Hz)    eigenvalue (rad²/s²)   residual");
+        let _ = writeln!(
+            s,
+            "  modes        {} ({} rigid)",
+            m.modes.count(),
+            m.modes.rigid_modes
+        );
+        let _ = writeln!(
+            s,
+            "     #   frequency (Hz)    eigenvalue (rad²/s²)   residual"
+        );
         let residuals = self.full.as_ref().map(|f| &f.residuals);
-        for (i, (f, l)) in m.modes.frequencies_hz().iter().zip(&m.modes.eigenvalues).enumerate() {
-            let kind = if i < m.modes.rigid_modes { " rigid" } else { "" };
-            let res = residuals.and_then(|r| r.get(i)).map_or("-".to_string(), |r| format!("{r:.1e}"));
+        for (i, (f, l)) in m
+            .modes
+            .frequencies_hz()
+            .iter()
+            .zip(&m.modes.eigenvalues)
+            .enumerate()
+        {
+            let kind = if i < m.modes.rigid_modes {
+                " rigid"
+            } else {
+                ""
+            };
+            let res = residuals
+                .and_then(|r| r.get(i))
+                .map_or("-".to_string(), |r| format!("{r:.1e}"));
             let _ = writeln!(s, "  {i:4}   {f:14.4}    {l:20.6e}   {res}{kind}");
         }
         s

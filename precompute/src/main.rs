@@ -11,7 +11,11 @@ use pienerf_precompute::sampling::{Material, PinBox};
 use pienerf_precompute::{Error, inspect};
 
 #[derive(Parser)]
-#[command(name = "pienerf-precompute", version, about = "Build reduced-order elastodynamic models of captured objects")]
+#[command(
+    name = "pienerf-precompute",
+    version,
+    about = "Build reduced-order elastodynamic models of captured objects"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -176,8 +180,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bar.set_length(total as u64);
                 bar.set_position(done as u64);
             };
-            let grid =
-                pienerf_precompute::voxelize::voxelize_with_progress(&mesh, resolution, Some(&progress))?;
+            let grid = pienerf_precompute::voxelize::voxelize_with_progress(
+                &mesh,
+                resolution,
+                Some(&progress),
+            )?;
             bar.finish_and_clear();
             pienerf_runtime::field::grid_h5::write_grid(&output, &grid)?;
             let [x, y, z] = grid.dims;
@@ -198,7 +205,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
     println!(
         "{}: {} IPs ({} pinned, {:.6} m³), {} kernels, {} DOFs, K nnz {}",
-        args.output.display(), r.ips, r.pinned_ips, r.total_volume, r.kernels, r.dofs, r.stiffness_nnz
+        args.output.display(),
+        r.ips,
+        r.pinned_ips,
+        r.total_volume,
+        r.kernels,
+        r.dofs,
+        r.stiffness_nnz
     );
     println!(
         "coverage min/median/max {}/{}/{}, worst condition {:.2e}",
@@ -209,6 +222,11 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
         let kind = if i < r.rigid_modes { "  rigid" } else { "" };
         println!("{i:4}  {f:14.4}   {res:.1e}{kind}");
     }
-    let stages: Vec<String> = r.seconds.0.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+    let stages: Vec<String> = r
+        .seconds
+        .0
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.2}"))
+        .collect();
     println!("seconds: {}", stages.join(", "));
 }

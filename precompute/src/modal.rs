@@ -79,6 +79,12 @@ const DROP_TOLERANCE: f64 = 1e-10;
 /// The Ritz residual estimates (shift-invert space, relative to θ) must first reach this fraction
 /// of the tolerance before true residuals are computed: true residuals run about 10× higher.
 const INNER_TOLERANCE_INITIAL: f64 = 0.1;
+/// Below this inner tolerance the Ritz estimates sit at rounding level: further iterations
+/// cannot lower the true residual, whose floor is about ε·‖K‖/λ for a stiff (pinned) K.
+const INNER_TOLERANCE_FLOOR: f64 = 1e-15;
+/// Modes whose true residual stalled at the rounding floor are accepted (and their residuals
+/// reported) when below this; otherwise the solve fails.
+const STALLED_RESIDUAL_LIMIT: f64 = 1e-6;
 /// Each time the Ritz estimates pass but true residuals do not, the inner tolerance shrinks so.
 const INNER_TOLERANCE_REDUCTION: f64 = 1e-2;
 /// Between restarts the basis grows by `EXPANSION_FACTOR × ⌈nev/b⌉` blocks (ARPACK's `ncv ≈ 2 nev`
@@ -551,7 +557,11 @@ const ORDERING_BLOCKS: [usize; 3] = [30, 12, 3];
 /// block stays contiguous. That is both much cheaper to compute and gives the supernodal
 /// factorisation whole blocks. Returns (forward, inverse) permutations, or `None` when no block
 /// structure is found (then plain AMD is used).
-fn block_ordering(indptr: &[usize], indices: &[usize], n: usize) -> Option<(Vec<usize>, Vec<usize>)> {
+fn block_ordering(
+    indptr: &[usize],
+    indices: &[usize],
+    n: usize,
+) -> Option<(Vec<usize>, Vec<usize>)> {
     let b = ORDERING_BLOCKS
         .into_iter()
         .find(|&b| n % b == 0 && n > b && has_block_pattern(indptr, indices, n, b))?;
@@ -567,8 +577,19 @@ fn block_ordering(indptr: &[usize], indices: &[usize], n: usize) -> Option<(Vec<
     let graph = SymbolicSparseColMatRef::new_checked(nb, nb, &bptr, None, &bidx);
     let mut fwd = vec![0usize; nb];
     let mut inv = vec![0usize; nb];
-    let mut mem = MemBuffer::try_new(faer::sparse::linalg::amd::order_scratch::<usize>(nb, bidx.len())).ok()?;
-    faer::sparse::linalg::amd::order(&mut fwd, &mut inv, graph, Default::default(), MemStack::new(&mut mem)).ok()?;
+    let mut mem = MemBuffer::try_new(faer::sparse::linalg::amd::order_scratch::<usize>(
+        nb,
+        bidx.len(),
+    ))
+    .ok()?;
+    faer::sparse::linalg::amd::order(
+        &mut fwd,
+        &mut inv,
+        graph,
+        Default::default(),
+        MemStack::new(&mut mem),
+    )
+    .ok()?;
     let forward: Vec<usize> = fwd.iter().flat_map(|&p| p * b..(p + 1) * b).collect();
     let mut inverse = vec![0usize; n];
     for (new, &old) in forward.iter().enumerate() {
@@ -582,7 +603,9 @@ fn has_block_pattern(indptr: &[usize], indices: &[usize], n: usize, b: usize) ->
     (0..n / b).all(|p| {
         let first = &indices[indptr[p * b]..indptr[p * b + 1]];
         first.len() % b == 0
-            && first.chunks_exact(b).all(|c| c[0] % b == 0 && c.windows(2).all(|w| w[1] == w[0] + 1))
+            && first
+                .chunks_exact(b)
+                .all(|c| c[0] % b == 0 && c.windows(2).all(|w| w[1] == w[0] + 1))
             && (1..b).all(|r| &indices[indptr[p * b + r]..indptr[p * b + r + 1]] == first)
     })
 }
@@ -606,16 +629,16 @@ impl<'a> ShiftedFactor<'a> {
             SymbolicSparseColMatRef::new_checked(n, n, &pattern.indptr, None, &pattern.indices);
         let ordering = block_ordering(&pattern.indptr, &pattern.indices, n);
         let order = match &ordering {
-            Some((fwd, inv)) => SymmetricOrdering::Custom(faer::perm::PermRef::new_checked(fwd, inv, n)),
+            Some((fwd, inv)) => {
+                SymmetricOrdering::Custom(faer::perm::PermRef::new_checked(fwd, inv, n))
+            }
             None => SymmetricOrdering::Amd,
         };
-        let symbolic = factorize_symbolic_cholesky(
-            symbolic_a,
-            Side::Lower,
-            order,
-            Default::default(),
-        )
-        .map_err(|e| Error::Numerical(format!("modal: symbolic Cholesky of K − σM: {e:?}")))?;
+        let symbolic =
+            factorize_symbolic_cholesky(symbolic_a, Side::Lower, order, Default::default())
+                .map_err(|e| {
+                    Error::Numerical(format!("modal: symbolic Cholesky of K − σM: {e:?}"))
+                })?;
         let nnz = pattern.nnz();
         let len_l = symbolic.len_val();
         Ok(Self {
@@ -1181,7 +1204,8 @@ impl<'a> Lanczos<'a> {
                 let (phi, mphi) = self.ritz_vectors(&ritz, nev);
                 let (lambdas, residuals) = self.true_residuals(phi.as_ref(), mphi.as_ref());
                 worst = residuals.iter().cloned().fold(0.0, f64::max);
-                if worst <= self.tolerance {
+                let stalled = inner <= INNER_TOLERANCE_FLOOR && worst <= STALLED_RESIDUAL_LIMIT;
+                if worst <= self.tolerance || stalled {
                     return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
                 }
                 inner *= INNER_TOLERANCE_REDUCTION;

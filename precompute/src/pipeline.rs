@@ -109,8 +109,12 @@ impl BuildReport {
     }
 
     pub fn to_json(&self) -> serde_json::Value {
-        let seconds: serde_json::Map<String, serde_json::Value> =
-            self.seconds.0.iter().map(|(k, v)| (k.clone(), json!(v))).collect();
+        let seconds: serde_json::Map<String, serde_json::Value> = self
+            .seconds
+            .0
+            .iter()
+            .map(|(k, v)| (k.clone(), json!(v)))
+            .collect();
         json!({
             "ips": self.ips,
             "pinned_ips": self.pinned_ips,
@@ -149,11 +153,15 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         progress: opts.progress,
     };
     let loaded = times.time("import", || scene::load(&opts.scene))?;
-    let ips = times.time("sample", || scene::integration_points(loaded, &opts.scene, &settings))?;
+    let ips = times.time("sample", || {
+        scene::integration_points(loaded, &opts.scene, &settings)
+    })?;
     let ips = &ips;
     let positions = &ips.position;
     let kernel_opts = KernelOptions {
-        target_count: opts.kernel_count.unwrap_or_else(|| default_kernel_count(ips.len())),
+        target_count: opts
+            .kernel_count
+            .unwrap_or_else(|| default_kernel_count(ips.len())),
         ..opts.kernels.clone()
     };
     check_integration_density(ips.len(), kernel_opts.target_count)?;
@@ -190,7 +198,9 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let full = full_space(&kernels, opts, k.clone(), m.clone(), &modal, dofs);
         export::write(&opts.output, &model, &full)
     })?;
-    times.0.push(("total".into(), total.elapsed().as_secs_f64()));
+    times
+        .0
+        .push(("total".into(), total.elapsed().as_secs_f64()));
     Ok(BuildReport {
         ips: ips.len(),
         pinned_ips: ips.pinned.iter().filter(|&&p| p).count(),
@@ -216,7 +226,10 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
 fn validate(opts: &BuildOptions) -> Result<()> {
     opts.material.validate().map_err(Error::Invalid)?;
     if !(opts.scale.is_finite() && opts.scale > 0.0) {
-        return Err(Error::Invalid(format!("--scale {} must be positive", opts.scale)));
+        return Err(Error::Invalid(format!(
+            "--scale {} must be positive",
+            opts.scale
+        )));
     }
     if opts.modes == 0 {
         return Err(Error::Invalid("--modes must be at least 1".into()));
@@ -244,7 +257,10 @@ fn check_integration_density(ips: usize, kernels: usize) -> Result<()> {
 /// The output's folder must exist and the output must not be a directory.
 fn check_output_path(path: &Path) -> Result<()> {
     if path.is_dir() {
-        return Err(Error::Invalid(format!("output {} is a directory", path.display())));
+        return Err(Error::Invalid(format!(
+            "output {} is a directory",
+            path.display()
+        )));
     }
     let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
     if let Some(parent) = parent
@@ -281,7 +297,13 @@ fn solve_modes(
             b.set_position(done as u64);
         }
     };
-    let result = modal::solve(k, m, rigid.as_ref().map(|r| r.as_ref()), &modal_opts, Some(&callback));
+    let result = modal::solve(
+        k,
+        m,
+        rigid.as_ref().map(|r| r.as_ref()),
+        &modal_opts,
+        Some(&callback),
+    );
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -324,7 +346,11 @@ fn full_space(
         }
     }
     FullSpace {
-        kernel_position: kernels.position.iter().map(|p| p.map(|v| v / opts.scale)).collect(),
+        kernel_position: kernels
+            .position
+            .iter()
+            .map(|p| p.map(|v| v / opts.scale))
+            .collect(),
         kernel_radius: kernels.radius.iter().map(|r| r / opts.scale).collect(),
         basis: match opts.basis {
             Basis::Quadratic => "quadratic".into(),

@@ -307,7 +307,10 @@ pub const MIN_RESTRICTED_COVERAGE: usize = 4;
 fn covering_allowed(index: &KernelIndex, x: [f64; 3], allowed: Option<&[u32]>, out: &mut Vec<u32>) {
     index.covering(x, out);
     if let Some(allowed) = allowed {
-        let kept = out.iter().filter(|i| allowed.binary_search(i).is_ok()).count();
+        let kept = out
+            .iter()
+            .filter(|i| allowed.binary_search(i).is_ok())
+            .count();
         if kept >= MIN_RESTRICTED_COVERAGE {
             out.retain(|i| allowed.binary_search(i).is_ok());
         }

@@ -523,7 +523,9 @@ pub fn sample_field(
     let start = Instant::now();
     opts.validate()?;
     let lat = Lattice::cover(field, opts.spacing)?;
-    let sigma_min = opts.density_threshold();
+    let sigma_min = field
+        .surface_density()
+        .unwrap_or_else(|| opts.density_threshold());
     let (mut samples, boundary_cells, max_density) = sample_cells(field, &lat, opts, sigma_min);
     let mut report = SamplingReport {
         spacing: lat.h,

@@ -216,6 +216,7 @@ pub fn voxelize_with_progress(
         bbox: frame.bbox(),
         density,
         rgb,
+        surface_density: Some(INSIDE_DENSITY / 2.0),
     })
 }
 

@@ -72,7 +72,11 @@ fn inspect_rejects_bad_files_with_one_line() {
         .new_attr::<hdf5::types::VarLenUnicode>()
         .create("format")
         .unwrap()
-        .write_scalar(&"pienerf-radiance-grid".parse::<hdf5::types::VarLenUnicode>().unwrap())
+        .write_scalar(
+            &"pienerf-radiance-grid"
+                .parse::<hdf5::types::VarLenUnicode>()
+                .unwrap(),
+        )
         .unwrap();
     assert_one_line_error(&foreign, "pienerf-radiance-grid");
 
@@ -82,9 +86,17 @@ fn inspect_rejects_bad_files_with_one_line() {
         f.new_attr::<hdf5::types::VarLenUnicode>()
             .create("format")
             .unwrap()
-            .write_scalar(&"pienerf-model".parse::<hdf5::types::VarLenUnicode>().unwrap())
+            .write_scalar(
+                &"pienerf-model"
+                    .parse::<hdf5::types::VarLenUnicode>()
+                    .unwrap(),
+            )
             .unwrap();
-        f.new_attr::<u32>().create("format_version").unwrap().write_scalar(&7u32).unwrap();
+        f.new_attr::<u32>()
+            .create("format_version")
+            .unwrap()
+            .write_scalar(&7u32)
+            .unwrap();
     }
     assert_one_line_error(&versioned, "version 7");
     assert_one_line_error(&dir.path().join("absent.h5"), "absent.h5");

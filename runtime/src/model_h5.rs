@@ -341,7 +341,10 @@ fn read_stage_seconds(file: &hdf5::File, path: &Path) -> Result<Vec<(String, f64
         .map(String::from)
         .collect();
     if names.len() != secs.len() {
-        return Err(Error::invalid(path, "stage_names and stage_seconds differ in length"));
+        return Err(Error::invalid(
+            path,
+            "stage_names and stage_seconds differ in length",
+        ));
     }
     Ok(names.into_iter().zip(secs).collect())
 }

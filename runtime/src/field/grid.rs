@@ -28,6 +28,10 @@ pub struct RadianceGrid {
     pub density: Vec<f32>,
     /// `[nz][ny][nx][3]` colours.
     pub rgb: Vec<f32>,
+    /// The density level of the object's surface, when known (a grid voxelized from a surface
+    /// stores `INSIDE_DENSITY / 2`, the level that trilinear interpolation puts on the surface).
+    /// Samplers use it as their occupancy threshold instead of the α rule.
+    pub surface_density: Option<f64>,
 }
 
 impl RadianceGrid {
@@ -39,6 +43,7 @@ impl RadianceGrid {
             bbox,
             density,
             rgb,
+            surface_density: None,
         };
         grid.validate()
             .map_err(|r| Error::Other(format!("radiance grid: {r}")))?;
@@ -129,6 +134,7 @@ impl RadianceGrid {
             bbox,
             density: Vec::new(),
             rgb: Vec::new(),
+            surface_density: None,
         };
         let n: usize = dims.iter().product();
         let values: Vec<(f32, [f32; 3])> = (0..n)
@@ -202,6 +208,10 @@ impl RadianceGrid {
 }
 
 impl RadianceField for RadianceGrid {
+    fn surface_density(&self) -> Option<f64> {
+        self.surface_density
+    }
+
     /// Trilinear density; 0 outside the box.
     fn density(&self, x: &Point3<f64>) -> f64 {
         self.stencil(x).map_or(0.0, |s| self.density_at(&s))
@@ -241,6 +251,7 @@ mod tests {
             bbox: unit_box(),
             density: vec![0.0; dims.iter().product()],
             rgb: vec![0.5; 3 * dims.iter().product::<usize>()],
+            surface_density: None,
         };
         for z in 0..dims[2] {
             for y in 0..dims[1] {

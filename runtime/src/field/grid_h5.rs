@@ -73,6 +73,11 @@ pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
         bbox: Aabb::new(Point3::from(bbox_min), Point3::from(bbox_max)),
         density: density_ds.read_raw::<f32>().map_err(h5)?,
         rgb: rgb_ds.read_raw::<f32>().map_err(h5)?,
+        surface_density: file
+            .attr("surface_density")
+            .and_then(|a| a.read_scalar::<f64>())
+            .ok()
+            .filter(|v| v.is_finite() && *v > 0.0),
     };
     grid.validate().map_err(|r| Error::invalid(path, r))?;
     Ok(grid)
@@ -125,6 +130,11 @@ fn write_grid_file(path: &Path, grid: &RadianceGrid) -> hdf5::Result<()> {
     file.new_attr::<VarLenUnicode>()
         .create("format")?
         .write_scalar(&format)?;
+    if let Some(level) = grid.surface_density {
+        file.new_attr::<f64>()
+            .create("surface_density")?
+            .write_scalar(&level)?;
+    }
     file.close()
 }
 

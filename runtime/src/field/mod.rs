@@ -50,6 +50,12 @@ pub trait RadianceField: Send + Sync {
     /// 3DGS store it; the renderer composites in that space as they do).
     fn rgb(&self, x: &Point3<f64>) -> [f64; 3];
 
+    /// The density level of the object's surface, when the field knows it (e.g. grids
+    /// voxelized from a mesh); samplers then use it as their occupancy threshold.
+    fn surface_density(&self) -> Option<f64> {
+        None
+    }
+
     /// Bounding box of the region where the density may be non-zero.
     fn bbox(&self) -> Aabb;
 

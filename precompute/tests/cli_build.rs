@@ -1,0 +1,226 @@
+//! `pienerf-precompute build` and `voxelize` end to end on small scenes of every input kind,
+//! and their one-line errors on bad input.
+
+use std::path::Path;
+use std::process::Command;
+
+use pienerf_runtime::ply::{Element, PlyFormat, ScalarType, write_ply};
+
+fn precompute(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pienerf-precompute"))
+        .args(args)
+        .output()
+        .expect("run pienerf-precompute")
+}
+
+fn write_box_obj(path: &Path, lo: [f64; 3], hi: [f64; 3]) {
+    let mut s = String::new();
+    for ix in 0..2 {
+        for iy in 0..2 {
+            for iz in 0..2 {
+                let p = [[lo[0], hi[0]][ix], [lo[1], hi[1]][iy], [lo[2], hi[2]][iz]];
+                s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+            }
+        }
+    }
+    for q in [
+        [0, 1, 3, 2],
+        [4, 6, 7, 5],
+        [0, 4, 5, 1],
+        [2, 3, 7, 6],
+        [0, 2, 6, 4],
+        [1, 5, 7, 3],
+    ] {
+        let [a, b, c, d] = q.map(|i: usize| i + 1);
+        s += &format!("f {a} {b} {c}\nf {a} {c} {d}\n");
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+const SMALL: [&str; 6] = ["--ip-spacing", "0.04", "--kernels", "20", "--modes", "9"];
+
+fn build_json(scene: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "build",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let o = precompute(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("JSON summary")
+}
+
+#[test]
+fn build_mesh_writes_model_and_pack_and_inspect_agrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("box.obj");
+    write_box_obj(&scene, [0.0; 3], [0.4, 0.3, 0.2]);
+    let out = dir.path().join("model.h5");
+    let v = build_json(&scene, &out, &SMALL);
+    for key in [
+        "ips",
+        "kernels",
+        "dofs",
+        "modes",
+        "rigid_modes",
+        "frequencies_hz",
+        "residuals",
+    ] {
+        assert!(!v[key].is_null(), "missing {key}");
+    }
+    for stage in [
+        "import", "sample", "kernels", "shape", "assembly", "modal", "export", "total",
+    ] {
+        assert!(
+            v["seconds"][stage].as_f64().unwrap() >= 0.0,
+            "missing stage {stage}"
+        );
+    }
+    assert_eq!(v["kernels"], 20);
+    assert_eq!(v["dofs"], 600);
+    assert_eq!(v["modes"], 9);
+    assert_eq!(v["rigid_modes"], 6);
+    let volume = v["total_volume_m3"].as_f64().unwrap();
+    assert!((volume - 0.024).abs() < 0.024 * 1e-3, "volume {volume}");
+    assert!(dir.path().join("model.pien").is_file());
+    let o = precompute(&["inspect", out.to_str().unwrap(), "--json"]);
+    assert!(o.status.success());
+    let i: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(i["frequencies_hz"], v["frequencies_hz"]);
+    assert_eq!(i["dofs"], 600);
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left behind");
+}
+
+#[test]
+fn voxelized_grid_and_point_cloud_build_like_the_mesh() {
+    let dir = tempfile::tempdir().unwrap();
+    let mesh = dir.path().join("box.obj");
+    write_box_obj(&mesh, [0.0; 3], [0.4, 0.3, 0.2]);
+    let grid = dir.path().join("box_grid.h5");
+    let o = precompute(&[
+        "voxelize",
+        mesh.to_str().unwrap(),
+        "-o",
+        grid.to_str().unwrap(),
+        "--resolution",
+        "48",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let from_mesh = build_json(&mesh, &dir.path().join("a.h5"), &SMALL);
+    let from_grid = build_json(&grid, &dir.path().join("b.h5"), &SMALL);
+    let vm = from_mesh["total_volume_m3"].as_f64().unwrap();
+    let vg = from_grid["total_volume_m3"].as_f64().unwrap();
+    assert!((vg - vm).abs() < 0.03 * vm, "grid volume {vg} vs mesh {vm}");
+
+    // PIE-NeRF sampler form: cell centres with their volumes, pinned by a box at x < 0.05.
+    let (mut x, mut y, mut z, mut vp) = (vec![], vec![], vec![], vec![]);
+    let h = 0.04;
+    for i in 0..10 {
+        for j in 0..8 {
+            for k in 0..5 {
+                x.push((i as f64 + 0.5) * h);
+                y.push((j as f64 + 0.5) * h);
+                z.push((k as f64 + 0.5) * h);
+                vp.push(h * h * h);
+            }
+        }
+    }
+    let n = x.len();
+    let cloud = dir.path().join("points.ply");
+    let vertex = Element::new("vertex", n)
+        .with_scalar("x", ScalarType::F64, x)
+        .with_scalar("y", ScalarType::F64, y)
+        .with_scalar("z", ScalarType::F64, z)
+        .with_scalar("vp", ScalarType::F64, vp);
+    write_ply(&cloud, PlyFormat::BinaryLittleEndian, &[], &[vertex]).unwrap();
+    let pinned = [
+        "--pin-box",
+        "-1",
+        "-1",
+        "-1",
+        "0.05",
+        "1",
+        "1",
+        "--kernels",
+        "20",
+        "--modes",
+        "4",
+    ];
+    let v = build_json(&cloud, &dir.path().join("c.h5"), &pinned);
+    assert_eq!(v["ips"], n);
+    assert_eq!(v["pinned_ips"], 8 * 5);
+    assert_eq!(v["rigid_modes"], 0);
+    assert!(v["frequencies_hz"][0].as_f64().unwrap() > 0.0);
+}
+
+fn assert_bad_input(args: &[&str], needle: &str, out: &Path) {
+    let o = precompute(args);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.contains(needle), "{err} lacks {needle}");
+    assert!(!out.exists(), "output written despite the error");
+}
+
+#[test]
+fn build_rejects_bad_input_with_one_line_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.h5");
+    let o = out.to_str().unwrap();
+    let missing = dir.path().join("missing.obj");
+    assert_bad_input(
+        &["build", missing.to_str().unwrap(), "-o", o],
+        "missing.obj",
+        &out,
+    );
+    let txt = dir.path().join("scene.txt");
+    std::fs::write(&txt, "x").unwrap();
+    assert_bad_input(
+        &["build", txt.to_str().unwrap(), "-o", o],
+        "unsupported",
+        &out,
+    );
+    let mesh = dir.path().join("box.obj");
+    write_box_obj(&mesh, [0.0; 3], [0.4, 0.3, 0.2]);
+    let m = mesh.to_str().unwrap();
+    assert_bad_input(&["build", m, "-o", o, "--poisson", "0.6"], "Poisson", &out);
+    assert_bad_input(
+        &[
+            "build",
+            m,
+            "-o",
+            o,
+            "--ip-spacing",
+            "0.1",
+            "--kernels",
+            "50",
+        ],
+        "per kernel",
+        &out,
+    );
+    assert_bad_input(
+        &["build", m, "-o", dir.path().to_str().unwrap()],
+        "directory",
+        &out,
+    );
+    let flat = dir.path().join("flat.obj");
+    std::fs::write(&flat, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    assert_bad_input(
+        &["build", flat.to_str().unwrap(), "-o", o],
+        "flat.obj",
+        &out,
+    );
+}
