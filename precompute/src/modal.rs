@@ -79,11 +79,13 @@ const DROP_TOLERANCE: f64 = 1e-10;
 /// The Ritz residual estimates (shift-invert space, relative to θ) must first reach this fraction
 /// of the tolerance before true residuals are computed: true residuals run about 10× higher.
 const INNER_TOLERANCE_INITIAL: f64 = 0.1;
-/// Below this inner tolerance the Ritz estimates sit at rounding level: further iterations
-/// cannot lower the true residual, whose floor is about ε·‖K‖/λ for a stiff (pinned) K.
-const INNER_TOLERANCE_FLOOR: f64 = 1e-15;
-/// Modes whose true residual stalled at the rounding floor are accepted (and their residuals
-/// reported) when below this; otherwise the solve fails.
+/// The inner tolerance is never tightened below this (Ritz estimates at rounding level).
+const INNER_TOLERANCE_FLOOR: f64 = 1e-14;
+/// The true residual has stalled when a tighter inner tolerance improved it by less than this
+/// factor: its floor is about ε·‖K‖/λ for a stiff (pinned) K, which iterating cannot lower.
+const STALL_IMPROVEMENT: f64 = 0.5;
+/// Modes whose true residual stalled are accepted (and their residuals reported) when below
+/// this; otherwise the solve fails.
 const STALLED_RESIDUAL_LIMIT: f64 = 1e-6;
 /// Each time the Ritz estimates pass but true residuals do not, the inner tolerance shrinks so.
 const INNER_TOLERANCE_REDUCTION: f64 = 1e-2;
@@ -1178,6 +1180,7 @@ impl<'a> Lanczos<'a> {
         let mut reshift_pending = reshift_allowed;
         let mut seconds_factor = 0.0;
         let mut worst = f64::INFINITY;
+        let mut previous_worst = f64::INFINITY;
         let mut converged = 0;
         while self.iterations < self.max_iterations {
             self.expand(factor)?;
@@ -1204,11 +1207,13 @@ impl<'a> Lanczos<'a> {
                 let (phi, mphi) = self.ritz_vectors(&ritz, nev);
                 let (lambdas, residuals) = self.true_residuals(phi.as_ref(), mphi.as_ref());
                 worst = residuals.iter().cloned().fold(0.0, f64::max);
-                let stalled = inner <= INNER_TOLERANCE_FLOOR && worst <= STALLED_RESIDUAL_LIMIT;
+                let stalled =
+                    worst > STALL_IMPROVEMENT * previous_worst && worst <= STALLED_RESIDUAL_LIMIT;
                 if worst <= self.tolerance || stalled {
                     return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
                 }
-                inner *= INNER_TOLERANCE_REDUCTION;
+                previous_worst = worst;
+                inner = (inner * INNER_TOLERANCE_REDUCTION).max(INNER_TOLERANCE_FLOOR);
             }
             self.restart(&ritz);
         }
