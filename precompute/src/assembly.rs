@@ -231,14 +231,14 @@ fn add_stiffness_row(
         // μ g_β,c g_α,d + λ g_α,c g_β,d
         axpy(out, f.v_mu * ga[d], &sh.grad[c]);
         axpy(out, f.v_lambda * ga[c], &sh.grad[d]);
-        for l in 0..3 {
-            axpy(out, f.w_lambda[l] * gla[l][c], &sh.hess[l][d]);
+        for ((w, gl), hess) in f.w_lambda.iter().zip(&gla).zip(&sh.hess) {
+            axpy(out, w * gl[c], &hess[d]);
         }
         if c == d {
             for j in 0..3 {
                 axpy(out, f.v_mu * ga[j], &sh.grad[j]);
-                for l in 0..3 {
-                    axpy(out, f.w_mu[l] * gla[l][j], &sh.hess[l][j]);
+                for ((w, gl), hess) in f.w_mu.iter().zip(&gla).zip(&sh.hess) {
+                    axpy(out, w * gl[j], &hess[j]);
                 }
             }
             if f.pin != 0.0 {
