@@ -63,7 +63,7 @@ struct BuildArgs {
     /// Modes to compute, rigid ones included (a free body has 6).
     #[arg(long, default_value_t = pipeline::DEFAULT_MODES)]
     modes: usize,
-    /// Number of Q-GMLS kernels [default: 400, or IPs/24 when fewer].
+    /// Number of Q-GMLS kernels [default: 800, or IPs/16 when fewer].
     #[arg(long)]
     kernels: Option<usize>,
     /// Integration-point grid spacing in scene units [default: about 12,000 IPs].

@@ -112,6 +112,9 @@ pub struct ModalOptions {
     pub shift: Option<f64>,
     /// Seed of the deterministic pseudo-random start block.
     pub seed: u64,
+    /// Check that K and M are symmetric (entry by entry, O(nnz log) with random access: seconds
+    /// on 50M non-zeros). Callers whose matrices are symmetric by construction may skip it.
+    pub check_symmetry: bool,
 }
 
 impl Default for ModalOptions {
@@ -123,6 +126,7 @@ impl Default for ModalOptions {
             block_size: None,
             shift: None,
             seed: DEFAULT_SEED,
+            check_symmetry: true,
         }
     }
 }
@@ -179,7 +183,7 @@ pub fn solve(
     opts: &ModalOptions,
     progress: Option<&dyn Fn(usize, usize)>,
 ) -> Result<ModalResult> {
-    validate_pencil(k, m)?;
+    validate_pencil(k, m, opts.check_symmetry)?;
     let n = k.nrows;
     let q = rigid.map_or(0, |r| r.ncols());
     let b = opts.block_size.unwrap_or(DEFAULT_BLOCK_SIZE);
@@ -336,7 +340,7 @@ fn par() -> Par {
 // Validation
 // ---------------------------------------------------------------------------------------------
 
-fn validate_pencil(k: &CsrMatrix, m: &CsrMatrix) -> Result<()> {
+fn validate_pencil(k: &CsrMatrix, m: &CsrMatrix, check_symmetry: bool) -> Result<()> {
     for (name, a) in [("K", k), ("M", m)] {
         a.validate()
             .map_err(|e| Error::Invalid(format!("modal: {name}: {e}")))?;
@@ -356,8 +360,10 @@ fn validate_pencil(k: &CsrMatrix, m: &CsrMatrix) -> Result<()> {
     if k.nrows == 0 {
         return Err(Error::Invalid("modal: K and M are empty".into()));
     }
-    check_symmetric(k, "K")?;
-    check_symmetric(m, "M")?;
+    if check_symmetry {
+        check_symmetric(k, "K")?;
+        check_symmetric(m, "M")?;
+    }
     let (dk, dm) = (diagonal(k), diagonal(m));
     if let Some(i) = dm.iter().position(|&d| d <= 0.0) {
         return Err(Error::Invalid(format!(

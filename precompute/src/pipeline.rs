@@ -27,16 +27,18 @@ pub const DEFAULT_MODES: usize = 20;
 /// 17% too soft, with 2 IPs per kernel 130%; see docs/BENCHMARKS.md).
 pub const MIN_IPS_PER_KERNEL: f64 = 8.0;
 
-/// IPs per kernel aimed at by the default kernel count.
-pub const DEFAULT_IPS_PER_KERNEL: usize = 24;
+/// Kernels used by default: on Spot, 400 kernels leave the first six elastic frequencies up to
+/// 3.6% above the FEM reference and 800 bring them within 1.8% (docs/BENCHMARKS.md).
+pub const DEFAULT_KERNELS: usize = 800;
 
-/// The default kernel count: the kernel module's default (400), or fewer when there are fewer
-/// than [`DEFAULT_IPS_PER_KERNEL`] IPs per kernel.
+/// IPs per kernel aimed at by the default kernel count (16: measured accurate on the cantilever
+/// and on Spot; [`MIN_IPS_PER_KERNEL`] is the hard limit).
+pub const DEFAULT_IPS_PER_KERNEL: usize = 16;
+
+/// The default kernel count: [`DEFAULT_KERNELS`], or fewer when there are fewer than
+/// [`DEFAULT_IPS_PER_KERNEL`] IPs per kernel.
 pub fn default_kernel_count(ips: usize) -> usize {
-    KernelOptions::default()
-        .target_count
-        .min(ips / DEFAULT_IPS_PER_KERNEL)
-        .max(1)
+    DEFAULT_KERNELS.min(ips / DEFAULT_IPS_PER_KERNEL).max(1)
 }
 
 /// Everything `build` needs to know.
@@ -288,6 +290,8 @@ fn solve_modes(
     let wanted = if free { opts.modes.max(7) } else { opts.modes };
     let modal_opts = ModalOptions {
         modes: wanted,
+        // The assembly mirrors every upper block exactly (tested), so K and M are symmetric.
+        check_symmetry: false,
         ..ModalOptions::default()
     };
     let bar = opts.progress.then(|| progress_bar(wanted as u64, "modes"));

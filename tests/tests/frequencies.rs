@@ -80,3 +80,21 @@ fn free_box_first_six_elastic_frequencies_within_2_percent_and_six_rigid_modes()
     );
     assert!(err < 0.02, "max error {:.2}%", 100.0 * err);
 }
+
+#[test]
+fn spot_first_six_elastic_frequencies_within_2_percent() {
+    let scene =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj");
+    let r = build(&scene, 12, Vec::new());
+    assert_eq!(r.rigid_modes, 6);
+    let volume_error = (r.total_volume - 0.7183).abs() / 0.7183;
+    assert!(volume_error < 0.01, "IP volume {} m³", r.total_volume);
+    let f = &r.frequencies_hz()[6..];
+    let reference = [451.81, 467.00, 475.49, 1032.93, 1110.69, 1141.57];
+    let err = max_relative_error(f, &reference);
+    eprintln!(
+        "Spot {f:.2?} vs {reference:?}: max error {:.2}%",
+        100.0 * err
+    );
+    assert!(err < 0.02, "max error {:.2}%", 100.0 * err);
+}
