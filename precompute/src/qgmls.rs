@@ -282,6 +282,15 @@ pub fn shape_functions_restricted(
     basis: Basis,
     allowed: Option<&[Vec<u32>]>,
 ) -> Result<(ShapeFunctions, CoverageReport)> {
+    if let Some(a) = allowed
+        && a.len() != points.len()
+    {
+        return Err(Error::Invalid(format!(
+            "shape functions: {} allowed-kernel lists for {} points",
+            a.len(),
+            points.len()
+        )));
+    }
     if points.is_empty() {
         return Err(Error::Invalid("shape functions: no points".into()));
     }

@@ -88,3 +88,56 @@ fn reachable_in_ball(
     let cut = inside.len() - reached.len();
     (reached, cut)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Cell centres of a regular grid of spacing h filling [lo, hi].
+    fn grid(lo: [f64; 3], hi: [f64; 3], h: f64) -> Vec<[f64; 3]> {
+        let n: [usize; 3] = std::array::from_fn(|a| ((hi[a] - lo[a]) / h).round() as usize);
+        let mut out = Vec::new();
+        for i in 0..n[0] {
+            for j in 0..n[1] {
+                for k in 0..n[2] {
+                    let idx = [i, j, k];
+                    out.push(std::array::from_fn(|a| lo[a] + (idx[a] as f64 + 0.5) * h));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn supports_do_not_reach_across_a_gap_but_cover_their_own_piece() {
+        let h = 0.1;
+        // Two slabs 0.3 apart along x: a radius-0.8 ball around a kernel in one reaches the other.
+        let mut points = grid([0.0; 3], [1.0, 1.0, 0.4], h);
+        let first = points.len();
+        points.extend(grid([1.3, 0.0, 0.0], [2.3, 1.0, 0.4], h));
+        let volumes = vec![h * h * h; points.len()];
+        let kernels = Kernels {
+            position: vec![[0.85, 0.5, 0.2], [1.45, 0.5, 0.2]],
+            radius: vec![0.8, 0.8],
+        };
+        let (lists, cut) = connected_supports(&points, &volumes, &kernels);
+        assert!(cut > 0, "nothing was cut");
+        for (k, list) in lists.iter().enumerate() {
+            let own = if k < first { 0 } else { 1 };
+            assert!(
+                list.iter().all(|&i| i == own),
+                "IP {k} uses kernel across the gap: {list:?}"
+            );
+        }
+        // Every IP of a piece inside its kernel's ball is kept.
+        let inside = |k: usize, i: usize| {
+            let c = kernels.position[i];
+            let d2: f64 = (0..3).map(|a| (points[k][a] - c[a]).powi(2)).sum();
+            d2 < kernels.radius[i].powi(2)
+        };
+        for (k, list) in lists.iter().enumerate() {
+            let own = if k < first { 0 } else { 1 };
+            assert_eq!(list.contains(&(own as u32)), inside(k, own), "IP {k}");
+        }
+    }
+}
