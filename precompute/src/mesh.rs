@@ -151,6 +151,52 @@ pub struct TriangleMesh {
 }
 
 impl TriangleMesh {
+    /// The closed, outward-oriented triangulation (12 triangles) of the box `[min, max]`.
+    pub fn cuboid(min: [f64; 3], max: [f64; 3]) -> Self {
+        // Vertex index = 4·ix + 2·iy + iz; each face counter-clockwise seen from outside.
+        let vertices = (0..8)
+            .map(|v| {
+                let bit = |b: usize| (v >> b) & 1;
+                [
+                    [min[0], max[0]][bit(2)],
+                    [min[1], max[1]][bit(1)],
+                    [min[2], max[2]][bit(0)],
+                ]
+            })
+            .collect();
+        let quads = [
+            [0, 1, 3, 2],
+            [4, 6, 7, 5],
+            [0, 4, 5, 1],
+            [2, 3, 7, 6],
+            [0, 2, 6, 4],
+            [1, 5, 7, 3],
+        ];
+        let triangles = quads
+            .iter()
+            .flat_map(|&[a, b, c, d]| [[a, b, c], [a, c, d]])
+            .collect();
+        Self {
+            vertices,
+            triangles,
+            ..Self::default()
+        }
+    }
+
+    /// Writes the geometry (vertices and triangles, no colours) as a Wavefront OBJ file,
+    /// atomically.
+    pub fn write_obj(&self, path: &Path) -> Result<()> {
+        use std::fmt::Write;
+        let mut s = String::new();
+        for v in &self.vertices {
+            let _ = writeln!(s, "v {} {} {}", v[0], v[1], v[2]);
+        }
+        for t in &self.triangles {
+            let _ = writeln!(s, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1);
+        }
+        pienerf_runtime::atomic::write_bytes(path, s.as_bytes()).map_err(|e| Error::io(path, e))
+    }
+
     /// The three corner positions of triangle `t`.
     pub fn triangle_points(&self, t: usize) -> [[f64; 3]; 3] {
         self.triangles[t].map(|i| self.vertices[i as usize])
@@ -634,6 +680,24 @@ pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 pub(crate) mod tests {
     use super::*;
     use std::io::Write;
+
+    #[test]
+    fn cuboid_round_trips_through_obj_with_exact_volume_and_outward_orientation() {
+        let m = TriangleMesh::cuboid([-0.5, 0.0, 1.0], [1.5, 0.25, 1.5]);
+        assert!(m.is_closed());
+        assert!((m.signed_volume() - 2.0 * 0.25 * 0.5).abs() < 1e-12);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("box.obj");
+        m.write_obj(&p).unwrap();
+        let back = read_obj(&p).unwrap();
+        let sorted = |v: &[[f64; 3]]| {
+            let mut v = v.to_vec();
+            v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            v
+        };
+        assert_eq!(sorted(&back.vertices), sorted(&m.vertices));
+        assert!((back.signed_volume() - m.signed_volume()).abs() < 1e-12);
+    }
 
     /// Path of the bundled Spot mesh.
     pub(crate) fn spot_path() -> PathBuf {

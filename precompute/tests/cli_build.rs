@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
+use pienerf_precompute::mesh::TriangleMesh;
 use pienerf_runtime::ply::{Element, PlyFormat, ScalarType, write_ply};
 
 fn precompute(args: &[&str]) -> std::process::Output {
@@ -14,27 +15,7 @@ fn precompute(args: &[&str]) -> std::process::Output {
 }
 
 fn write_box_obj(path: &Path, lo: [f64; 3], hi: [f64; 3]) {
-    let mut s = String::new();
-    for ix in 0..2 {
-        for iy in 0..2 {
-            for iz in 0..2 {
-                let p = [[lo[0], hi[0]][ix], [lo[1], hi[1]][iy], [lo[2], hi[2]][iz]];
-                s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
-            }
-        }
-    }
-    for q in [
-        [0, 1, 3, 2],
-        [4, 6, 7, 5],
-        [0, 4, 5, 1],
-        [2, 3, 7, 6],
-        [0, 2, 6, 4],
-        [1, 5, 7, 3],
-    ] {
-        let [a, b, c, d] = q.map(|i: usize| i + 1);
-        s += &format!("f {a} {b} {c}\nf {a} {c} {d}\n");
-    }
-    std::fs::write(path, s).unwrap();
+    TriangleMesh::cuboid(lo, hi).write_obj(path).unwrap();
 }
 
 const SMALL: [&str; 6] = ["--ip-spacing", "0.04", "--kernels", "20", "--modes", "9"];

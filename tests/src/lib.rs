@@ -44,33 +44,9 @@ pub fn box_ips(
 
 /// Writes an axis-aligned box `[min, max]` as an OBJ triangle mesh (outward normals).
 pub fn write_box_obj(path: &std::path::Path, min: [f64; 3], max: [f64; 3]) {
-    use std::fmt::Write;
-    let mut s = String::new();
-    for ix in 0..2 {
-        for iy in 0..2 {
-            for iz in 0..2 {
-                let p = [
-                    [min[0], max[0]][ix],
-                    [min[1], max[1]][iy],
-                    [min[2], max[2]][iz],
-                ];
-                let _ = writeln!(s, "v {} {} {}", p[0], p[1], p[2]);
-            }
-        }
-    }
-    // Vertex index = 4·ix + 2·iy + iz (+1 in OBJ); each quad counter-clockwise from outside.
-    for q in [
-        [0, 1, 3, 2],
-        [4, 6, 7, 5],
-        [0, 4, 5, 1],
-        [2, 3, 7, 6],
-        [0, 2, 6, 4],
-        [1, 5, 7, 3],
-    ] {
-        let [a, b, c, d] = q.map(|i| i + 1);
-        let _ = writeln!(s, "f {a} {b} {c}\nf {a} {c} {d}");
-    }
-    std::fs::write(path, s).expect("write box OBJ");
+    pienerf_precompute::mesh::TriangleMesh::cuboid(min, max)
+        .write_obj(path)
+        .expect("write box OBJ");
 }
 
 /// Largest relative deviation of `computed` from `reference`, element by element.
