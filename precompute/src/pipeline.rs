@@ -70,10 +70,23 @@ pub struct BuildOptions {
 pub struct StageTimes(pub Vec<(String, f64)>);
 
 impl StageTimes {
-    fn time<T>(&mut self, name: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    /// Runs one stage, recording its wall-clock time. With `show`, a spinner on standard error
+    /// names the stage while it runs and leaves a line with its duration.
+    fn time<T>(&mut self, name: &str, show: bool, f: impl FnOnce() -> Result<T>) -> Result<T> {
         let t = Instant::now();
-        let out = f()?;
-        self.0.push((name.to_string(), t.elapsed().as_secs_f64()));
+        let spinner = show.then(|| {
+            let s = indicatif::ProgressBar::new_spinner();
+            s.set_message(format!("{name}…"));
+            s.enable_steady_tick(std::time::Duration::from_millis(120));
+            s
+        });
+        let out = f();
+        let secs = t.elapsed().as_secs_f64();
+        if let Some(s) = spinner {
+            s.finish_with_message(format!("{name} {secs:.2} s"));
+        }
+        let out = out?;
+        self.0.push((name.to_string(), secs));
         Ok(out)
     }
 }
@@ -154,8 +167,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         pins: opts.pins.clone(),
         progress: opts.progress,
     };
-    let loaded = times.time("import", || scene::load(&opts.scene))?;
-    let ips = times.time("sample", || {
+    let loaded = times.time("import", opts.progress, || scene::load(&opts.scene))?;
+    let ips = times.time("sample", opts.progress, || {
         scene::integration_points(loaded, &opts.scene, &settings)
     })?;
     let ips = &ips;
@@ -167,25 +180,28 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         ..opts.kernels.clone()
     };
     check_integration_density(ips.len(), kernel_opts.target_count)?;
-    let kernels = times.time("kernels", || {
+    let kernels = times.time("kernels", opts.progress, || {
         kernels::place_kernels(positions, &ips.volume, &kernel_opts)
     })?;
-    let (sf, coverage, cut) = times.time("shape", || {
+    let (sf, coverage, cut) = times.time("shape", opts.progress, || {
         let (allowed, cut) = supports::connected_supports(positions, &ips.volume, &kernels);
         let (sf, coverage) =
             qgmls::shape_functions_restricted(&kernels, positions, opts.basis, Some(&allowed))?;
         Ok((sf, coverage, cut))
     })?;
-    let (k, m) = times.time("assembly", || {
+    let (k, m) = times.time("assembly", opts.progress, || {
         let k = assembly::assemble(Operator::Stiffness, ips, &kernels, &sf);
         let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
         Ok((k, m))
     })?;
     let free = !ips.pinned.iter().any(|&p| p);
-    let modal = times.time("modal", || solve_modes(&k, &m, &kernels, ips, opts, free))?;
+    // The modal stage draws its own bar (modes converged).
+    let modal = times.time("modal", false, || {
+        solve_modes(&k, &m, &kernels, ips, opts, free)
+    })?;
     let dofs = k.nrows;
     let stages_so_far = times.0.clone();
-    let pack = times.time("export", || {
+    let pack = times.time("export", opts.progress, || {
         let vectors = column_major(&modal.vectors);
         let modes = export::Modes {
             eigenvalues: &modal.eigenvalues,
