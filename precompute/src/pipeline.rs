@@ -199,7 +199,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let modal = times.time("modal", false, || {
         solve_modes(&k, &m, &kernels, ips, opts, free)
     })?;
-    let dofs = k.nrows;
+    let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
     let stages_so_far = times.0.clone();
     let pack = times.time("export", opts.progress, || {
         let vectors = column_major(&modal.vectors);
@@ -213,7 +213,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let mut provenance = provenance(opts);
         provenance.stage_seconds = stages_so_far;
         let model = export::reduced_model(ips, data, opts.scale, provenance, Cubature::default());
-        let full = full_space(&kernels, opts, k.clone(), m.clone(), &modal, dofs);
+        let full = full_space(&kernels, opts, k, m, &modal, dofs);
         export::write(&opts.output, &model, &full)
     })?;
     times
@@ -225,7 +225,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         total_volume: ips.volume.iter().sum(),
         kernels: kernels.len(),
         dofs,
-        stiffness_nnz: k.nnz(),
+        stiffness_nnz,
         coverage,
         disconnected_pairs: cut,
         eigenvalues: modal.eigenvalues,
