@@ -11,6 +11,7 @@ pub mod model;
 pub mod pack;
 pub mod ply;
 pub mod sparse;
+pub mod state;
 
 #[cfg(feature = "hdf5")]
 pub mod h5util;
