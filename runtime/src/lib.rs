@@ -12,6 +12,7 @@ pub mod pack;
 pub mod ply;
 pub mod sparse;
 pub mod state;
+pub mod trajectory;
 
 #[cfg(feature = "hdf5")]
 pub mod h5util;
