@@ -371,9 +371,9 @@ pub fn gradient(
     let cd = quadratic_gradient_coefficient(model, p);
     let mut out = Vector36::zeros();
     let mut pf = w.d_f;
-    for l in 0..3 {
-        pf += flatten(&(k.det_hessian_apply(&d[l]))) * w.d_g[l];
-        let dl = flatten(&k.cof) * w.d_g[l] + flatten(&d[l]) * (cd * p.extent_sq[l]);
+    for (l, dl) in d.iter().enumerate() {
+        pf += flatten(&(k.det_hessian_apply(dl))) * w.d_g[l];
+        let dl = flatten(&k.cof) * w.d_g[l] + flatten(dl) * (cd * p.extent_sq[l]);
         out.fixed_rows_mut::<9>(9 + 9 * l).copy_from(&dl);
     }
     out.fixed_rows_mut::<9>(0).copy_from(&pf);
