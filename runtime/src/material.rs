@@ -403,12 +403,12 @@ pub fn hessian(
     let mut dg = SMatrix::<f64, 3, 36>::zeros();
     let mut zsum = Matrix9::zeros();
     let mut d_hat = Matrix3::zeros();
-    for l in 0..3 {
-        let y = flatten(&k.det_hessian_apply(&d[l]));
+    for (l, dl) in d.iter().enumerate() {
+        let y = flatten(&k.det_hessian_apply(dl));
         dg.fixed_view_mut::<1, 9>(l, 0).copy_from(&y.transpose());
         dg.fixed_view_mut::<1, 9>(l, 9 + 9 * l)
             .copy_from(&cof.transpose());
-        d_hat += d[l] * w.d_g[l];
+        d_hat += dl * w.d_g[l];
     }
     zsum += triple_product_matrix(&d_hat);
     let mut h = Hessian36::zeros();
