@@ -7,6 +7,7 @@ pub mod atomic;
 pub mod error;
 pub mod fd;
 pub mod field;
+pub mod forces;
 pub mod material;
 pub mod model;
 pub mod pack;

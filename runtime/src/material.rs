@@ -130,25 +130,39 @@ pub fn cofactor(f: &Matrix3<f64>) -> Matrix3<f64> {
 }
 
 /// `Z(A)[(ab),(cd)] = Σ_ef ε_ace ε_bdf A_ef`, a symmetric 9×9 matrix linear in A.
-/// `Z(F)` is the Hessian `∂²J/∂F²`, and `Z(D)` is `∂²(cof F : D)/∂F²`.
+/// `Z(F)` is the Hessian `∂²J/∂F²`, and `Z(D)` is `∂²(cof F : D)/∂F²`. Only entries with
+/// `a ≠ c` and `b ≠ d` are non-zero; then e and f are the remaining indices.
 pub fn triple_product_matrix(a: &Matrix3<f64>) -> Matrix9 {
     let mut z = Matrix9::zeros();
     for p in 0..3 {
-        for q in 0..3 {
-            for r in 0..3 {
-                for s in 0..3 {
-                    let mut v = 0.0;
-                    for e in 0..3 {
-                        for f in 0..3 {
-                            v += levi_civita(p, r, e) * levi_civita(q, s, f) * a[(e, f)];
-                        }
-                    }
-                    z[(3 * p + q, 3 * r + s)] = v;
+        for r in (0..3).filter(|&r| r != p) {
+            let e = 3 - p - r;
+            let se = levi_civita(p, r, e);
+            for q in 0..3 {
+                for s in (0..3).filter(|&s| s != q) {
+                    let f = 3 - q - s;
+                    z[(3 * p + q, 3 * r + s)] = se * levi_civita(q, s, f) * a[(e, f)];
                 }
             }
         }
     }
     z
+}
+
+/// The directional derivative of the cofactor, `dcof(F)[X] = Z(F) · vec X` (also equal to
+/// `Z(X) · vec F`), without forming Z.
+pub fn cofactor_derivative(f: &Matrix3<f64>, x: &Matrix3<f64>) -> Matrix3<f64> {
+    let mut c = Matrix3::zeros();
+    for a in 0..3 {
+        for b in 0..3 {
+            let (a1, a2) = ((a + 1) % 3, (a + 2) % 3);
+            let (b1, b2) = ((b + 1) % 3, (b + 2) % 3);
+            c[(a, b)] = x[(a1, b1)] * f[(a2, b2)] + f[(a1, b1)] * x[(a2, b2)]
+                - x[(a1, b2)] * f[(a2, b1)]
+                - f[(a1, b2)] * x[(a2, b1)];
+        }
+    }
+    c
 }
 
 /// Row-major flattening of a 3×3 matrix (index `3c + j`).
@@ -193,13 +207,21 @@ pub struct LocalKinematics {
 }
 
 impl LocalKinematics {
+    /// Kinematics with `∂²J/∂F²` (needed for Hessians).
     pub fn new(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
+        let mut k = Self::without_hessian(f, d);
+        k.det_hessian = triple_product_matrix(f);
+        k
+    }
+
+    /// Kinematics for energy and gradient only (`det_hessian` left zero).
+    pub fn without_hessian(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
         let cof = cofactor(f);
         let g = [cof.dot(&d[0]), cof.dot(&d[1]), cof.dot(&d[2])];
         LocalKinematics {
             f: *f,
             cof,
-            det_hessian: triple_product_matrix(f),
+            det_hessian: Matrix9::zeros(),
             g,
         }
     }
@@ -349,7 +371,7 @@ pub fn energy(
     f: &Matrix3<f64>,
     d: &[Matrix3<f64>; 3],
 ) -> f64 {
-    let k = LocalKinematics::new(f, d);
+    let k = LocalKinematics::without_hessian(f, d);
     let w = local_response(model, p, &k, false).energy;
     let cd = quadratic_gradient_coefficient(model, p);
     w + 0.5
@@ -366,7 +388,7 @@ pub fn gradient(
     f: &Matrix3<f64>,
     d: &[Matrix3<f64>; 3],
 ) -> Vector36 {
-    let k = LocalKinematics::new(f, d);
+    let k = LocalKinematics::without_hessian(f, d);
     let w = local_response(model, p, &k, false);
     let cd = quadratic_gradient_coefficient(model, p);
     let mut out = Vector36::zeros();
@@ -383,8 +405,7 @@ pub fn gradient(
 impl LocalKinematics {
     /// `∂(cof F : A)/∂F = Z(F) · vec A`, as a matrix.
     pub fn det_hessian_apply(&self, a: &Matrix3<f64>) -> Matrix3<f64> {
-        let v = self.det_hessian * flatten(a);
-        unflatten(v.as_slice())
+        cofactor_derivative(&self.f, a)
     }
 }
 
@@ -553,6 +574,24 @@ mod tests {
         // Gradient of a stretch along x in direction y: μV/12 h_y² + λV/12 h_y².
         let want = (p.mu + p.lambda) * p.volume / 12.0 * p.extent_sq[1];
         assert!((h[(18, 18)] - want).abs() < 1e-9 * want);
+    }
+
+    #[test]
+    fn triple_product_matrix_is_the_determinant_hessian() {
+        let (f, d) = unpack(&state(0.7));
+        let z = triple_product_matrix(&f);
+        let fd = approximate_jacobian(
+            |x| flatten(&cofactor(&unflatten(x))).as_slice().to_vec(),
+            flatten(&f).as_slice(),
+            1e-6,
+        );
+        let zr: Vec<f64> = (0..81).map(|i| z[(i / 9, i % 9)]).collect();
+        assert!(relative_error(&zr, &fd, 1e-9) < 1e-8);
+        let dc = cofactor_derivative(&f, &d[1]);
+        assert!((flatten(&dc) - z * flatten(&d[1])).norm() < 1e-12 * dc.norm());
+        assert!(
+            (flatten(&dc) - triple_product_matrix(&d[1]) * flatten(&f)).norm() < 1e-12 * dc.norm()
+        );
     }
 
     #[test]

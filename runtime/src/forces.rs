@@ -1,0 +1,475 @@
+//! Reduced internal forces: the IP energies of [`crate::material`] projected onto the modal
+//! basis, with the exact reduced force and tangent.
+//!
+//! # Reduced kinematics
+//! With elastic coordinates z (see [`crate::state`]), at IP k: `F = I + Σ_m z_m G_m` and
+//! `D_l = Σ_m z_m H_m[·][·][l]` from the model's per-IP mode data. The mode data stay in the
+//! model's **f32** storage and are widened to f64 as they are read; all arithmetic is f64.
+//!
+//! # Structure used for speed
+//! The energy of an IP is `W(F, g) + ½ c_D Σ_l h_l² ‖D_l‖²` with `g_l = cof F : D_l`
+//! ([`crate::material::LocalResponse`]). The second term is quadratic in z: its reduced matrix
+//! `K_D` is summed once over **all** IPs when the forces are set up (exact, also under
+//! cubature). For `W`, with `c_l = ∂W/∂g_l` and `D̂ = Σ_l c_l D_l`:
+//! - force `f_m = P : G_m + Σ_l c_l cof : H_{m,l}` with `P = ∂W/∂F + dcof(F)[D̂]`;
+//! - tangent `K_mn = b_mᵀ T b_n` over 21 per-IP variables `b_m = (G_m, γ_m, Ĥ_m)`, where
+//!   `γ_{l,m} = dcof(F)[D_l] : G_m + cof : H_{m,l}` (the derivative of g), `Ĥ_m = Σ_l c_l
+//!   H_{m,l}`, and `T = [[W_FF + Z(D̂), W_Fg, Z(F)], [W_gF, W_gg, 0], [Z(F), 0, 0]]` carries the
+//!   second derivatives of `g` exactly. The r×r accumulation runs as a matrix product over
+//!   chunks of IPs.
+//!
+//! Cubature (a weighted subset of IPs) scales each selected IP's `W` by its weight; the
+//! quadratic `K_D` part is always exact.
+
+use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, SVector};
+use rayon::prelude::*;
+
+use crate::material::{
+    CuboidPoint, LocalKinematics, MaterialModel, cofactor_derivative, local_response,
+    quadratic_gradient_coefficient, triple_product_matrix,
+};
+use crate::model::ReducedModel;
+
+/// Per-IP variables of the tangent's quadratic form (F: 9, g: 3, Ĥ: 9).
+const LOCAL_VARS: usize = 21;
+/// IPs per chunk of the tangent's matrix product.
+const TANGENT_CHUNK: usize = 64;
+/// IPs per parallel task of the force evaluation.
+const FORCE_CHUNK: usize = 256;
+
+/// Which IPs carry the nonlinear energy.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Quadrature {
+    /// Every IP with weight 1.
+    AllIps,
+    /// The given IPs with the given non-negative weights.
+    Weighted { ips: Vec<u32>, weights: Vec<f64> },
+}
+
+/// The reduced internal-force evaluator of one model and material.
+pub struct ReducedForces<'m> {
+    model: &'m ReducedModel,
+    material: MaterialModel,
+    /// Number of elastic coordinates r.
+    r: usize,
+    /// Index of the first elastic mode in the model's modes.
+    first: usize,
+    points: Vec<u32>,
+    weights: Vec<f64>,
+    cuboids: Vec<CuboidPoint>,
+    /// The reduced matrix of the quadratic `D` term, r×r.
+    k_d: DMatrix<f64>,
+}
+
+/// Energy, force and (optionally) tangent at one z.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    /// Elastic energy, J.
+    pub energy: f64,
+    /// `∂U/∂z`, J per unit coordinate. `[r]`.
+    pub force: DVector<f64>,
+    /// `∂²U/∂z²`, r×r, when requested.
+    pub tangent: Option<DMatrix<f64>>,
+}
+
+/// Per-IP mode data widened to f64 for one IP: `g[m]` (9) and `h[m]` (27).
+struct IpModes<'a> {
+    g: &'a [f32],
+    h: &'a [f32],
+}
+
+impl<'m> ReducedForces<'m> {
+    /// Sets up the forces on the first `r` elastic modes of `model` (all of them when `None`).
+    pub fn new(
+        model: &'m ReducedModel,
+        material: MaterialModel,
+        r: Option<usize>,
+        quadrature: Quadrature,
+    ) -> Result<Self, String> {
+        let first = model.modes.rigid_modes;
+        let elastic = model.modes.count() - first;
+        let r = r.unwrap_or(elastic);
+        if r == 0 || r > elastic {
+            return Err(format!(
+                "{r} elastic modes requested, the model has {elastic}"
+            ));
+        }
+        let n = model.ips.len();
+        let (points, weights) = match quadrature {
+            Quadrature::AllIps => ((0..n as u32).collect(), vec![1.0; n]),
+            Quadrature::Weighted { ips, weights } => {
+                if ips.len() != weights.len() || ips.iter().any(|&i| i as usize >= n) {
+                    return Err("cubature indices and weights do not match the model".into());
+                }
+                (ips, weights)
+            }
+        };
+        let ipd = &model.ips;
+        let cuboids = (0..n)
+            .map(|k| CuboidPoint {
+                volume: ipd.volume[k],
+                extent_sq: ipd.extent[k].map(|h| h * h),
+                mu: ipd.mu[k],
+                lambda: ipd.lambda[k],
+            })
+            .collect();
+        let mut forces = ReducedForces {
+            model,
+            material,
+            r,
+            first,
+            points,
+            weights,
+            cuboids,
+            k_d: DMatrix::zeros(r, r),
+        };
+        forces.k_d = forces.quadratic_part();
+        Ok(forces)
+    }
+
+    /// Number of elastic coordinates.
+    pub fn coordinates(&self) -> usize {
+        self.r
+    }
+
+    /// Number of IPs that carry the nonlinear energy.
+    pub fn point_count(&self) -> usize {
+        self.points.len()
+    }
+
+    /// The material model.
+    pub fn material(&self) -> MaterialModel {
+        self.material
+    }
+
+    fn modes_of(&self, k: usize) -> IpModes<'_> {
+        let total = self.model.modes.count();
+        let base = k * total + self.first;
+        IpModes {
+            g: &self.model.modes.gradient[base * 9..(base + self.r) * 9],
+            h: &self.model.modes.hessian[base * 27..(base + self.r) * 27],
+        }
+    }
+
+    /// `K_D = Σ_k c_D Σ_l h_l² H_{·,l}ᵀ H_{·,l}` over all IPs.
+    fn quadratic_part(&self) -> DMatrix<f64> {
+        let r = self.r;
+        let n = self.model.ips.len();
+        (0..n)
+            .into_par_iter()
+            .fold(
+                || DMatrix::<f64>::zeros(r, r),
+                |mut acc, k| {
+                    let p = &self.cuboids[k];
+                    let cd = quadratic_gradient_coefficient(self.material, p);
+                    let m = self.modes_of(k);
+                    for l in 0..3 {
+                        let w = cd * p.extent_sq[l];
+                        // Rows: the 9 entries D_l[c][j] of every mode.
+                        let mut hl = DMatrix::<f64>::zeros(9, r);
+                        for mode in 0..r {
+                            for cj in 0..9 {
+                                hl[(cj, mode)] = m.h[mode * 27 + 3 * cj + l] as f64;
+                            }
+                        }
+                        acc.gemm_tr(w, &hl, &hl, 1.0);
+                    }
+                    acc
+                },
+            )
+            .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
+    }
+
+    /// F and the D_l at IP k.
+    fn kinematics(&self, k: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
+        let m = self.modes_of(k);
+        let mut f = [0.0f64; 9];
+        let mut h = [0.0f64; 27];
+        for (mode, &zm) in z.iter().enumerate() {
+            let g = &m.g[mode * 9..mode * 9 + 9];
+            for i in 0..9 {
+                f[i] += zm * g[i] as f64;
+            }
+            let hm = &m.h[mode * 27..mode * 27 + 27];
+            for i in 0..27 {
+                h[i] += zm * hm[i] as f64;
+            }
+        }
+        let fm = Matrix3::from_fn(|c, j| f[3 * c + j] + if c == j { 1.0 } else { 0.0 });
+        let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| h[9 * c + 3 * j + l]));
+        (fm, d)
+    }
+
+    /// Energy only (for line searches).
+    pub fn energy(&self, z: &[f64]) -> f64 {
+        self.check(z);
+        let nonlinear: f64 = self
+            .points
+            .par_iter()
+            .zip(&self.weights)
+            .map(|(&k, &w)| {
+                let k = k as usize;
+                let (f, d) = self.kinematics(k, z);
+                let kin = LocalKinematics::without_hessian(&f, &d);
+                w * local_response(self.material, &self.cuboids[k], &kin, false).energy
+            })
+            .sum();
+        let zv = DVector::from_column_slice(z);
+        nonlinear + 0.5 * zv.dot(&(&self.k_d * &zv))
+    }
+
+    fn check(&self, z: &[f64]) {
+        assert_eq!(z.len(), self.r, "reduced coordinate count");
+    }
+
+    /// Energy, force and, when `tangent` is set, the tangent at z.
+    pub fn evaluate(&self, z: &[f64], tangent: bool) -> Evaluation {
+        self.check(z);
+        let zv = DVector::from_column_slice(z);
+        let kdz = &self.k_d * &zv;
+        let (energy, force) = self.nonlinear_force(z);
+        let tangent = tangent.then(|| self.nonlinear_tangent(z) + &self.k_d);
+        Evaluation {
+            energy: energy + 0.5 * zv.dot(&kdz),
+            force: DVector::from_vec(force) + kdz,
+            tangent,
+        }
+    }
+
+    fn nonlinear_force(&self, z: &[f64]) -> (f64, Vec<f64>) {
+        let r = self.r;
+        let idx: Vec<usize> = (0..self.points.len()).collect();
+        idx.par_chunks(FORCE_CHUNK)
+            .map(|chunk| {
+                let mut force = vec![0.0; r];
+                let mut energy = 0.0;
+                for &i in chunk {
+                    let k = self.points[i] as usize;
+                    let w = self.weights[i];
+                    energy += w * self.accumulate_force(k, z, w, &mut force);
+                }
+                (energy, force)
+            })
+            .reduce(
+                || (0.0, vec![0.0; r]),
+                |(ea, mut fa), (eb, fb)| {
+                    fa.iter_mut().zip(&fb).for_each(|(a, b)| *a += b);
+                    (ea + eb, fa)
+                },
+            )
+    }
+
+    /// Adds IP k's weighted force to `force`, returns its (unweighted) energy W.
+    fn accumulate_force(&self, k: usize, z: &[f64], w: f64, force: &mut [f64]) -> f64 {
+        let (f, d) = self.kinematics(k, z);
+        let kin = LocalKinematics::without_hessian(&f, &d);
+        let resp = local_response(self.material, &self.cuboids[k], &kin, false);
+        let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
+        let p = resp.d_f + crate::material::flatten(&cofactor_derivative(&f, &d_hat));
+        let mut omega = [0.0f64; 27];
+        for c in 0..3 {
+            for j in 0..3 {
+                for l in 0..3 {
+                    omega[9 * c + 3 * j + l] = kin.cof[(c, j)] * resp.d_g[l];
+                }
+            }
+        }
+        let m = self.modes_of(k);
+        for (mode, out) in force.iter_mut().enumerate() {
+            let g = &m.g[mode * 9..mode * 9 + 9];
+            let h = &m.h[mode * 27..mode * 27 + 27];
+            let mut s = 0.0;
+            for i in 0..9 {
+                s += p[i] * g[i] as f64;
+            }
+            for i in 0..27 {
+                s += omega[i] * h[i] as f64;
+            }
+            *out += w * s;
+        }
+        resp.energy
+    }
+
+    fn nonlinear_tangent(&self, z: &[f64]) -> DMatrix<f64> {
+        let r = self.r;
+        let idx: Vec<usize> = (0..self.points.len()).collect();
+        idx.par_chunks(TANGENT_CHUNK)
+            .map(|chunk| {
+                let rows = LOCAL_VARS * chunk.len();
+                // bt: r × rows (column = one local variable of one IP, over modes);
+                // tb: rows × r (T·B of each IP, weighted).
+                let mut bt = DMatrix::<f64>::zeros(r, rows);
+                let mut tb = DMatrix::<f64>::zeros(rows, r);
+                for (slot, &i) in chunk.iter().enumerate() {
+                    let k = self.points[i] as usize;
+                    self.local_tangent(k, z, self.weights[i], slot * LOCAL_VARS, &mut bt, &mut tb);
+                }
+                let mut acc = DMatrix::<f64>::zeros(r, r);
+                acc.gemm(1.0, &bt, &tb, 0.0);
+                acc
+            })
+            .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
+    }
+
+    /// Writes IP k's `B` (transposed, into columns `col..col+21` of `bt`) and `w·T·B` (rows
+    /// `col..col+21` of `tb`).
+    fn local_tangent(
+        &self,
+        k: usize,
+        z: &[f64],
+        w: f64,
+        col: usize,
+        bt: &mut DMatrix<f64>,
+        tb: &mut DMatrix<f64>,
+    ) {
+        let r = self.r;
+        let (f, d) = self.kinematics(k, z);
+        let kin = LocalKinematics::new(&f, &d);
+        let resp = local_response(self.material, &self.cuboids[k], &kin, true);
+        let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
+        let mut t = SMatrix::<f64, LOCAL_VARS, LOCAL_VARS>::zeros();
+        t.fixed_view_mut::<9, 9>(0, 0)
+            .copy_from(&(resp.d_ff + triple_product_matrix(&d_hat)));
+        t.fixed_view_mut::<9, 3>(0, 9).copy_from(&resp.d_fg);
+        t.fixed_view_mut::<3, 9>(9, 0)
+            .copy_from(&resp.d_fg.transpose());
+        for l in 0..3 {
+            t[(9 + l, 9 + l)] = resp.d_gg[l];
+        }
+        t.fixed_view_mut::<9, 9>(0, 12).copy_from(&kin.det_hessian);
+        t.fixed_view_mut::<9, 9>(12, 0).copy_from(&kin.det_hessian);
+        let y = [0, 1, 2].map(|l| crate::material::flatten(&cofactor_derivative(&f, &d[l])));
+        let cof = crate::material::flatten(&kin.cof);
+        let m = self.modes_of(k);
+        let mut b = SVector::<f64, LOCAL_VARS>::zeros();
+        for mode in 0..r {
+            let g = &m.g[mode * 9..mode * 9 + 9];
+            let h = &m.h[mode * 27..mode * 27 + 27];
+            for i in 0..9 {
+                b[i] = g[i] as f64;
+            }
+            for l in 0..3 {
+                let mut gamma = 0.0;
+                for cj in 0..9 {
+                    gamma += y[l][cj] * b[cj] + cof[cj] * h[3 * cj + l] as f64;
+                }
+                b[9 + l] = gamma;
+            }
+            for cj in 0..9 {
+                b[12 + cj] = (0..3).map(|l| resp.d_g[l] * h[3 * cj + l] as f64).sum();
+            }
+            let tbm = t * b * w;
+            for v in 0..LOCAL_VARS {
+                bt[(mode, col + v)] = b[v];
+                tb[(col + v, mode)] = tbm[v];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fd::{approximate_gradient, approximate_jacobian, relative_error};
+    use crate::material::{self, unflatten};
+    use crate::model::testing;
+
+    /// A synthetic model scaled to physical magnitudes: modes of size ~0.05 per unit z.
+    fn model() -> ReducedModel {
+        let mut m = testing::synthetic(40, 10, 7);
+        for v in m.modes.gradient.iter_mut() {
+            *v *= 0.1;
+        }
+        for v in m.modes.hessian.iter_mut() {
+            *v *= 2.0;
+        }
+        m
+    }
+
+    fn z0(r: usize, s: f64) -> Vec<f64> {
+        (0..r)
+            .map(|i| s * ((i * 7 % 5) as f64 - 2.0) * 0.3)
+            .collect()
+    }
+
+    #[test]
+    fn force_and_tangent_match_finite_differences() {
+        let m = model();
+        for material in [MaterialModel::NeoHookean, MaterialModel::Arap] {
+            let f = ReducedForces::new(&m, material, None, Quadrature::AllIps).unwrap();
+            let z = z0(f.coordinates(), 1.0);
+            let ev = f.evaluate(&z, true);
+            assert!((ev.energy - f.energy(&z)).abs() <= 1e-12 * ev.energy.abs());
+            let g_fd = approximate_gradient(|x| f.energy(x), &z, 1e-6);
+            let e = relative_error(ev.force.as_slice(), &g_fd, 1e-9);
+            assert!(e < 1e-6, "{material:?} force error {e}");
+            let h_fd =
+                approximate_jacobian(|x| f.evaluate(x, false).force.as_slice().to_vec(), &z, 1e-6);
+            let t = ev.tangent.unwrap();
+            let t_rows: Vec<f64> = (0..t.nrows())
+                .flat_map(|i| (0..t.ncols()).map(move |j| (i, j)))
+                .map(|(i, j)| t[(i, j)])
+                .collect();
+            let e = relative_error(&t_rows, &h_fd, 1e-6);
+            assert!(e < 1e-5, "{material:?} tangent error {e}");
+        }
+    }
+
+    #[test]
+    fn reduced_tangent_equals_projected_dense_hessian() {
+        let m = model();
+        let f =
+            ReducedForces::new(&m, MaterialModel::NeoHookean, None, Quadrature::AllIps).unwrap();
+        let r = f.coordinates();
+        let z = z0(r, 0.8);
+        let t = f.evaluate(&z, true).tangent.unwrap();
+        let mut want = DMatrix::<f64>::zeros(r, r);
+        for k in 0..m.ips.len() {
+            let (fm, d) = f.kinematics(k, &z);
+            let h36 = material::hessian(MaterialModel::NeoHookean, &f.cuboids[k], &fm, &d);
+            let modes = f.modes_of(k);
+            let mut b = DMatrix::<f64>::zeros(36, r);
+            for mode in 0..r {
+                for i in 0..9 {
+                    b[(i, mode)] = modes.g[mode * 9 + i] as f64;
+                }
+                for l in 0..3 {
+                    for cj in 0..9 {
+                        b[(9 + 9 * l + cj, mode)] = modes.h[mode * 27 + 3 * cj + l] as f64;
+                    }
+                }
+            }
+            let h = DMatrix::from_column_slice(36, 36, h36.as_slice());
+            want += b.transpose() * h * b;
+        }
+        assert!(
+            (&t - &want).norm() <= 1e-10 * want.norm(),
+            "{}",
+            (&t - &want).norm() / want.norm()
+        );
+        let _ = unflatten;
+    }
+
+    #[test]
+    fn zero_force_at_rest_and_weights_scale_the_nonlinear_part() {
+        let m = model();
+        let f =
+            ReducedForces::new(&m, MaterialModel::NeoHookean, Some(3), Quadrature::AllIps).unwrap();
+        let ev = f.evaluate(&[0.0; 3], false);
+        assert!(ev.energy.abs() < 1e-12 && ev.force.norm() < 1e-9);
+        let n = m.ips.len() as u32;
+        let doubled = Quadrature::Weighted {
+            ips: (0..n).collect(),
+            weights: vec![2.0; n as usize],
+        };
+        let g = ReducedForces::new(&m, MaterialModel::NeoHookean, Some(3), doubled).unwrap();
+        let z = [0.3, -0.2, 0.1];
+        let kd = &f.k_d;
+        let zq = 0.5 * DVector::from_column_slice(&z).dot(&(kd * DVector::from_column_slice(&z)));
+        let (e1, e2) = (f.energy(&z), g.energy(&z));
+        assert!(((e2 - zq) - 2.0 * (e1 - zq)).abs() < 1e-10 * e1.abs());
+        assert!(
+            ReducedForces::new(&m, MaterialModel::NeoHookean, Some(5), Quadrature::AllIps).is_err()
+        );
+    }
+}
