@@ -4,6 +4,7 @@
 //! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
 
 pub mod atomic;
+pub mod dynamics;
 pub mod error;
 pub mod fd;
 pub mod field;
