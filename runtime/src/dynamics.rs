@@ -42,13 +42,15 @@
 //! contact term `κ_k J_kᵀ n nᵀ J_k` (the second derivative of the rotation is dropped). When
 //! its Cholesky factorisation fails (a non-convex region of the energy), the matrix is made
 //! positive definite by clamping its eigenvalues to at least [`EIGEN_FLOOR`] times the largest.
-//! The elastic tangent is refreshed every iteration by default; with
-//! [`NewtonOptions::reuse_tangent`] it is refreshed only when the residual fell by less than
-//! [`REUSE_CONTRACTION`] in the previous iteration (a modified Newton method).
+//! By default ([`NewtonOptions::reuse_tangent`]) the factorised matrix is kept across
+//! iterations and steps and rebuilt at the current iterate only when an iteration reduced the
+//! residual by less than [`REUSE_CONTRACTION`] or the line search had to backtrack (a modified
+//! Newton method: same converged answer, far fewer tangents). Without reuse every iteration
+//! is a full Newton iteration.
 
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, UnitQuaternion, Vector3};
 
-use crate::forces::{Quadrature, ReducedForces};
+use crate::forces::{Evaluation, Quadrature, ReducedForces};
 use crate::material::MaterialModel;
 use crate::model::ReducedModel;
 use crate::state::{RigidFrame, State};
@@ -125,7 +127,9 @@ pub struct NewtonOptions {
     pub tolerance: f64,
     /// Iteration limit per step (the step is accepted at the limit and counted as unconverged).
     pub max_iterations: usize,
-    /// Reuse the elastic tangent across iterations while convergence is fast.
+    /// Keep the factorised Newton matrix across iterations and steps while each iteration
+    /// reduces the residual by at least [`REUSE_CONTRACTION`] and the line search takes full
+    /// steps (a modified Newton method; the converged result is the same to the tolerance).
     pub reuse_tangent: bool,
 }
 
@@ -134,7 +138,7 @@ impl Default for NewtonOptions {
         NewtonOptions {
             tolerance: 1e-8,
             max_iterations: 30,
-            reuse_tangent: false,
+            reuse_tangent: true,
         }
     }
 }
@@ -236,6 +240,8 @@ pub struct Simulator<'m> {
     rest_radius: f64,
     mode_reach: Vec<f64>,
     pokes: Vec<ResolvedPoke>,
+    /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
+    factor: Option<Cholesky<f64, Dyn>>,
     time: f64,
     steps: usize,
 }
@@ -326,6 +332,7 @@ impl<'m> Simulator<'m> {
             rest_radius,
             mode_reach: Vec::new(),
             pokes: Vec::new(),
+            factor: None,
             time: 0.0,
             steps: 0,
             opts,
@@ -457,7 +464,12 @@ impl<'m> Simulator<'m> {
 
     /// Gravity load on the elastic modes in the current body frame, `Σ_k ρ V U_kᵀ Rᵀ g`.
     fn gravity_load(&self) -> DVector<f64> {
-        let rt = self.rigid.rotation.to_rotation_matrix().into_inner().transpose();
+        let rt = self
+            .rigid
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .transpose();
         let g_body = rt * Vector3::from(self.opts.gravity);
         let ips = &self.model.ips;
         let mut load = DVector::zeros(self.r);
@@ -690,11 +702,6 @@ impl<'m> Simulator<'m> {
         (phi, grad, hess, contacts)
     }
 
-    /// Total Φ including the elastic energy.
-    fn total_objective(&self, y: &DVector<f64>, sf: &StepFrame) -> f64 {
-        self.objective(y, sf, false).0 + self.forces.energy(y.rows(0, self.r).as_slice())
-    }
-
     /// Advances one time step.
     pub fn step(&mut self) -> StepReport {
         let sf = self.prepare();
@@ -709,18 +716,11 @@ impl<'m> Simulator<'m> {
         let mut report = StepReport::default();
         let newton = self.opts.newton;
         let mut scale = None;
-        let mut tangent: Option<DMatrix<f64>> = None;
-        let mut last_ratio = 1.0;
+        let mut ev = self.forces.evaluate(y.rows(0, r).as_slice(), false);
         let mut prev_norm = f64::INFINITY;
+        let mut refresh = !newton.reuse_tangent || self.factor.is_none();
         for it in 0..=newton.max_iterations {
-            let refresh =
-                !newton.reuse_tangent || tangent.is_none() || last_ratio > REUSE_CONTRACTION;
-            let ev = self.forces.evaluate(y.rows(0, r).as_slice(), refresh);
-            if let Some(t) = ev.tangent {
-                tangent = Some(t);
-                report.tangent_evaluations += 1;
-            }
-            let (phi_rest, mut grad, mut hess, contacts) = self.objective(&y, &sf, true);
+            let (phi_rest, mut grad, hess, contacts) = self.objective(&y, &sf, true);
             report.contacts = contacts;
             {
                 let mut head = grad.rows_mut(0, r);
@@ -729,8 +729,8 @@ impl<'m> Simulator<'m> {
             let gnorm = grad.norm();
             let s = *scale.get_or_insert_with(|| gnorm.max(self.force_scale()));
             report.relative_residual = gnorm / s;
-            if prev_norm.is_finite() {
-                last_ratio = gnorm / prev_norm;
+            if gnorm > REUSE_CONTRACTION * prev_norm {
+                refresh = true;
             }
             prev_norm = gnorm;
             if gnorm <= newton.tolerance * s {
@@ -740,27 +740,42 @@ impl<'m> Simulator<'m> {
             if it == newton.max_iterations {
                 break;
             }
-            let t = tangent.as_ref().expect("tangent");
-            let mut block = hess.view((0, 0), (r, r)).into_owned();
-            block += t;
-            hess.view_mut((0, 0), (r, r)).copy_from(&block);
-            let (dir, regularized) = solve_positive(hess, &grad);
-            report.regularized |= regularized;
+            if refresh || self.factor.is_none() {
+                let mut a = hess;
+                let t = self.forces.tangent(y.rows(0, r).as_slice());
+                let mut block = a.view_mut((0, 0), (r, r));
+                block += t;
+                let (factor, regularized) = positive_factor(a);
+                report.regularized |= regularized;
+                report.tangent_evaluations += 1;
+                self.factor = Some(factor);
+                refresh = !newton.reuse_tangent;
+            }
+            let dir = -self.factor.as_ref().expect("factor").solve(&grad);
             let phi0 = phi_rest + ev.energy;
-            y = self.line_search(&y, &dir, phi0, grad.dot(&dir), &sf);
+            let (trial, trial_ev, backtracked) =
+                self.line_search(&y, &dir, phi0, grad.dot(&dir), &sf);
+            refresh |= backtracked;
+            y = trial;
+            ev = trial_ev;
             report.newton_iterations += 1;
+        }
+        if !newton.reuse_tangent {
+            self.factor = None;
         }
         self.finish_step(&y, &sf);
         report
     }
 
     /// A force scale for the convergence test when the initial residual is tiny: the inertial
-    /// force of a unit-size step on the stiffest used mode.
+    /// force of a 10⁻⁶ change of a coordinate within one step.
     fn force_scale(&self) -> f64 {
         let dt = self.opts.dt;
         1e-6 * (1.0 / (dt * dt)).max(1.0)
     }
 
+    /// Backtracking line search on Φ from y along dir. Returns the accepted point, the elastic
+    /// evaluation there (energy and force) and whether the full step was rejected.
     fn line_search(
         &self,
         y: &DVector<f64>,
@@ -768,18 +783,22 @@ impl<'m> Simulator<'m> {
         phi0: f64,
         slope: f64,
         sf: &StepFrame,
-    ) -> DVector<f64> {
+    ) -> (DVector<f64>, Evaluation, bool) {
+        let r = self.r;
         let mut alpha = 1.0;
-        for _ in 0..MAX_HALVINGS {
+        for halvings in 0..MAX_HALVINGS {
             let trial = y + dir * alpha;
-            let phi = self.total_objective(&trial, sf);
+            let ev = self.forces.evaluate(trial.rows(0, r).as_slice(), false);
+            let phi = self.objective(&trial, sf, false).0 + ev.energy;
             let noise = 1e-12 * phi0.abs().max(phi.abs());
             if phi.is_finite() && phi <= phi0 + ARMIJO * alpha * slope + noise {
-                return trial;
+                return (trial, ev, halvings > 0);
             }
             alpha *= 0.5;
         }
-        y + dir * alpha
+        let trial = y + dir * alpha;
+        let ev = self.forces.evaluate(trial.rows(0, r).as_slice(), false);
+        (trial, ev, true)
     }
 
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
@@ -819,20 +838,29 @@ impl<'m> Simulator<'m> {
     }
 }
 
-/// Solves `A x = −g` for symmetric A by Cholesky; when A is not positive definite, by the
-/// eigen-decomposition with eigenvalues clamped to `EIGEN_FLOOR · max`. Returns x and whether
-/// the fallback was used.
-pub fn solve_positive(a: DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, bool) {
+/// Cholesky factor of a symmetric matrix made positive definite where needed: when the
+/// factorisation of A fails, A is replaced by `V max(Λ, EIGEN_FLOOR·λ_max) Vᵀ` from its
+/// eigen-decomposition. Returns the factor and whether the fallback was used.
+pub fn positive_factor(a: DMatrix<f64>) -> (Cholesky<f64, Dyn>, bool) {
     if let Some(ch) = a.clone().cholesky() {
-        return (-ch.solve(g), false);
+        return (ch, false);
     }
     let eig = a.symmetric_eigen();
     let top = eig.eigenvalues.amax().max(f64::MIN_POSITIVE);
-    let mut x = eig.eigenvectors.transpose() * g;
-    for (xi, &l) in x.iter_mut().zip(eig.eigenvalues.iter()) {
-        *xi /= -(l.max(EIGEN_FLOOR * top));
-    }
-    (eig.eigenvectors * x, true)
+    let clamped = eig.eigenvalues.map(|l| l.max(EIGEN_FLOOR * top));
+    let v = &eig.eigenvectors;
+    let projected = v * DMatrix::from_diagonal(&clamped) * v.transpose();
+    let sym = (&projected + projected.transpose()) * 0.5;
+    let ch = sym
+        .cholesky()
+        .expect("a clamped eigen-decomposition is positive definite");
+    (ch, true)
+}
+
+/// Solves `A x = −g` with [`positive_factor`]. Returns x and whether the fallback was used.
+pub fn solve_positive(a: DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, bool) {
+    let (ch, regularized) = positive_factor(a);
+    (-ch.solve(g), regularized)
 }
 
 /// Statics: the reduced equilibrium `f_int(z) = Σ_k ρ_k V_k U_kᵀ g` of a pinned body under

@@ -236,6 +236,12 @@ impl<'m> ReducedForces<'m> {
         }
     }
 
+    /// The tangent `∂²U/∂z²` at z (r×r).
+    pub fn tangent(&self, z: &[f64]) -> DMatrix<f64> {
+        self.check(z);
+        self.nonlinear_tangent(z) + &self.k_d
+    }
+
     fn nonlinear_force(&self, z: &[f64]) -> (f64, Vec<f64>) {
         let r = self.r;
         let idx: Vec<usize> = (0..self.points.len()).collect();

@@ -7,6 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+#[path = "../cli/simulate.rs"]
+mod simulate_cmd;
 use pienerf_runtime::{Error, ReducedModel, model_h5, pack};
 
 #[derive(Parser)]
@@ -29,6 +32,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Step the reduced dynamics and write a trajectory (TRAJ.h5).
+    Simulate(simulate_cmd::SimulateArgs),
     /// Write the compact .pien pack of a model.h5.
     Pack {
         model: PathBuf,
@@ -98,6 +103,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     .collect();
                 println!("frequencies (Hz): {}", f.join(", "));
             }
+        }
+        Command::Simulate(args) => {
+            let m = load(&args.model)?;
+            simulate_cmd::run(args, &m)?;
         }
         Command::Pack { model, output } => {
             let m = model_h5::read_model(&model)?;
