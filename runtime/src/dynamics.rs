@@ -63,8 +63,12 @@ pub const REUSE_CONTRACTION: f64 = 0.25;
 pub const GROUND_STIFFNESS: f64 = 1.0;
 /// Number of nearest IPs that share a poke's force (by volume).
 pub const POKE_IPS: usize = 8;
+/// Most halvings of a time step whose Newton iteration fails (2⁴ = 16 sub-steps).
+pub const MAX_SUBSTEP_DEPTH: usize = 4;
 /// Armijo sufficient-decrease constant of the line search.
 const ARMIJO: f64 = 1e-4;
+/// Relative round-off allowance on Φ in the line search (Φ is a sum of many IP energies).
+const LINE_SEARCH_NOISE: f64 = 1e-13;
 /// Maximum halvings of the line search.
 const MAX_HALVINGS: usize = 30;
 
@@ -193,6 +197,8 @@ pub struct StepReport {
     pub regularized: bool,
     /// IPs in contact with the ground at the end of the step.
     pub contacts: usize,
+    /// Sub-steps the step was split into (1 when the first attempt converged).
+    pub substeps: usize,
 }
 
 /// Rigid-body state in SI units.
@@ -702,8 +708,85 @@ impl<'m> Simulator<'m> {
         (phi, grad, hess, contacts)
     }
 
-    /// Advances one time step.
+    /// Advances one time step of `dt`. A step whose Newton iteration does not converge is
+    /// retried as two half steps, recursively up to [`MAX_SUBSTEP_DEPTH`] halvings. A sub-step
+    /// that still fails keeps its best configuration but drops the elastic velocity (a state
+    /// that is not finite is rolled back instead), and is reported as unconverged: a failure
+    /// can only remove energy, and the simulation never produces NaN.
     pub fn step(&mut self) -> StepReport {
+        let dt = self.opts.dt;
+        let mut rep = self.step_adaptive(dt, 0);
+        if self.opts.dt != dt {
+            self.opts.dt = dt;
+            self.factor = None;
+        }
+        self.steps += 1;
+        rep.substeps = rep.substeps.max(1);
+        rep
+    }
+
+    fn step_adaptive(&mut self, dt: f64, depth: usize) -> StepReport {
+        let saved = (
+            self.z.clone(),
+            self.v.clone(),
+            self.a.clone(),
+            self.rigid.clone(),
+            self.time,
+        );
+        if self.opts.dt != dt {
+            self.opts.dt = dt;
+            self.factor = None;
+        }
+        let mut rep = self.single_step();
+        rep.substeps = 1;
+        let finite = self.z.iter().chain(self.v.iter()).all(|x| x.is_finite())
+            && self
+                .rigid
+                .c
+                .iter()
+                .chain(self.rigid.v.iter())
+                .all(|x| x.is_finite());
+        if rep.converged && finite {
+            return rep;
+        }
+        let restore = |sim: &mut Self| {
+            (sim.z, sim.v, sim.a, sim.rigid, sim.time) = saved.clone();
+            sim.factor = None;
+        };
+        if depth == MAX_SUBSTEP_DEPTH {
+            // Last resort: keep the configuration with the lowest incremental potential found
+            // (or the previous one if it is not finite) and drop the elastic velocity, so that
+            // a failed step can only remove energy.
+            if !finite {
+                restore(self);
+                self.rigid.v = Vector3::zeros();
+                self.rigid.momentum = Vector3::zeros();
+                self.time += dt;
+            }
+            self.v.fill(0.0);
+            self.a.fill(0.0);
+            rep.converged = false;
+            return rep;
+        }
+        restore(self);
+        let first = self.step_adaptive(dt / 2.0, depth + 1);
+        let second = self.step_adaptive(dt / 2.0, depth + 1);
+        StepReport {
+            newton_iterations: rep.newton_iterations
+                + first.newton_iterations
+                + second.newton_iterations,
+            tangent_evaluations: rep.tangent_evaluations
+                + first.tangent_evaluations
+                + second.tangent_evaluations,
+            converged: first.converged && second.converged,
+            relative_residual: first.relative_residual.max(second.relative_residual),
+            regularized: rep.regularized || first.regularized || second.regularized,
+            contacts: second.contacts,
+            substeps: first.substeps + second.substeps,
+        }
+    }
+
+    fn single_step(&mut self) -> StepReport {
         let sf = self.prepare();
         let n = self.dims();
         let r = self.r;
@@ -719,6 +802,7 @@ impl<'m> Simulator<'m> {
         let mut ev = self.forces.evaluate(y.rows(0, r).as_slice(), false);
         let mut prev_norm = f64::INFINITY;
         let mut refresh = !newton.reuse_tangent || self.factor.is_none();
+        let mut stalled = false;
         for it in 0..=newton.max_iterations {
             let (phi_rest, mut grad, hess, contacts) = self.objective(&y, &sf, true);
             report.contacts = contacts;
@@ -727,6 +811,9 @@ impl<'m> Simulator<'m> {
                 head += &ev.force;
             }
             let gnorm = grad.norm();
+            if !gnorm.is_finite() {
+                break;
+            }
             let s = *scale.get_or_insert_with(|| gnorm.max(self.force_scale()));
             report.relative_residual = gnorm / s;
             if gnorm > REUSE_CONTRACTION * prev_norm {
@@ -745,7 +832,8 @@ impl<'m> Simulator<'m> {
                 let t = self.forces.tangent(y.rows(0, r).as_slice());
                 let mut block = a.view_mut((0, 0), (r, r));
                 block += t;
-                let (factor, regularized) = positive_factor(a);
+                let inertia = 1.0 / (sf.beta * self.opts.dt * self.opts.dt);
+                let (factor, regularized) = positive_factor(a, inertia);
                 report.regularized |= regularized;
                 report.tangent_evaluations += 1;
                 self.factor = Some(factor);
@@ -753,12 +841,22 @@ impl<'m> Simulator<'m> {
             }
             let dir = -self.factor.as_ref().expect("factor").solve(&grad);
             let phi0 = phi_rest + ev.energy;
-            let (trial, trial_ev, backtracked) =
-                self.line_search(&y, &dir, phi0, grad.dot(&dir), &sf);
-            refresh |= backtracked;
-            y = trial;
-            ev = trial_ev;
             report.newton_iterations += 1;
+            match self.line_search(&y, &dir, phi0, grad.dot(&dir), &sf) {
+                Some((trial, trial_ev, backtracked)) => {
+                    refresh |= backtracked;
+                    y = trial;
+                    ev = trial_ev;
+                    stalled = false;
+                }
+                // No decrease along a stale direction: retry once with a fresh tangent;
+                // at a fresh tangent the iterate is as good as it gets (round-off floor).
+                None if !stalled => {
+                    stalled = true;
+                    refresh = true;
+                }
+                None => break,
+            }
         }
         if !newton.reuse_tangent {
             self.factor = None;
@@ -775,7 +873,8 @@ impl<'m> Simulator<'m> {
     }
 
     /// Backtracking line search on Φ from y along dir. Returns the accepted point, the elastic
-    /// evaluation there (energy and force) and whether the full step was rejected.
+    /// evaluation there (energy and force) and whether the full step was rejected; `None` when
+    /// no step length decreases Φ.
     fn line_search(
         &self,
         y: &DVector<f64>,
@@ -783,22 +882,23 @@ impl<'m> Simulator<'m> {
         phi0: f64,
         slope: f64,
         sf: &StepFrame,
-    ) -> (DVector<f64>, Evaluation, bool) {
+    ) -> Option<(DVector<f64>, Evaluation, bool)> {
         let r = self.r;
+        if !(slope < 0.0) {
+            return None;
+        }
         let mut alpha = 1.0;
         for halvings in 0..MAX_HALVINGS {
             let trial = y + dir * alpha;
             let ev = self.forces.evaluate(trial.rows(0, r).as_slice(), false);
             let phi = self.objective(&trial, sf, false).0 + ev.energy;
-            let noise = 1e-12 * phi0.abs().max(phi.abs());
+            let noise = LINE_SEARCH_NOISE * phi0.abs();
             if phi.is_finite() && phi <= phi0 + ARMIJO * alpha * slope + noise {
-                return (trial, ev, halvings > 0);
+                return Some((trial, ev, halvings > 0));
             }
             alpha *= 0.5;
         }
-        let trial = y + dir * alpha;
-        let ev = self.forces.evaluate(trial.rows(0, r).as_slice(), false);
-        (trial, ev, true)
+        None
     }
 
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
@@ -824,7 +924,6 @@ impl<'m> Simulator<'m> {
             self.rigid.rotation = UnitQuaternion::from_scaled_axis(theta) * sf.r_n;
         }
         self.time += dt;
-        self.steps += 1;
     }
 
     /// Number of steps taken.
@@ -839,15 +938,18 @@ impl<'m> Simulator<'m> {
 }
 
 /// Cholesky factor of a symmetric matrix made positive definite where needed: when the
-/// factorisation of A fails, A is replaced by `V max(Λ, EIGEN_FLOOR·λ_max) Vᵀ` from its
-/// eigen-decomposition. Returns the factor and whether the fallback was used.
-pub fn positive_factor(a: DMatrix<f64>) -> (Cholesky<f64, Dyn>, bool) {
+/// factorisation of A fails, A is replaced by `V max(Λ, floor) Vᵀ` from its
+/// eigen-decomposition, `floor = max(EIGEN_FLOOR·λ_max, min_floor)`. In a time step
+/// `min_floor` is the inertia `1/(βdt²)`, so a direction of negative curvature moves no farther
+/// than a free mass would. Returns the factor and whether the fallback was used.
+pub fn positive_factor(a: DMatrix<f64>, min_floor: f64) -> (Cholesky<f64, Dyn>, bool) {
     if let Some(ch) = a.clone().cholesky() {
         return (ch, false);
     }
     let eig = a.symmetric_eigen();
     let top = eig.eigenvalues.amax().max(f64::MIN_POSITIVE);
-    let clamped = eig.eigenvalues.map(|l| l.max(EIGEN_FLOOR * top));
+    let floor = (EIGEN_FLOOR * top).max(min_floor);
+    let clamped = eig.eigenvalues.map(|l| l.max(floor));
     let v = &eig.eigenvectors;
     let projected = v * DMatrix::from_diagonal(&clamped) * v.transpose();
     let sym = (&projected + projected.transpose()) * 0.5;
@@ -859,7 +961,7 @@ pub fn positive_factor(a: DMatrix<f64>) -> (Cholesky<f64, Dyn>, bool) {
 
 /// Solves `A x = −g` with [`positive_factor`]. Returns x and whether the fallback was used.
 pub fn solve_positive(a: DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, bool) {
-    let (ch, regularized) = positive_factor(a);
+    let (ch, regularized) = positive_factor(a, 0.0);
     (-ch.solve(g), regularized)
 }
 

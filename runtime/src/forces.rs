@@ -180,7 +180,7 @@ impl<'m> ReducedForces<'m> {
             .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
     }
 
-    /// F and the D_l at IP k.
+    /// `H = F − I` and the D_l at IP k.
     fn kinematics(&self, k: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
         let m = self.modes_of(k);
         let mut f = [0.0f64; 9];
@@ -195,9 +195,9 @@ impl<'m> ReducedForces<'m> {
                 h[i] += zm * hm[i] as f64;
             }
         }
-        let fm = Matrix3::from_fn(|c, j| f[3 * c + j] + if c == j { 1.0 } else { 0.0 });
+        let hm = Matrix3::from_fn(|c, j| f[3 * c + j]);
         let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| h[9 * c + 3 * j + l]));
-        (fm, d)
+        (hm, d)
     }
 
     /// Energy only (for line searches).
@@ -209,8 +209,8 @@ impl<'m> ReducedForces<'m> {
             .zip(&self.weights)
             .map(|(&k, &w)| {
                 let k = k as usize;
-                let (f, d) = self.kinematics(k, z);
-                let kin = LocalKinematics::without_hessian(&f, &d);
+                let (h, d) = self.kinematics(k, z);
+                let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
                 w * local_response(self.material, &self.cuboids[k], &kin, false).energy
             })
             .sum();
@@ -267,11 +267,11 @@ impl<'m> ReducedForces<'m> {
 
     /// Adds IP k's weighted force to `force`, returns its (unweighted) energy W.
     fn accumulate_force(&self, k: usize, z: &[f64], w: f64, force: &mut [f64]) -> f64 {
-        let (f, d) = self.kinematics(k, z);
-        let kin = LocalKinematics::without_hessian(&f, &d);
+        let (h, d) = self.kinematics(k, z);
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
         let resp = local_response(self.material, &self.cuboids[k], &kin, false);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
-        let p = resp.d_f + crate::material::flatten(&cofactor_derivative(&f, &d_hat));
+        let p = resp.d_f + crate::material::flatten(&cofactor_derivative(&kin.f, &d_hat));
         let mut omega = [0.0f64; 27];
         for c in 0..3 {
             for j in 0..3 {
@@ -329,8 +329,9 @@ impl<'m> ReducedForces<'m> {
         tb: &mut DMatrix<f64>,
     ) {
         let r = self.r;
-        let (f, d) = self.kinematics(k, z);
-        let kin = LocalKinematics::new(&f, &d);
+        let (h, d) = self.kinematics(k, z);
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d, true);
+        let f = kin.f;
         let resp = local_response(self.material, &self.cuboids[k], &kin, true);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
         let mut t = SMatrix::<f64, LOCAL_VARS, LOCAL_VARS>::zeros();
@@ -431,7 +432,8 @@ mod tests {
         let t = f.evaluate(&z, true).tangent.unwrap();
         let mut want = DMatrix::<f64>::zeros(r, r);
         for k in 0..m.ips.len() {
-            let (fm, d) = f.kinematics(k, &z);
+            let (hm, d) = f.kinematics(k, &z);
+            let fm = hm + Matrix3::identity();
             let h36 = material::hessian(MaterialModel::NeoHookean, &f.cuboids[k], &fm, &d);
             let modes = f.modes_of(k);
             let mut b = DMatrix::<f64>::zeros(36, r);

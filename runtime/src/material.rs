@@ -199,6 +199,10 @@ pub struct LocalResponse {
 /// The constitutive quantities at one IP for one model.
 pub struct LocalKinematics {
     pub f: Matrix3<f64>,
+    /// `H = F − I`, kept separately so that small strains lose no precision.
+    pub h: Matrix3<f64>,
+    /// `J − 1 = tr H + tr cof H + det H`, free of cancellation.
+    pub j_minus_one: f64,
     pub cof: Matrix3<f64>,
     /// `∂²J/∂F² = Z(F)`.
     pub det_hessian: Matrix9,
@@ -209,19 +213,34 @@ pub struct LocalKinematics {
 impl LocalKinematics {
     /// Kinematics with `∂²J/∂F²` (needed for Hessians).
     pub fn new(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
-        let mut k = Self::without_hessian(f, d);
-        k.det_hessian = triple_product_matrix(f);
-        k
+        Self::from_displacement_gradient(&(f - Matrix3::identity()), d, true)
     }
 
     /// Kinematics for energy and gradient only (`det_hessian` left zero).
     pub fn without_hessian(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
-        let cof = cofactor(f);
+        Self::from_displacement_gradient(&(f - Matrix3::identity()), d, false)
+    }
+
+    /// Kinematics from the displacement gradient `H = F − I` (the precise form; with
+    /// `hessian`, also `∂²J/∂F²`).
+    pub fn from_displacement_gradient(
+        h: &Matrix3<f64>,
+        d: &[Matrix3<f64>; 3],
+        hessian: bool,
+    ) -> Self {
+        let f = h + Matrix3::identity();
+        let cof = cofactor(&f);
         let g = [cof.dot(&d[0]), cof.dot(&d[1]), cof.dot(&d[2])];
         LocalKinematics {
-            f: *f,
+            f,
+            h: *h,
+            j_minus_one: h.trace() + cofactor(h).trace() + h.determinant(),
             cof,
-            det_hessian: Matrix9::zeros(),
+            det_hessian: if hessian {
+                triple_product_matrix(&f)
+            } else {
+                Matrix9::zeros()
+            },
             g,
         }
     }
@@ -250,21 +269,50 @@ pub fn local_response(
     }
 }
 
+/// `j − log(1 + j)`, accurate also for small j.
+fn log1p_remainder(j: f64) -> f64 {
+    if j.abs() < 1e-3 {
+        let j2 = j * j;
+        j2 * (0.5 - j / 3.0 + j2 / 4.0 - j2 * j / 5.0 + j2 * j2 / 6.0)
+    } else {
+        j - j.ln_1p()
+    }
+}
+
+/// The isochoric-plus-log part `μ/2 (‖F‖² − 3) − μ ℓ(J)` and its F-gradient (before the
+/// λ terms), computed without cancellation at small strain on the regular branch.
+fn neo_hookean_mu_part(mu: f64, k: &LocalKinematics, l: &SafeLog) -> (f64, Matrix3<f64>) {
+    let j = 1.0 + k.j_minus_one;
+    if j >= J_SAFE {
+        let ch = cofactor(&k.h);
+        let i2_det = ch.trace() + k.h.determinant();
+        let energy = mu * (0.5 * k.h.norm_squared() - i2_det + log1p_remainder(k.j_minus_one));
+        // F − cof F / J = H + ((i₂ + det H) I + Hᵀ − cof H) / J.
+        let diff = k.h + (Matrix3::identity() * i2_det + k.h.transpose() - ch) / j;
+        (energy, diff * mu)
+    } else {
+        let energy = 0.5 * mu * (k.f.norm_squared() - 3.0) - mu * l.value;
+        (energy, (k.f - k.cof * l.d1) * mu)
+    }
+}
+
 fn neo_hookean_local(p: &CuboidPoint, k: &LocalKinematics, hessian: bool) -> LocalResponse {
     let (mu, lambda, v) = (p.mu, p.lambda, p.volume);
-    let j = k.f.determinant();
-    let l = SafeLog::at(j);
+    let j = 1.0 + k.j_minus_one;
+    let mut l = SafeLog::at(j);
+    if j >= J_SAFE {
+        l.value = k.j_minus_one.ln_1p();
+    }
+    let (mu_energy, mu_stress) = neo_hookean_mu_part(mu, k, &l);
     let s = lambda * v / 24.0;
     let a = l.d1 * l.d1;
     let a1 = 2.0 * l.d1 * l.d2;
     let a2 = 2.0 * (l.d2 * l.d2 + l.d1 * l.d3);
     let q: f64 = (0..3).map(|i| p.extent_sq[i] * k.g[i] * k.g[i]).sum();
-    let energy = v
-        * (0.5 * mu * (k.f.norm_squared() - 3.0) - mu * l.value + 0.5 * lambda * l.value * l.value)
-        + s * a * q;
+    let energy = v * (mu_energy + 0.5 * lambda * l.value * l.value) + s * a * q;
     let cof = flatten(&k.cof);
     let coef_j = v * (-mu + lambda * l.value) * l.d1 + s * a1 * q;
-    let d_f = flatten(&k.f) * (v * mu) + cof * coef_j;
+    let d_f = flatten(&mu_stress) * v + cof * (v * lambda * l.value * l.d1 + s * a1 * q);
     let d_g = [0, 1, 2].map(|i| 2.0 * s * a * p.extent_sq[i] * k.g[i]);
     let mut out = LocalResponse {
         energy,
@@ -592,6 +640,30 @@ mod tests {
         assert!(
             (flatten(&dc) - triple_product_matrix(&d[1]) * flatten(&f)).norm() < 1e-12 * dc.norm()
         );
+    }
+
+    #[test]
+    fn tiny_strains_keep_full_precision() {
+        // At strains of 1e-7 the energy is ½ vᵀ K v to O(strain) relative; a naive
+        // ‖F‖² − 3 would lose every digit.
+        let p = point();
+        let zero = [Matrix3::zeros(); 3];
+        let k0 = hessian(MaterialModel::NeoHookean, &p, &Matrix3::identity(), &zero);
+        let mut v = Vector36::zeros();
+        for i in 0..9 {
+            v[i] = 1e-7 * (((i * 5 + 3) % 7) as f64 / 7.0 - 0.4);
+        }
+        let (h, d) = unpack(v.as_slice());
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
+        let e = local_response(MaterialModel::NeoHookean, &p, &kin, false);
+        let quad = 0.5 * v.dot(&(k0 * v));
+        assert!(
+            (e.energy - quad).abs() < 1e-5 * quad,
+            "{} vs {quad}",
+            e.energy
+        );
+        let force = (k0 * v).fixed_rows::<9>(0).into_owned();
+        assert!((e.d_f - force).norm() < 1e-5 * force.norm());
     }
 
     #[test]

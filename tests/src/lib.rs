@@ -57,3 +57,86 @@ pub fn max_relative_error(computed: &[f64], reference: &[f64]) -> f64 {
         .map(|(c, r)| ((c - r) / r).abs())
         .fold(0.0, f64::max)
 }
+
+/// A box discretised end to end in memory: IPs, kernels, shape functions, K, M and the reduced
+/// model of its lowest modes (what `build` would write, without files).
+pub struct BoxModel {
+    pub ips: IntegrationPoints,
+    pub kernels: pienerf_precompute::kernels::Kernels,
+    pub shapes: pienerf_precompute::qgmls::ShapeFunctions,
+    pub stiffness: pienerf_runtime::sparse::CsrMatrix,
+    pub mass: pienerf_runtime::sparse::CsrMatrix,
+    pub model: pienerf_runtime::ReducedModel,
+}
+
+/// Builds a [`BoxModel`] of the box `[min, max]` (metres) with IP `spacing`, `kernels` Q-GMLS
+/// kernels and `modes` modes (6 of them rigid when nothing is pinned).
+pub fn box_model(
+    min: [f64; 3],
+    max: [f64; 3],
+    spacing: f64,
+    material: Material,
+    pinned: impl Fn([f64; 3]) -> bool,
+    kernels: usize,
+    modes: usize,
+) -> BoxModel {
+    use pienerf_precompute::{assembly, export, kernels as kern, modal, qgmls};
+    let ips = box_ips(min, max, spacing, material, pinned);
+    let opts = kern::KernelOptions {
+        target_count: kernels,
+        ..kern::KernelOptions::default()
+    };
+    let kernels = kern::place_kernels(&ips.position, &ips.volume, &opts).expect("kernels");
+    let (shapes, _) = qgmls::shape_functions(&kernels, &ips.position, qgmls::Basis::Quadratic)
+        .expect("shape functions");
+    let stiffness = assembly::assemble(assembly::Operator::Stiffness, &ips, &kernels, &shapes);
+    let mass = assembly::assemble(assembly::Operator::Mass, &ips, &kernels, &shapes);
+    let free = !ips.pinned.iter().any(|&p| p);
+    let dofs = stiffness.nrows;
+    let rigid = free.then(|| {
+        let (_, com, _) = export::rigid_properties(&ips);
+        let flat = assembly::rigid_modes(&kernels, qgmls::Basis::Quadratic.slots(), com);
+        faer::Mat::<f64>::from_fn(dofs, 6, |i, j| flat[j * dofs + i])
+    });
+    let modal_opts = modal::ModalOptions {
+        modes,
+        ..modal::ModalOptions::default()
+    };
+    let result = modal::solve(
+        &stiffness,
+        &mass,
+        rigid.as_ref().map(|r| r.as_ref()),
+        &modal_opts,
+        None,
+    )
+    .expect("modal analysis");
+    let r = result.eigenvalues.len();
+    let vectors: Vec<f64> = (0..r)
+        .flat_map(|j| (0..dofs).map(move |i| (i, j)))
+        .map(|(i, j)| result.vectors[(i, j)])
+        .collect();
+    let data = export::mode_data(
+        &shapes,
+        &export::Modes {
+            eigenvalues: &result.eigenvalues,
+            rigid_modes: result.rigid_modes,
+            vectors: &vectors,
+            dofs,
+        },
+    );
+    let model = export::reduced_model(
+        &ips,
+        data,
+        1.0,
+        pienerf_runtime::model::Provenance::default(),
+        pienerf_runtime::model::Cubature::default(),
+    );
+    BoxModel {
+        ips,
+        kernels,
+        shapes,
+        stiffness,
+        mass,
+        model,
+    }
+}
