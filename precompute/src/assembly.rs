@@ -45,6 +45,17 @@ use crate::sampling::IntegrationPoints;
 /// Pin penalty relative to the stiffness of the pinned IP's own cell (dimensionless).
 pub const PIN_PENALTY: f64 = 1.0e3;
 
+/// The pin penalty `κ_k` of IP k (N/m): `PIN_PENALTY · (2μ_k + λ_k) V_k / ℓ_k²` with ℓ_k the
+/// smallest cuboid edge when IP k is pinned (module docs), 0 otherwise.
+pub fn pin_penalty(ips: &IntegrationPoints, k: usize) -> f64 {
+    if !ips.pinned[k] {
+        return 0.0;
+    }
+    let h = ips.extent[k];
+    let ell = h[0].min(h[1]).min(h[2]);
+    PIN_PENALTY * (2.0 * ips.mu[k] + ips.lambda[k]) * ips.volume[k] / (ell * ell)
+}
+
 /// Which matrix to assemble.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Operator {
@@ -111,7 +122,6 @@ impl IpFactors {
         let h = ips.extent[k];
         let (mu, lambda, rho) = (ips.mu[k], ips.lambda[k], ips.density[k]);
         let second_moment = h.map(|hl| v * hl * hl / 12.0);
-        let ell = h[0].min(h[1]).min(h[2]);
         IpFactors {
             v_mu: v * mu,
             v_lambda: v * lambda,
@@ -119,11 +129,7 @@ impl IpFactors {
             w_lambda: second_moment.map(|m| lambda * m),
             rho_v: rho * v,
             rho_w: second_moment.map(|m| rho * m),
-            pin: if ips.pinned[k] {
-                PIN_PENALTY * (2.0 * mu + lambda) * v / (ell * ell)
-            } else {
-                0.0
-            },
+            pin: pin_penalty(ips, k),
         }
     }
 }

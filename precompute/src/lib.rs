@@ -7,11 +7,13 @@
 pub mod assembly;
 pub mod error;
 pub mod export;
+pub mod fullspace;
 pub mod inspect;
 pub mod kernels;
 pub mod mesh;
 pub mod mesh_ply;
 pub mod modal;
+pub mod modal_derivatives;
 pub mod pipeline;
 pub mod pointcloud;
 pub mod qgmls;

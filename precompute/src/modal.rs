@@ -565,7 +565,7 @@ const ORDERING_BLOCKS: [usize; 3] = [30, 12, 3];
 /// block stays contiguous. That is both much cheaper to compute and gives the supernodal
 /// factorisation whole blocks. Returns (forward, inverse) permutations, or `None` when no block
 /// structure is found (then plain AMD is used).
-fn block_ordering(
+pub(crate) fn block_ordering(
     indptr: &[usize],
     indices: &[usize],
     n: usize,
