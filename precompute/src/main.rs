@@ -81,6 +81,10 @@ struct BuildArgs {
     /// Pin the IPs inside a box X0 Y0 Z0 X1 Y1 Z1 (scene units); repeatable.
     #[arg(long, num_args = 6, value_names = ["X0", "Y0", "Z0", "X1", "Y1", "Z1"], action = clap::ArgAction::Append, allow_negative_numbers = true)]
     pin_box: Vec<f64>,
+    /// Export the mass-PCA basis of the elastic modes and their modal derivatives (Barbič &
+    /// James 2005) instead of the linear modes; same number of modes.
+    #[arg(long)]
+    modal_derivatives: bool,
     /// Polynomial basis of the GMLS fit.
     #[arg(long, value_enum, default_value = "quadratic")]
     basis: BasisArg,
@@ -122,6 +126,7 @@ impl BuildArgs {
             scale: self.scale,
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
             progress: !self.json,
+            modal_derivatives: self.modal_derivatives,
         }
     }
 }

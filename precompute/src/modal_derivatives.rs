@@ -34,10 +34,7 @@ use crate::fullspace::{DERIVATIVE_STRAIN_STEP, NonlinearModel};
 use crate::modal::{ModalResult, ShiftedFactor, csr_mul_mat};
 use crate::{Error, Result};
 
-/// Value of the `/modes` attribute `basis_kind` for linear modes.
-pub const BASIS_LINEAR_MODES: &str = "linear-modes";
-/// Value of the `/modes` attribute `basis_kind` for the mass-PCA of modal derivatives.
-pub const BASIS_MODAL_DERIVATIVES: &str = "modal-derivatives-pca";
+pub use pienerf_runtime::model_h5::{BASIS_KIND_LINEAR_MODES, BASIS_KIND_MODAL_DERIVATIVES};
 
 /// Free bodies: shift of the factorised `K − σM` as a fraction of the lowest elastic
 /// eigenvalue, negated (refinement contracts by about this factor per step).

@@ -12,7 +12,12 @@ use crate::assembly::{self, Operator};
 use crate::error::{Error, Result};
 use crate::export;
 use crate::kernels::{self, KernelOptions};
+use crate::fullspace::NonlinearModel;
 use crate::modal::{self, ModalOptions};
+use crate::modal_derivatives::{
+    self, BASIS_KIND_LINEAR_MODES, BASIS_KIND_MODAL_DERIVATIVES, DerivativeBasis,
+};
+use pienerf_runtime::material::MaterialModel;
 use crate::qgmls::{self, Basis};
 use crate::sampling::{IntegrationPoints, Material, PinBox};
 use crate::scene::{self, SampleSettings};
@@ -63,6 +68,10 @@ pub struct BuildOptions {
     pub command_line: String,
     /// Show progress bars on standard error.
     pub progress: bool,
+    /// Replace the linear elastic modes by the mass-PCA basis of the modes and their modal
+    /// derivatives (`--modal-derivatives`): the derivatives of all elastic modes computed, PCA
+    /// to the same number of elastic vectors (see [`crate::modal_derivatives`]).
+    pub modal_derivatives: bool,
 }
 
 /// Seconds per stage, in pipeline order.
@@ -111,6 +120,10 @@ pub struct BuildReport {
     pub modal_iterations: usize,
     pub modal_restarts: usize,
     pub shift: f64,
+    /// `/modes` attribute `basis_kind` of the exported basis.
+    pub basis_kind: &'static str,
+    /// With `--modal-derivatives`: (linear modes used, derivatives, worst solve residual).
+    pub modal_derivatives: Option<(usize, usize, f64)>,
     pub seconds: StageTimes,
     pub pack: PathBuf,
 }
@@ -149,6 +162,9 @@ impl BuildReport {
                        "seconds_iterate": self.modal_seconds_iterate,
                        "block_iterations": self.modal_iterations,
                        "restarts": self.modal_restarts, "shift": self.shift },
+            "basis_kind": self.basis_kind,
+            "modal_derivatives": self.modal_derivatives.map(|(linear, count, residual)| json!({
+                "linear_modes": linear, "derivatives": count, "worst_solve_residual": residual })),
             "seconds": seconds,
             "pack": self.pack,
         })
@@ -199,6 +215,21 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let modal = times.time("modal", false, || {
         solve_modes(&k, &m, &kernels, ips, opts, free)
     })?;
+    let mut modal = modal;
+    let mut derivatives = None;
+    if opts.modal_derivatives {
+        // The stage draws its own bar (right-hand sides assembled).
+        let basis = times.time("modal_derivatives", false, || {
+            derivative_basis(ips, &kernels, &sf, &k, &m, &modal, opts.progress)
+        })?;
+        derivatives = Some((basis.linear_modes, basis.derivatives, basis.worst_solve_residual));
+        replace_basis(&mut modal, basis, &k, &m);
+    }
+    let basis_kind = if derivatives.is_some() {
+        BASIS_KIND_MODAL_DERIVATIVES
+    } else {
+        BASIS_KIND_LINEAR_MODES
+    };
     let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
     let stages_so_far = times.0.clone();
     let pack = times.time("export", opts.progress, || {
@@ -213,7 +244,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let mut provenance = provenance(opts);
         provenance.stage_seconds = stages_so_far;
         let model = export::reduced_model(ips, data, opts.scale, provenance, Cubature::default());
-        let full = full_space(&kernels, opts, k, m, &modal, dofs);
+        let mut full = full_space(&kernels, opts, k, m, &modal, dofs);
+        full.basis_kind = basis_kind.to_string();
         export::write(&opts.output, &model, &full)
     })?;
     times
@@ -236,6 +268,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         modal_iterations: modal.iterations,
         modal_restarts: modal.restarts,
         shift: modal.shift,
+        basis_kind,
+        modal_derivatives: derivatives,
         seconds: times,
         pack,
     })
@@ -330,6 +364,54 @@ fn solve_modes(
     result
 }
 
+/// The modal-derivative basis of `modal`: derivatives of all its elastic modes, mass-PCA to as
+/// many elastic vectors (the Neo-Hookean energy whose tangent at rest is K).
+fn derivative_basis(
+    ips: &IntegrationPoints,
+    kernels: &kernels::Kernels,
+    sf: &qgmls::ShapeFunctions,
+    k: &pienerf_runtime::sparse::CsrMatrix,
+    m: &pienerf_runtime::sparse::CsrMatrix,
+    modal: &modal::ModalResult,
+    progress: bool,
+) -> Result<DerivativeBasis> {
+    let nl = NonlinearModel::new(ips, kernels, sf, MaterialModel::NeoHookean)?;
+    let elastic = modal.eigenvalues.len() - modal.rigid_modes;
+    let bar = progress.then(|| progress_bar(1, "derivs"));
+    let callback = |done: usize, want: usize| {
+        if let Some(b) = &bar {
+            b.set_length(want as u64);
+            b.set_position(done as u64);
+        }
+    };
+    let out =
+        modal_derivatives::derivative_basis(&nl, k, m, modal, elastic, elastic, Some(&callback));
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    out
+}
+
+/// Puts the derivative basis in place of the linear modes: its vectors and Rayleigh quotients,
+/// and as residuals `‖Kb − λ̃Mb‖/‖Kb‖` (how far each vector is from an eigenvector; the rigid
+/// modes keep theirs).
+fn replace_basis(
+    modal: &mut modal::ModalResult,
+    basis: DerivativeBasis,
+    k: &pienerf_runtime::sparse::CsrMatrix,
+    m: &pienerf_runtime::sparse::CsrMatrix,
+) {
+    let q = basis.rigid_modes;
+    let residuals = modal::relative_residuals(k, m, &basis.eigenvalues, basis.vectors.as_ref());
+    modal.residuals = modal.residuals[..q]
+        .iter()
+        .chain(&residuals[q..])
+        .copied()
+        .collect();
+    modal.eigenvalues = basis.eigenvalues;
+    modal.vectors = basis.vectors;
+}
+
 /// A progress bar on standard error.
 pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(len);
@@ -382,6 +464,7 @@ fn full_space(
         mode_basis: basis,
         residuals: modal.residuals.clone(),
         shift: modal.shift,
+        basis_kind: BASIS_KIND_LINEAR_MODES.to_string(),
     }
 }
 

@@ -142,6 +142,50 @@ fn voxelized_grid_and_point_cloud_build_like_the_mesh() {
     assert!(v["frequencies_hz"][0].as_f64().unwrap() > 0.0);
 }
 
+#[test]
+fn build_with_modal_derivatives_exports_an_m_orthonormal_pca_basis() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("box.obj");
+    write_box_obj(&scene, [0.0; 3], [0.4, 0.3, 0.2]);
+    let out = dir.path().join("md.h5");
+    let mut args = SMALL.to_vec();
+    args.push("--modal-derivatives");
+    let v = build_json(&scene, &out, &args);
+    assert_eq!(v["basis_kind"], "modal-derivatives-pca");
+    assert_eq!(v["modes"], 9);
+    assert_eq!(v["rigid_modes"], 6);
+    assert_eq!(v["modal_derivatives"]["linear_modes"], 3);
+    assert_eq!(v["modal_derivatives"]["derivatives"], 6);
+    assert!(v["modal_derivatives"]["worst_solve_residual"].as_f64().unwrap() <= 1e-7);
+    assert!(v["seconds"]["modal_derivatives"].as_f64().unwrap() >= 0.0);
+    let f: Vec<f64> = v["frequencies_hz"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(f[6..].windows(2).all(|w| w[0] <= w[1]) && f[6] > 0.0);
+    let full = pienerf_runtime::model_h5::read_full_space(&out)
+        .unwrap()
+        .expect("full-space data");
+    assert_eq!(full.basis_kind, "modal-derivatives-pca");
+    // M-orthonormality of the exported basis ([dof][mode], row-major).
+    let (n, r) = (full.mass.nrows, 9);
+    let col = |j: usize| (0..n).map(|i| full.mode_basis[i * r + j]).collect::<Vec<f64>>();
+    for a in 0..r {
+        let ma = full.mass.mul_vec(&col(a));
+        for b in 0..r {
+            let g: f64 = col(b).iter().zip(&ma).map(|(x, y)| x * y).sum();
+            let want = if a == b { 1.0 } else { 0.0 };
+            assert!((g - want).abs() < 1e-9, "Gram[{a}][{b}] = {g}");
+        }
+    }
+    let linear = build_json(&scene, &dir.path().join("lin.h5"), &SMALL);
+    assert_eq!(linear["basis_kind"], "linear-modes");
+    let f_lin = linear["frequencies_hz"][6].as_f64().unwrap();
+    assert!(f[6] >= f_lin * (1.0 - 1e-6), "Ritz {} below the eigenvalue {f_lin}", f[6]);
+}
+
 fn assert_bad_input(args: &[&str], needle: &str, out: &Path) {
     let o = precompute(args);
     assert_eq!(

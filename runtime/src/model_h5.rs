@@ -21,6 +21,12 @@ use crate::sparse::CsrMatrix;
 /// Value of the root attribute `format`.
 pub const FORMAT_NAME: &str = "pienerf-model";
 
+/// `/modes` attribute `basis_kind` of a basis of linear elastic modes (eigenvectors of K, M).
+pub const BASIS_KIND_LINEAR_MODES: &str = "linear-modes";
+/// `/modes` attribute `basis_kind` of the mass-PCA basis of linear modes and modal derivatives
+/// (M-orthonormal, K-orthogonal Ritz vectors; not eigenvectors of the full pencil).
+pub const BASIS_KIND_MODAL_DERIVATIVES: &str = "modal-derivatives-pca";
+
 /// Full-space data that only the precompute produces: the discretisation and its matrices.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FullSpace {
@@ -42,6 +48,9 @@ pub struct FullSpace {
     pub residuals: Vec<f64>,
     /// The shift σ of the shift-invert eigen-solver, rad²/s².
     pub shift: f64,
+    /// What the mode basis is: [`BASIS_KIND_LINEAR_MODES`] or [`BASIS_KIND_MODAL_DERIVATIVES`]
+    /// (the `/modes` attribute `basis_kind`; files without it hold linear modes).
+    pub basis_kind: String,
 }
 
 /// Writes `model` (and, when given, the full-space data) to `path` atomically.
@@ -196,6 +205,7 @@ fn write_modes(g: &Group, modes: &ModeData, full: Option<&FullSpace>) -> hdf5::R
             "relative residual per mode",
         )?;
         write_scalar_attr(g, "shift", full.shift)?;
+        write_str_attr(g, "basis_kind", &full.basis_kind)?;
     }
     Ok(())
 }
@@ -462,6 +472,8 @@ pub fn read_full_space(path: &Path) -> Result<Option<FullSpace>> {
         mode_basis,
         residuals,
         shift: read_scalar_attr::<f64>(&modes, "shift").map_err(&e)?,
+        basis_kind: read_str_attr(&modes, "basis_kind")
+            .unwrap_or_else(|_| BASIS_KIND_LINEAR_MODES.to_string()),
     }))
 }
 
@@ -525,6 +537,7 @@ mod tests {
             mode_basis: (0..dofs * r).map(|i| i as f64 * 1e-3).collect(),
             residuals: vec![1e-12; r],
             shift: -12.5,
+            basis_kind: BASIS_KIND_MODAL_DERIVATIVES.into(),
         }
     }
 
