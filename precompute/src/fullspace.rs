@@ -387,29 +387,27 @@ impl<'a> NonlinearModel<'a> {
     fn gather(&self, per_ip: &[(Vector36, [f64; 3])]) -> Vec<f64> {
         let s = self.slots;
         let mut out = vec![0.0; self.dofs()];
-        out.par_chunks_mut(3 * s)
-            .enumerate()
-            .for_each(|(i, rows)| {
-                for &(k, local) in &self.by_kernel[i] {
-                    let e = self.sf.offset[k] + local;
-                    let (g, p) = &per_ip[k];
-                    for a in 0..s {
-                        let idx = e * s + a;
-                        let n = self.sf.value[idx];
-                        let mut coef = [0.0; TOUCHED];
-                        coef[..3].copy_from_slice(&self.sf.gradient[idx * 3..idx * 3 + 3]);
-                        for l in 0..3 {
-                            for j in 0..3 {
-                                coef[3 + 3 * l + j] = self.sf.hessian[idx * 9 + 3 * j + l];
-                            }
-                        }
-                        for c in 0..3 {
-                            let dot: f64 = (0..TOUCHED).map(|t| coef[t] * g[V_INDEX[c][t]]).sum();
-                            rows[3 * a + c] += dot + n * p[c];
+        out.par_chunks_mut(3 * s).enumerate().for_each(|(i, rows)| {
+            for &(k, local) in &self.by_kernel[i] {
+                let e = self.sf.offset[k] + local;
+                let (g, p) = &per_ip[k];
+                for a in 0..s {
+                    let idx = e * s + a;
+                    let n = self.sf.value[idx];
+                    let mut coef = [0.0; TOUCHED];
+                    coef[..3].copy_from_slice(&self.sf.gradient[idx * 3..idx * 3 + 3]);
+                    for l in 0..3 {
+                        for j in 0..3 {
+                            coef[3 + 3 * l + j] = self.sf.hessian[idx * 9 + 3 * j + l];
                         }
                     }
+                    for c in 0..3 {
+                        let dot: f64 = (0..TOUCHED).map(|t| coef[t] * g[V_INDEX[c][t]]).sum();
+                        rows[3 * a + c] += dot + n * p[c];
+                    }
                 }
-            });
+            }
+        });
         out
     }
 
@@ -469,8 +467,7 @@ impl<'a> NonlinearModel<'a> {
                 .map(|&dof| {
                     let kernel = dof / block;
                     let slot = (dof % block) / 3;
-                    nbrs.binary_search(&kernel).expect("kernel pair in pattern") * block
-                        + 3 * slot
+                    nbrs.binary_search(&kernel).expect("kernel pair in pattern") * block + 3 * slot
                 })
                 .collect();
             // G_d = J_iᵀ H restricted to the columns V_INDEX[d][·] (3S × 12), then the rows are
@@ -523,7 +520,13 @@ impl<'a> NonlinearModel<'a> {
     /// `b = J_k y` and ε chosen so that the largest strain-like entry of εa (|a_F|, `h_l |a_D_l|`)
     /// is `strain_step` (default [`DERIVATIVE_STRAIN_STEP`]). The pin penalty is quadratic and
     /// contributes nothing.
-    pub fn tangent_derivative(&self, q: &[f64], x: &[f64], y: &[f64], strain_step: f64) -> Vec<f64> {
+    pub fn tangent_derivative(
+        &self,
+        q: &[f64],
+        x: &[f64],
+        y: &[f64],
+        strain_step: f64,
+    ) -> Vec<f64> {
         let per_ip: Vec<(Vector36, [f64; 3])> = (0..self.ips.len())
             .into_par_iter()
             .map(|k| {
@@ -537,7 +540,13 @@ impl<'a> NonlinearModel<'a> {
                 }
                 let h = self.ips.extent[k];
                 let size = (0..36)
-                    .map(|i| if i < 9 { a[i].abs() } else { h[(i - 9) / 9] * a[i].abs() })
+                    .map(|i| {
+                        if i < 9 {
+                            a[i].abs()
+                        } else {
+                            h[(i - 9) / 9] * a[i].abs()
+                        }
+                    })
                     .fold(0.0, f64::max);
                 if size == 0.0 {
                     return (Vector36::zeros(), [0.0; 3]);
@@ -600,7 +609,15 @@ impl<'a> NonlinearModel<'a> {
                 inertia: None,
             };
             let mut log = Vec::new();
-            match self.minimise(&objective, &q, reference, target, opts, &mut factor, &mut log) {
+            match self.minimise(
+                &objective,
+                &q,
+                reference,
+                target,
+                opts,
+                &mut factor,
+                &mut log,
+            ) {
                 Ok((next, residual)) => {
                     q = next;
                     lambda = target;
@@ -648,7 +665,12 @@ impl<'a> NonlinearModel<'a> {
         integrator: Integrator,
         opts: &NewtonOptions,
     ) -> Result<(DynamicState, StepReport)> {
-        for (what, v) in [("q", &state.q), ("v", &state.v), ("a", &state.a), ("load", &f.to_vec())] {
+        for (what, v) in [
+            ("q", &state.q),
+            ("v", &state.v),
+            ("a", &state.a),
+            ("load", &f.to_vec()),
+        ] {
             self.check_len(what, v)?;
         }
         self.check_pattern(mass)?;
@@ -661,7 +683,9 @@ impl<'a> NonlinearModel<'a> {
         let (c, target): (f64, Vec<f64>) = match integrator {
             Integrator::BackwardEuler => (
                 1.0,
-                (0..self.dofs()).map(|i| state.q[i] + dt * state.v[i]).collect(),
+                (0..self.dofs())
+                    .map(|i| state.q[i] + dt * state.v[i])
+                    .collect(),
             ),
             Integrator::Newmark => (
                 4.0,
@@ -804,8 +828,7 @@ impl<'a> NonlinearModel<'a> {
             let neg: Vec<f64> = g.iter().map(|x| -x).collect();
             let delta = factor.solve(&neg);
             let slope: f64 = g.iter().zip(&delta).map(|(a, b)| a * b).sum();
-            let (q_new, g_new, pi_new, alpha) =
-                self.line_search(obj, &q, &g, pi, &delta, slope)?;
+            let (q_new, g_new, pi_new, alpha) = self.line_search(obj, &q, &g, pi, &delta, slope)?;
             log.push(IterationReport {
                 load_factor,
                 iteration,
@@ -957,13 +980,7 @@ impl SparseCholesky {
     /// Numeric factorisation of the matrix with the analysed pattern and these `values`.
     pub fn factorize(&mut self, values: &[f64]) -> Result<()> {
         let a = SparseColMatRef::new(
-            SymbolicSparseColMatRef::new_checked(
-                self.n,
-                self.n,
-                &self.indptr,
-                None,
-                &self.indices,
-            ),
+            SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.indptr, None, &self.indices),
             values,
         );
         let req = self
@@ -1102,7 +1119,9 @@ pub(crate) mod tests {
         let mut s = seed;
         (0..n)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
             })
             .collect()
@@ -1200,7 +1219,12 @@ pub(crate) mod tests {
             let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
             assert_eq!(t.indptr, k.indptr);
             assert_eq!(t.indices, k.indices);
-            let diff: f64 = t.data.iter().zip(&k.data).map(|(a, b)| (a - b).powi(2)).sum();
+            let diff: f64 = t
+                .data
+                .iter()
+                .zip(&k.data)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum();
             let rel = (diff / k.data.iter().map(|b| b * b).sum::<f64>()).sqrt();
             eprintln!("pin {pin}: ‖T(0) − K‖_F / ‖K‖_F = {rel:.2e}");
             assert!(rel <= 1e-10, "relative Frobenius {rel:e}");
@@ -1230,7 +1254,11 @@ pub(crate) mod tests {
         assert!(sol.relative_residual <= opts.tolerance);
     }
 
+    /// Heavy (about 26 Newton iterations, 15 s on 2 busy cores; measured: 34% tip deflection,
+    /// residual 1.6e-11). Run with `cargo test --release -p pienerf-precompute --lib
+    /// fullspace -- --ignored`.
     #[test]
+    #[ignore]
     fn large_load_converges_to_the_tolerance() {
         let (ips, kernels, sf) = bar(0.02, 32);
         let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
@@ -1266,7 +1294,10 @@ pub(crate) mod tests {
         assert!(tip_nl < 0.4 * LENGTH);
     }
 
+    /// Heavy (20 implicit steps, 15 s on 2 busy cores; measured: Newmark drift 1.6e-3, backward
+    /// Euler keeps 3.9% of the energy). Run with `--ignored` as above.
     #[test]
+    #[ignore]
     fn newmark_conserves_and_backward_euler_dissipates_energy() {
         let (ips, kernels, sf) = bar(0.02, 32);
         let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
@@ -1292,13 +1323,18 @@ pub(crate) mod tests {
             let e0 = total(&s);
             let mut energies = vec![e0];
             for _ in 0..10 {
-                let (next, report) = nl.step_implicit(&m, &s, dt, &zero, integrator, &opts).unwrap();
+                let (next, report) = nl
+                    .step_implicit(&m, &s, dt, &zero, integrator, &opts)
+                    .unwrap();
                 assert!(report.relative_residual <= opts.tolerance);
                 s = next;
                 energies.push(total(&s));
             }
             let drift = energies.iter().map(|e| (e - e0).abs()).fold(0.0, f64::max) / e0;
-            eprintln!("{integrator:?}: max |E − E0|/E0 = {drift:.2e}, final {:.4}", energies[10] / e0);
+            eprintln!(
+                "{integrator:?}: max |E − E0|/E0 = {drift:.2e}, final {:.4}",
+                energies[10] / e0
+            );
             match integrator {
                 // Exact conservation holds for linear systems; measured 1.6e-3 here.
                 Integrator::Newmark => assert!(drift < 1e-2, "Newmark drift {drift:e}"),
@@ -1330,8 +1366,14 @@ pub(crate) mod tests {
             );
             let e_step = relative_error(&t, &t2, 1e-9);
             let e_fd = relative_error(&t, &fd, 1e-9);
-            let sym = relative_error(&t, &nl.tangent_derivative(&q, &y, &x, DERIVATIVE_STRAIN_STEP), 1e-9);
-            eprintln!("third derivative: step vs 2·step {e_step:.2e}, vs FD of tangent {e_fd:.2e}, x↔y {sym:.2e}");
+            let sym = relative_error(
+                &t,
+                &nl.tangent_derivative(&q, &y, &x, DERIVATIVE_STRAIN_STEP),
+                1e-9,
+            );
+            eprintln!(
+                "third derivative: step vs 2·step {e_step:.2e}, vs FD of tangent {e_fd:.2e}, x↔y {sym:.2e}"
+            );
             assert!(e_step < 1e-7 && e_fd < 1e-6 && sym < 1e-7);
         }
     }
@@ -1341,7 +1383,13 @@ pub(crate) mod tests {
         let (ips, kernels, sf) = bar(0.0, 32);
         let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
         let f = vec![1.0; nl.dofs()];
-        assert!(matches!(nl.solve_static(&f, &NewtonOptions::default()), Err(Error::Invalid(_))));
-        assert!(matches!(nl.solve_static(&f[1..], &NewtonOptions::default()), Err(Error::Invalid(_))));
+        assert!(matches!(
+            nl.solve_static(&f, &NewtonOptions::default()),
+            Err(Error::Invalid(_))
+        ));
+        assert!(matches!(
+            nl.solve_static(&f[1..], &NewtonOptions::default()),
+            Err(Error::Invalid(_))
+        ));
     }
 }

@@ -203,8 +203,7 @@ fn validate(
     lambda: &[f64],
     rigid: Option<MatRef<'_, f64>>,
 ) -> Result<()> {
-    if k.nrows != n || m.nrows != n || phi.nrows() != n || rigid.is_some_and(|r| r.nrows() != n)
-    {
+    if k.nrows != n || m.nrows != n || phi.nrows() != n || rigid.is_some_and(|r| r.nrows() != n) {
         return Err(Error::Invalid(format!(
             "modal derivatives: K, M, modes and rigid modes must all have {n} rows"
         )));
@@ -318,7 +317,9 @@ fn ritz_rotate(k: &CsrMatrix, b: Mat<f64>) -> Result<(Mat<f64>, Vec<f64>)> {
     let kb = csr_mul_mat(k, b.as_ref());
     let kr = b.transpose() * &kb;
     let r = kr.ncols();
-    let eig = SymmetricEigen::new(DMatrix::from_fn(r, r, |i, j| 0.5 * (kr[(i, j)] + kr[(j, i)])));
+    let eig = SymmetricEigen::new(DMatrix::from_fn(r, r, |i, j| {
+        0.5 * (kr[(i, j)] + kr[(j, i)])
+    }));
     let mut order: Vec<usize> = (0..r).collect();
     order.sort_by(|&a, &c| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[c]));
     let u = Mat::<f64>::from_fn(r, r, |i, j| eig.eigenvectors[(i, order[j])]);
@@ -423,7 +424,10 @@ mod tests {
             let d = modal_derivatives(&nl, &k, &m, phi, lambda, rigid, None).unwrap();
             assert_eq!(d.pairs.len(), 10);
             let worst = d.residuals.iter().cloned().fold(0.0, f64::max);
-            eprintln!("pin {pin}: worst solve residual {worst:.2e}, {} refinements", d.refinements);
+            eprintln!(
+                "pin {pin}: worst solve residual {worst:.2e}, {} refinements",
+                d.refinements
+            );
             assert!(worst <= SOLVE_TOLERANCE);
             // Independent check of one pair against a finite difference of the global tangent:
             // K Ψ_ij = −P (dK/dε φ_j) along φ_i.
@@ -437,7 +441,11 @@ mod tests {
             let fd = approximate_jacobian(
                 |s| {
                     let x: Vec<f64> = pi.iter().map(|v| s[0] * scale * v).collect();
-                    nl.tangent(&x).mul_vec(&pj).iter().map(|v| -v / scale).collect()
+                    nl.tangent(&x)
+                        .mul_vec(&pj)
+                        .iter()
+                        .map(|v| -v / scale)
+                        .collect()
                 },
                 &[0.0],
                 1e-3,

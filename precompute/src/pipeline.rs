@@ -11,17 +11,17 @@ use serde_json::json;
 use crate::assembly::{self, Operator};
 use crate::error::{Error, Result};
 use crate::export;
-use crate::kernels::{self, KernelOptions};
 use crate::fullspace::NonlinearModel;
+use crate::kernels::{self, KernelOptions};
 use crate::modal::{self, ModalOptions};
 use crate::modal_derivatives::{
     self, BASIS_KIND_LINEAR_MODES, BASIS_KIND_MODAL_DERIVATIVES, DerivativeBasis,
 };
-use pienerf_runtime::material::MaterialModel;
 use crate::qgmls::{self, Basis};
 use crate::sampling::{IntegrationPoints, Material, PinBox};
 use crate::scene::{self, SampleSettings};
 use crate::supports;
+use pienerf_runtime::material::MaterialModel;
 
 /// Default number of modes, rigid ones included (6 rigid + 14 elastic for a free body).
 pub const DEFAULT_MODES: usize = 20;
@@ -222,7 +222,11 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let basis = times.time("modal_derivatives", false, || {
             derivative_basis(ips, &kernels, &sf, &k, &m, &modal, opts.progress)
         })?;
-        derivatives = Some((basis.linear_modes, basis.derivatives, basis.worst_solve_residual));
+        derivatives = Some((
+            basis.linear_modes,
+            basis.derivatives,
+            basis.worst_solve_residual,
+        ));
         replace_basis(&mut modal, basis, &k, &m);
     }
     let basis_kind = if derivatives.is_some() {

@@ -156,7 +156,12 @@ fn build_with_modal_derivatives_exports_an_m_orthonormal_pca_basis() {
     assert_eq!(v["rigid_modes"], 6);
     assert_eq!(v["modal_derivatives"]["linear_modes"], 3);
     assert_eq!(v["modal_derivatives"]["derivatives"], 6);
-    assert!(v["modal_derivatives"]["worst_solve_residual"].as_f64().unwrap() <= 1e-7);
+    assert!(
+        v["modal_derivatives"]["worst_solve_residual"]
+            .as_f64()
+            .unwrap()
+            <= 1e-7
+    );
     assert!(v["seconds"]["modal_derivatives"].as_f64().unwrap() >= 0.0);
     let f: Vec<f64> = v["frequencies_hz"]
         .as_array()
@@ -171,7 +176,11 @@ fn build_with_modal_derivatives_exports_an_m_orthonormal_pca_basis() {
     assert_eq!(full.basis_kind, "modal-derivatives-pca");
     // M-orthonormality of the exported basis ([dof][mode], row-major).
     let (n, r) = (full.mass.nrows, 9);
-    let col = |j: usize| (0..n).map(|i| full.mode_basis[i * r + j]).collect::<Vec<f64>>();
+    let col = |j: usize| {
+        (0..n)
+            .map(|i| full.mode_basis[i * r + j])
+            .collect::<Vec<f64>>()
+    };
     for a in 0..r {
         let ma = full.mass.mul_vec(&col(a));
         for b in 0..r {
@@ -183,7 +192,11 @@ fn build_with_modal_derivatives_exports_an_m_orthonormal_pca_basis() {
     let linear = build_json(&scene, &dir.path().join("lin.h5"), &SMALL);
     assert_eq!(linear["basis_kind"], "linear-modes");
     let f_lin = linear["frequencies_hz"][6].as_f64().unwrap();
-    assert!(f[6] >= f_lin * (1.0 - 1e-6), "Ritz {} below the eigenvalue {f_lin}", f[6]);
+    assert!(
+        f[6] >= f_lin * (1.0 - 1e-6),
+        "Ritz {} below the eigenvalue {f_lin}",
+        f[6]
+    );
 }
 
 fn assert_bad_input(args: &[&str], needle: &str, out: &Path) {
