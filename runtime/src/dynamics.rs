@@ -63,6 +63,11 @@ pub const REUSE_CONTRACTION: f64 = 0.25;
 pub const GROUND_STIFFNESS: f64 = 1.0;
 /// Number of nearest IPs that share a poke's force (by volume).
 pub const POKE_IPS: usize = 8;
+/// Largest relative growth of the mechanical energy (kinetic + elastic + gravity + ground,
+/// less the work of the pokes) that a Newmark step may show before it is retried as two half
+/// steps. The trapezoidal rule conserves energy for linear problems but can gain energy on
+/// stiff nonlinear ones at large steps (impacts, inversions); halving the step restores it.
+pub const ENERGY_GROWTH_LIMIT: f64 = 0.01;
 /// Most halvings of a time step whose Newton iteration fails (2⁴ = 16 sub-steps).
 pub const MAX_SUBSTEP_DEPTH: usize = 4;
 /// Armijo sufficient-decrease constant of the line search.
@@ -199,6 +204,8 @@ pub struct StepReport {
     pub contacts: usize,
     /// Sub-steps the step was split into (1 when the first attempt converged).
     pub substeps: usize,
+    /// Newmark attempts rejected because they created energy (see [`ENERGY_GROWTH_LIMIT`]).
+    pub energy_rejections: usize,
 }
 
 /// Rigid-body state in SI units.
@@ -512,6 +519,79 @@ impl<'m> Simulator<'m> {
             .fold(0.0, f64::max)
     }
 
+    /// The current state as step unknowns (θ = 0) with the frame it refers to.
+    fn current_unknowns(&self) -> (DVector<f64>, StepFrame) {
+        let sf = self.prepare();
+        let mut y = DVector::zeros(self.dims());
+        y.rows_mut(0, self.r).copy_from(&self.z);
+        if self.free {
+            y.rows_mut(self.r, 3).copy_from(&self.rigid.c);
+        }
+        (y, sf)
+    }
+
+    /// Mechanical energy (J): kinetic + elastic + ground penalty + gravity potential, and a
+    /// positive scale for relative comparisons (the same without the gravity potential).
+    fn mechanical_energy(&self) -> (f64, f64) {
+        let (y, sf) = self.current_unknowns();
+        let ground = self.ground_energy(&y, &sf);
+        let gravity = if self.free {
+            -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
+        } else {
+            0.0
+        } - self.gravity_load().dot(&self.z);
+        let positive = self.kinetic_energy() + self.elastic_energy() + ground;
+        (positive + gravity, positive.max(f64::MIN_POSITIVE))
+    }
+
+    fn ground_energy(&self, y: &DVector<f64>, sf: &StepFrame) -> f64 {
+        let Some(ground) = self.may_touch_ground(y) else {
+            return 0.0;
+        };
+        (0..self.model.ips.len())
+            .map(|k| {
+                let depth = ground - self.ip_position(k, y, sf, false).0.y;
+                if depth > 0.0 {
+                    0.5 * self.ground_stiffness[k] * depth * depth
+                } else {
+                    0.0
+                }
+            })
+            .sum()
+    }
+
+    /// World positions (m) of the IPs of every poke.
+    fn poke_positions(&self) -> Vec<Vec<Vector3<f64>>> {
+        let (y, sf) = self.current_unknowns();
+        self.pokes
+            .iter()
+            .map(|p| {
+                p.ips
+                    .iter()
+                    .map(|&(k, _)| self.ip_position(k, &y, &sf, false).0)
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Work (J) of the pokes active at the current time since the positions `before`.
+    fn poke_work(&self, before: &[Vec<Vector3<f64>>]) -> f64 {
+        let after = self.poke_positions();
+        let t = self.time;
+        self.pokes
+            .iter()
+            .zip(before.iter().zip(&after))
+            .filter(|(p, _)| p.t0 <= t && t < p.t1)
+            .map(|(p, (x0, x1))| {
+                p.ips
+                    .iter()
+                    .zip(x0.iter().zip(x1))
+                    .map(|(&(_, w), (a, b))| (p.force * w).dot(&(b - a)))
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
     fn dims(&self) -> usize {
         if self.free { self.r + 6 } else { self.r }
     }
@@ -737,6 +817,8 @@ impl<'m> Simulator<'m> {
             self.opts.dt = dt;
             self.factor = None;
         }
+        let check_energy = self.opts.integrator == Integrator::Newmark;
+        let before = check_energy.then(|| (self.mechanical_energy(), self.poke_positions()));
         let mut rep = self.single_step();
         rep.substeps = 1;
         let finite = self.z.iter().chain(self.v.iter()).all(|x| x.is_finite())
@@ -746,6 +828,14 @@ impl<'m> Simulator<'m> {
                 .iter()
                 .chain(self.rigid.v.iter())
                 .all(|x| x.is_finite());
+        if let (Some(((e0, scale), x0)), true) = (before, finite && rep.converged) {
+            let work = self.poke_work(&x0);
+            let (e1, _) = self.mechanical_energy();
+            if e1 - e0 - work > ENERGY_GROWTH_LIMIT * (scale + work.abs()) {
+                rep.converged = false;
+                rep.energy_rejections += 1;
+            }
+        }
         if rep.converged && finite {
             return rep;
         }
@@ -783,6 +873,9 @@ impl<'m> Simulator<'m> {
             regularized: rep.regularized || first.regularized || second.regularized,
             contacts: second.contacts,
             substeps: first.substeps + second.substeps,
+            energy_rejections: rep.energy_rejections
+                + first.energy_rejections
+                + second.energy_rejections,
         }
     }
 

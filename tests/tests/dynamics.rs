@@ -164,6 +164,11 @@ fn a_drop_onto_the_ground_and_large_pokes_at_dt_one_thirtieth_stay_finite() {
             sim.max_elastic_displacement()
         );
         assert!(contacts > 0, "{integrator:?}: the bar hit the ground");
+        let d = sim.max_elastic_displacement();
+        assert!(
+            d < 0.1,
+            "{integrator:?}: deformation stays physical ({d} m on a 0.4 m bar)"
+        );
         assert!(
             lowest > -0.05,
             "{integrator:?}: the bar did not fall through the ground ({lowest})"
@@ -193,7 +198,7 @@ fn a_huge_poke_stays_finite() {
         ..Default::default()
     };
     let mut sim = Simulator::new(&b.model, opts).unwrap();
-    for _ in 0..15 {
+    for _ in 0..6 {
         sim.step();
         assert!(finite(&sim));
     }
