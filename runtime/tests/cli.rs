@@ -45,3 +45,90 @@ fn info_rejects_a_corrupt_pack_with_one_line() {
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(err.contains("bad.pien"), "{err}");
 }
+
+/// A synthetic model with physically sized mode data and no cubature.
+fn sim_model(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut m = synthetic(40, 10, 4);
+    m.modes.gradient.iter_mut().for_each(|v| *v *= 0.1);
+    m.modes.displacement.iter_mut().for_each(|v| *v *= 0.01);
+    m.cubature = Default::default();
+    let p = dir.join("sim.h5");
+    model_h5::write_model(&p, &m, None).unwrap();
+    p
+}
+
+#[test]
+fn simulate_writes_a_trajectory_and_a_json_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = sim_model(dir.path());
+    let traj = dir.path().join("traj.h5");
+    let o = runtime(&[
+        "simulate",
+        model.to_str().unwrap(),
+        "-o",
+        traj.to_str().unwrap(),
+        "--steps",
+        "20",
+        "--dt",
+        "0.01",
+        "--gravity",
+        "0",
+        "-9.81",
+        "0",
+        "--poke",
+        "0.5",
+        "0.5",
+        "0.5",
+        "0",
+        "-50",
+        "0",
+        "0",
+        "0.1",
+        "--frame-every",
+        "5",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for key in [
+        "steps_per_second",
+        "newton_iterations_mean",
+        "max_displacement",
+        "final_energy",
+    ] {
+        assert!(v[key].as_f64().is_some_and(f64::is_finite), "{key}: {v}");
+    }
+    assert_eq!(v["unconverged_steps"], 0);
+    let t = pienerf_runtime::trajectory::read(&traj).unwrap();
+    assert_eq!(t.len(), 5);
+    assert_eq!(t.coordinates(), 4);
+    assert!((t.time[4] - 0.2).abs() < 1e-12);
+    // The free body falls: ½ g t² = 0.196 m, a little more from the downward poke.
+    let drop = t.states[0].frame.translation[1] - t.states[4].frame.translation[1];
+    assert!(drop > 0.19 && drop < 0.5, "fell {drop} m");
+}
+
+#[test]
+fn simulate_rejects_bad_input_with_one_line_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = sim_model(dir.path());
+    let m = model.to_str().unwrap();
+    let traj = dir.path().join("t.h5");
+    let out = traj.to_str().unwrap();
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["simulate", m, "-o", out, "--dt", "0"],
+        vec!["simulate", m, "-o", out, "--forces", "cubature"],
+        vec!["simulate", m, "-o", out, "--modes", "99"],
+        vec![
+            "simulate", m, "-o", out, "--poke", "0", "0", "0", "1", "0", "0", "1.0", "0.5",
+        ],
+        vec!["simulate", "/nonexistent/model.h5", "-o", out],
+    ];
+    for args in cases {
+        let o = runtime(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(!traj.exists(), "{args:?} wrote output");
+    }
+}
