@@ -376,10 +376,15 @@ impl<'m> Simulator<'m> {
     }
 
     /// `U_k z` (m).
-    fn displacement(&self, k: usize, z: &DVector<f64>) -> Vector3<f64> {
-        (0..self.r)
-            .map(|m| self.mode_displacement(k, m) * z[m])
-            .sum()
+    fn displacement(&self, k: usize, z: &[f64]) -> Vector3<f64> {
+        let total = self.model.modes.count();
+        let i = (k * total + self.first) * 3;
+        let d = &self.model.modes.displacement[i..i + 3 * self.r];
+        let mut u = Vector3::zeros();
+        for (&zm, dm) in z.iter().zip(d.chunks_exact(3)) {
+            u += Vector3::new(dm[0] as f64, dm[1] as f64, dm[2] as f64) * zm;
+        }
+        u
     }
 
     fn resolve_pokes(&self) -> Result<Vec<ResolvedPoke>, String> {
@@ -515,7 +520,7 @@ impl<'m> Simulator<'m> {
     /// Largest IP displacement from the rest shape in the body frame, m.
     pub fn max_elastic_displacement(&self) -> f64 {
         (0..self.model.ips.len())
-            .map(|k| self.displacement(k, &self.z).norm())
+            .map(|k| self.displacement(k, self.z.as_slice()).norm())
             .fold(0.0, f64::max)
     }
 
@@ -657,8 +662,7 @@ impl<'m> Simulator<'m> {
         sf: &StepFrame,
         jacobian: bool,
     ) -> (Vector3<f64>, Option<DMatrix<f64>>) {
-        let z = y.rows(0, self.r).into_owned();
-        let u = self.displacement(k, &z);
+        let u = self.displacement(k, &y.as_slice()[..self.r]);
         let n = self.dims();
         if !self.free {
             let x = self.rigid.c + self.offsets[k] + u;

@@ -185,14 +185,12 @@ impl<'m> ReducedForces<'m> {
         let m = self.modes_of(k);
         let mut f = [0.0f64; 9];
         let mut h = [0.0f64; 27];
-        for (mode, &zm) in z.iter().enumerate() {
-            let g = &m.g[mode * 9..mode * 9 + 9];
-            for i in 0..9 {
-                f[i] += zm * g[i] as f64;
+        for ((&zm, g), hm) in z.iter().zip(m.g.chunks_exact(9)).zip(m.h.chunks_exact(27)) {
+            for (acc, &gi) in f.iter_mut().zip(g) {
+                *acc += zm * gi as f64;
             }
-            let hm = &m.h[mode * 27..mode * 27 + 27];
-            for i in 0..27 {
-                h[i] += zm * hm[i] as f64;
+            for (acc, &hi) in h.iter_mut().zip(hm) {
+                *acc += zm * hi as f64;
             }
         }
         let hm = Matrix3::from_fn(|c, j| f[3 * c + j]);
@@ -281,17 +279,15 @@ impl<'m> ReducedForces<'m> {
             }
         }
         let m = self.modes_of(k);
-        for (mode, out) in force.iter_mut().enumerate() {
-            let g = &m.g[mode * 9..mode * 9 + 9];
-            let h = &m.h[mode * 27..mode * 27 + 27];
-            let mut s = 0.0;
-            for i in 0..9 {
-                s += p[i] * g[i] as f64;
-            }
-            for i in 0..27 {
-                s += omega[i] * h[i] as f64;
-            }
-            *out += w * s;
+        let p: [f64; 9] = p.into();
+        for ((out, g), h) in force
+            .iter_mut()
+            .zip(m.g.chunks_exact(9))
+            .zip(m.h.chunks_exact(27))
+        {
+            let sg: f64 = p.iter().zip(g).map(|(a, &b)| a * b as f64).sum();
+            let sh: f64 = omega.iter().zip(h).map(|(a, &b)| a * b as f64).sum();
+            *out += w * (sg + sh);
         }
         resp.energy
     }
