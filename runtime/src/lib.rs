@@ -13,6 +13,7 @@ pub mod ply;
 pub mod sparse;
 pub mod state;
 pub mod trajectory;
+pub mod warp;
 
 #[cfg(feature = "hdf5")]
 pub mod h5util;
