@@ -4,12 +4,14 @@
 //! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
 
 pub mod atomic;
+pub mod camera;
 pub mod error;
 pub mod fd;
 pub mod field;
 pub mod model;
 pub mod pack;
 pub mod ply;
+pub mod render;
 pub mod sparse;
 pub mod state;
 pub mod trajectory;
