@@ -5,6 +5,7 @@
 //! [`export`] to `model.h5` and `model.pien`.
 
 pub mod assembly;
+pub mod deform_bench;
 pub mod error;
 pub mod export;
 pub mod inspect;

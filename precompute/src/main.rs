@@ -45,6 +45,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Warp-fidelity benchmark: an analytic deformation projected onto the model's Q-GMLS
+    /// space, rendered with a warp, scored against the analytic inverse map.
+    DeformBench(pienerf_precompute::deform_bench::DeformBenchArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -190,6 +193,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let [x, y, z] = grid.dims;
             println!("wrote {} ({x}×{y}×{z} cells)", output.display());
         }
+        Command::DeformBench(args) => pienerf_precompute::deform_bench::cli(&args)?,
         Command::Inspect { model, json } => {
             let summary = inspect::load(&model)?;
             if json {

@@ -11,6 +11,7 @@
 
 use nalgebra::{Matrix3, Point3, Vector3};
 
+#[cfg(feature = "cli")]
 use crate::error::{Error, Result};
 use crate::field::Aabb;
 
@@ -21,8 +22,8 @@ pub const ORBIT_ELEVATION_DEG: f64 = 20.0;
 /// Orbit distance as a multiple of the distance at which the box's bounding sphere just fits
 /// the narrower field of view.
 pub const ORBIT_MARGIN: f64 = 1.05;
-/// Azimuth of the first orbit view, degrees from +z towards +x (a three-quarter view).
-pub const ORBIT_FIRST_AZIMUTH_DEG: f64 = 30.0;
+/// Azimuth of the first orbit view, degrees from +z towards +x (a front three-quarter view of Spot).
+pub const ORBIT_FIRST_AZIMUTH_DEG: f64 = 210.0;
 
 /// A pinhole camera (see the module documentation for the convention).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -369,20 +369,32 @@ fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
-/// Solves `a s = b` by Cramer's rule; `None` when `a` is (numerically) singular.
+/// Solves `a s = b` by the adjugate; `None` when `|det a| ≤` [`MIN_DETERMINANT`].
 fn solve3(a: &[[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
-    let m = Matrix3::from_fn(|i, j| a[i][j]);
-    let det = m.determinant();
+    let c0 = [
+        a[1][1] * a[2][2] - a[1][2] * a[2][1],
+        a[1][2] * a[2][0] - a[1][0] * a[2][2],
+        a[1][0] * a[2][1] - a[1][1] * a[2][0],
+    ];
+    let det = a[0][0] * c0[0] + a[0][1] * c0[1] + a[0][2] * c0[2];
     if !(det.abs() > MIN_DETERMINANT) {
         return None;
     }
-    let mut out = [0.0; 3];
-    for (col, o) in out.iter_mut().enumerate() {
-        let mut mc = m;
-        mc.set_column(col, &Vector3::from(b));
-        *o = mc.determinant() / det;
-    }
-    Some(out)
+    let inv = 1.0 / det;
+    let c1 = [
+        a[0][2] * a[2][1] - a[0][1] * a[2][2],
+        a[0][0] * a[2][2] - a[0][2] * a[2][0],
+        a[0][1] * a[2][0] - a[0][0] * a[2][1],
+    ];
+    let c2 = [
+        a[0][1] * a[1][2] - a[0][2] * a[1][1],
+        a[0][2] * a[1][0] - a[0][0] * a[1][2],
+        a[0][0] * a[1][1] - a[0][1] * a[1][0],
+    ];
+    // (a⁻¹)[i][j] = cofactor[j][i] / det.
+    Some(std::array::from_fn(|i| {
+        (c0[i] * b[0] + c1[i] * b[1] + c2[i] * b[2]) * inv
+    }))
 }
 
 /// Largest singular value of F by power iteration on FᵀF.
@@ -403,16 +415,32 @@ fn max_stretch(f: &[f32; 9]) -> f64 {
     lambda.sqrt().max(m.column_iter().map(|c| c.norm()).fold(0.0, f64::max))
 }
 
-/// Uniform grid over the deformed IPs (a perfect hash of the integer cell coordinates): IPs
-/// sorted by cell, `start[c]..start[c + 1]` the IPs of cell c; `near[c]` says whether any IP
-/// lies within the search radius of some point of cell c.
+/// Cells per search radius along each axis: smaller cells give shorter candidate lists (a
+/// query scans the IPs within R of its cell, ≈ (1/n + 2)³·(π/6)… of the R-ball's volume) but
+/// list each IP in more cells (≈ (2n + 1)³ at most).
+const CELLS_PER_RADIUS: f64 = 2.0;
+
+/// One entry of a cell's candidate list: an IP's deformed position (copied, so that a query
+/// streams one contiguous list) and its index into the IP array.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C)]
+struct Candidate {
+    position: [f32; 3],
+    index: u32,
+}
+
+/// Uniform grid over the deformed IPs (a perfect hash of the integer cell coordinates). Cell c
+/// lists every IP within the search radius R of some point of the cell,
+/// `candidates[start[c]..start[c + 1]]`, so a query scans one contiguous list.
 #[derive(Clone, Debug)]
 struct SpatialHash {
     origin: [f64; 3],
     cell: f64,
     dims: [usize; 3],
     start: Vec<u32>,
-    near: Vec<bool>,
+    candidates: Vec<Candidate>,
+    /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
+    position: Vec<[f32; 3]>,
     ips: Vec<WarpIp>,
 }
 
@@ -428,65 +456,74 @@ impl SpatialHash {
         }
         let origin = lo.map(|v| v - radius);
         let span: [f64; 3] = std::array::from_fn(|a| hi[a] - lo[a] + 2.0 * radius);
-        let mut cell = radius;
+        let mut cell = radius / CELLS_PER_RADIUS;
         let count = |cell: f64| span.map(|s| ((s / cell).ceil() as usize).max(1));
         while count(cell).iter().product::<usize>() > MAX_HASH_CELLS {
             cell *= 1.25;
         }
-        let dims = count(cell);
         let mut hash = SpatialHash {
             origin,
             cell,
-            dims,
+            dims: count(cell),
             start: Vec::new(),
-            near: Vec::new(),
-            ips: Vec::new(),
+            candidates: Vec::new(),
+            position: ips.iter().map(|ip| ip.position).collect(),
+            ips: ips.par_iter().map(WarpIp::new).collect(),
         };
-        let cell_of: Vec<usize> = ips
-            .iter()
-            .map(|ip| hash.cell_index(hash.coords(ip.position.map(|v| v as f64))))
-            .collect();
-        let n_cells: usize = dims.iter().product();
-        let mut start = vec![0u32; n_cells + 1];
-        cell_of.iter().for_each(|&c| start[c + 1] += 1);
-        for c in 0..n_cells {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut order = vec![0usize; ips.len()];
-        for (k, &c) in cell_of.iter().enumerate() {
-            order[fill[c] as usize] = k;
-            fill[c] += 1;
-        }
-        hash.ips = order.par_iter().map(|&k| WarpIp::new(&ips[k])).collect();
-        hash.start = start;
-        hash.near = hash.dilate(radius);
+        hash.fill(radius);
         hash
     }
 
-    /// Cells within the search radius of an occupied cell.
-    fn dilate(&self, radius: f64) -> Vec<bool> {
-        let reach = (radius / self.cell).ceil() as isize;
-        let mut near = vec![false; self.start.len() - 1];
-        let [nx, ny, nz] = self.dims.map(|d| d as isize);
-        for z in 0..nz {
-            for y in 0..ny {
-                for x in 0..nx {
-                    let c = self.cell_index([x, y, z]);
-                    if self.start[c] == self.start[c + 1] {
-                        continue;
-                    }
-                    for dz in (z - reach).max(0)..=(z + reach).min(nz - 1) {
-                        for dy in (y - reach).max(0)..=(y + reach).min(ny - 1) {
-                            for dx in (x - reach).max(0)..=(x + reach).min(nx - 1) {
-                                near[self.cell_index([dx, dy, dz])] = true;
-                            }
-                        }
+    /// Lists every IP in the cells its R-ball touches (counting pass, then filling pass).
+    fn fill(&mut self, radius: f64) {
+        let n_cells: usize = self.dims.iter().product();
+        let mut count = vec![0u32; n_cells + 1];
+        for k in 0..self.position.len() {
+            self.cells_near(k, radius, |c| count[c + 1] += 1);
+        }
+        for c in 0..n_cells {
+            count[c + 1] += count[c];
+        }
+        let mut next = count.clone();
+        let mut candidates = vec![Candidate::default(); count[n_cells] as usize];
+        for k in 0..self.position.len() {
+            let entry = Candidate {
+                position: self.position[k],
+                index: k as u32,
+            };
+            self.cells_near(k, radius, |c| {
+                candidates[next[c] as usize] = entry;
+                next[c] += 1;
+            });
+        }
+        self.start = count;
+        self.candidates = candidates;
+    }
+
+    /// Calls `f` with every cell whose box comes within `radius` of IP k.
+    fn cells_near(&self, k: usize, radius: f64, mut f: impl FnMut(usize)) {
+        let p = self.position[k].map(|v| v as f64);
+        let lo = self.coords(p.map(|v| v - radius));
+        let hi = self.coords(p.map(|v| v + radius));
+        let clamp = |c: isize, a: usize| c.clamp(0, self.dims[a] as isize - 1);
+        let r2 = radius * radius;
+        for z in clamp(lo[2], 2)..=clamp(hi[2], 2) {
+            for y in clamp(lo[1], 1)..=clamp(hi[1], 1) {
+                for x in clamp(lo[0], 0)..=clamp(hi[0], 0) {
+                    let c = [x, y, z];
+                    let d2: f64 = (0..3)
+                        .map(|a| {
+                            let lo = self.origin[a] + c[a] as f64 * self.cell;
+                            let gap = (lo - p[a]).max(p[a] - lo - self.cell).max(0.0);
+                            gap * gap
+                        })
+                        .sum();
+                    if d2 < r2 {
+                        f(self.cell_index(c));
                     }
                 }
             }
         }
-        near
     }
 
     fn coords(&self, p: [f64; 3]) -> [isize; 3] {
@@ -507,71 +544,43 @@ impl SpatialHash {
     /// The (up to) `k` IPs nearest to `p` strictly within `radius`, nearest first, as
     /// (index into `ips`, squared distance); returns how many were found.
     fn nearest(&self, p: [f64; 3], radius: f64, k: usize, out: &mut [(u32, f64); 3]) -> usize {
-        let c0 = self.coords(p);
-        if !self.inside(c0) || !self.near[self.cell_index(c0)] {
+        let c = self.coords(p);
+        if !self.inside(c) {
             return 0;
         }
+        let c = self.cell_index(c);
+        let list = &self.candidates[self.start[c] as usize..self.start[c + 1] as usize];
+        // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
-        let r2 = radius * radius;
-        let shells = (radius / self.cell).ceil() as isize;
-        for s in 0..=shells {
-            self.visit_shell(c0, s, |i| {
-                let ip = &self.ips[i as usize];
-                let d2: f64 = (0..3)
-                    .map(|a| (p[a] - ip.position[a] as f64).powi(2))
-                    .sum();
-                if d2 < r2 && (found < k || d2 < out[found - 1].1) {
-                    insert_sorted(out, &mut found, k, (i, d2));
+        let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
+        let mut worst = (radius * radius) as f32;
+        let pf = p.map(|v| v as f32);
+        for cand in list {
+            let q = cand.position;
+            let (dx, dy, dz) = (pf[0] - q[0], pf[1] - q[1], pf[2] - q[2]);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            if d2 < worst {
+                insert_sorted(&mut best, &mut found, k, (cand.index, d2));
+                if found == k {
+                    worst = best[k - 1].1;
                 }
-            });
-            // Every unvisited IP is at least this far away.
-            let bound = self.outside_distance(p, c0, s);
-            if found == k && out[k - 1].1 <= bound * bound {
-                break;
             }
+        }
+        for (o, &(i, _)) in out.iter_mut().zip(&best[..found]) {
+            let q = self.position[i as usize];
+            *o = (i, (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum());
         }
         found
-    }
-
-    /// Distance from p to the faces of the block of cells within Chebyshev distance s of c0.
-    fn outside_distance(&self, p: [f64; 3], c0: [isize; 3], s: isize) -> f64 {
-        (0..3)
-            .map(|a| {
-                let lo = self.origin[a] + (c0[a] - s) as f64 * self.cell;
-                let hi = self.origin[a] + (c0[a] + s + 1) as f64 * self.cell;
-                (p[a] - lo).min(hi - p[a])
-            })
-            .fold(f64::INFINITY, f64::min)
-    }
-
-    /// Calls `f` with every IP of the cells at Chebyshev distance exactly s from c0.
-    fn visit_shell(&self, c0: [isize; 3], s: isize, mut f: impl FnMut(u32)) {
-        let d = self.dims.map(|d| d as isize);
-        for z in (c0[2] - s).max(0)..=(c0[2] + s).min(d[2] - 1) {
-            let zs = (z - c0[2]).abs() == s;
-            for y in (c0[1] - s).max(0)..=(c0[1] + s).min(d[1] - 1) {
-                let ys = zs || (y - c0[1]).abs() == s;
-                let row = (z as usize * self.dims[1] + y as usize) * self.dims[0];
-                let mut cell = |x: isize| {
-                    let c = row + x as usize;
-                    (self.start[c]..self.start[c + 1]).for_each(&mut f);
-                };
-                if ys {
-                    ((c0[0] - s).max(0)..=(c0[0] + s).min(d[0] - 1)).for_each(&mut cell);
-                } else {
-                    for x in [c0[0] - s, c0[0] + s] {
-                        if x >= 0 && x < d[0] {
-                            cell(x);
-                        }
-                    }
-                }
-            }
-        }
     }
 }
 
 /// Inserts `item` into the first `found` sorted entries of `out`, keeping at most `k`.
-fn insert_sorted(out: &mut [(u32, f64); 3], found: &mut usize, k: usize, item: (u32, f64)) {
+fn insert_sorted<T: PartialOrd + Copy>(
+    out: &mut [(u32, T); MAX_NEIGHBOURS],
+    found: &mut usize,
+    k: usize,
+    item: (u32, T),
+) {
     let mut i = (*found).min(k - 1);
     if *found < k {
         *found += 1;
@@ -676,7 +685,7 @@ impl Warp {
             let Some(delta) = self.rest_offset(ip, p) else {
                 continue;
             };
-            let w = (1.0 - d2 / r2).powi(2);
+            let w = (1.0 - d2 / r2).max(0.0).powi(2);
             sum_w += w;
             (0..3).for_each(|a| sum[a] += w * delta[a]);
         }
@@ -862,6 +871,16 @@ mod tests {
     }
 
     #[test]
+    fn solve3_inverts_and_refuses_singular_matrices() {
+        let a = [[2.0, 0.3, -1.0], [0.1, 1.5, 0.4], [0.7, -0.2, 3.0]];
+        let x = [0.3, -1.2, 0.8];
+        let b: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| a[i][j] * x[j]).sum());
+        let s = solve3(&a, b).unwrap();
+        assert!((0..3).all(|i| (s[i] - x[i]).abs() < 1e-14), "{s:?}");
+        assert!(solve3(&[[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 0.0]], b).is_none());
+    }
+
+    #[test]
     fn newton_jacobian_matches_finite_differences() {
         let (x, f, g) = quadratic_map([0.3, -0.2, 0.5]);
         let ip = WarpIp::new(&DeformedIp::new(x, [0.3, -0.2, 0.5], &f, &g));
@@ -912,15 +931,19 @@ mod tests {
             let n = warp.hash.nearest(p, r, 3, &mut near);
             let mut brute: Vec<f64> = warp
                 .hash
-                .ips
+                .position
                 .iter()
-                .map(|ip| (0..3).map(|a| (p[a] - ip.position[a] as f64).powi(2)).sum::<f64>())
+                .map(|q| (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum::<f64>())
                 .filter(|&d2| d2 < r * r)
                 .collect();
             brute.sort_by(f64::total_cmp);
             brute.truncate(3);
             let got: Vec<f64> = near[..n].iter().map(|v| v.1).collect();
-            assert_eq!(got, brute, "at {p:?}");
+            // Selection runs in f32: equal up to f32 rounding of the squared distances.
+            assert_eq!(got.len(), brute.len(), "at {p:?}");
+            for (g, b) in got.iter().zip(&brute) {
+                assert!((g - b).abs() <= 1e-6 * r * r, "at {p:?}: {got:?} vs {brute:?}");
+            }
         }
     }
 
@@ -966,6 +989,64 @@ mod tests {
         // Too many coordinates is an error, not a panic.
         state.z = vec![0.0; elastic + 1];
         assert!(Deformer::new(&model).deform(&state).is_err());
+    }
+
+    /// Throughput of each warp on a Spot-sized problem (≈14k IPs in a ball, twist 60° over the
+    /// height, samples inside the object), all threads. Run with
+    /// `cargo test --release -p pienerf-runtime --lib bench_warp_throughput -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn bench_warp_throughput() {
+        let h = 0.066;
+        let pts = ball_lattice(h);
+        let tw = twist(std::f64::consts::FRAC_PI_3 / 2.0);
+        let ips = deform(&pts, &tw);
+        // Samples along parallel rays through the deformed ball, as a renderer takes them
+        // (step h/8, ray spacing h/2), kept where they are inside the object.
+        let mut samples: Vec<Point3<f64>> = Vec::new();
+        let n = (2.0 / (0.5 * h)) as i32;
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (-1.0 + (i as f64 + 0.5) * 0.5 * h, -1.0 + (j as f64 + 0.5) * 0.5 * h);
+                let mut z = -1.0;
+                while z < 1.0 {
+                    if x * x + y * y + z * z < 0.95 {
+                        samples.push(Point3::new(x, y, z));
+                    }
+                    z += h / 8.0;
+                }
+            }
+        }
+        for kind in WarpKind::ALL {
+            let t = std::time::Instant::now();
+            let warp = Warp::new(&ips, h, WarpOptions::with_kind(kind)).unwrap();
+            let build = t.elapsed().as_secs_f64();
+            let t = std::time::Instant::now();
+            let hits: usize = samples
+                .par_chunks(4096)
+                .map(|c| c.iter().filter(|x| warp.warp(x).is_some()).count())
+                .sum();
+            let secs = t.elapsed().as_secs_f64();
+            let hash = &warp.hash;
+            let scanned: usize = samples[..10_000]
+                .iter()
+                .map(|x| hash.coords([x.x, x.y, x.z]))
+                .filter(|&c| hash.inside(c))
+                .map(|c| {
+                    let c = hash.cell_index(c);
+                    (hash.start[c + 1] - hash.start[c]) as usize
+                })
+                .sum();
+            eprintln!(
+                "{:9} {} IPs, {:.1} candidates/query: build {:.1} ms, {:.2} M points/s on {} threads ({hits} explained)",
+                kind.name(),
+                ips.len(),
+                scanned as f64 / 1e4,
+                build * 1e3,
+                samples.len() as f64 / secs / 1e6,
+                rayon::current_num_threads()
+            );
+        }
     }
 
     #[test]

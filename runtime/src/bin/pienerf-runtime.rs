@@ -9,6 +9,9 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use pienerf_runtime::{Error, ReducedModel, model_h5, pack};
 
+#[path = "../cli/render.rs"]
+mod render_cmd;
+
 #[derive(Parser)]
 #[command(
     name = "pienerf-runtime",
@@ -35,6 +38,8 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Render a model's radiance field at rest or along a trajectory (PNGs or a GIF).
+    Render(render_cmd::RenderArgs),
 }
 
 fn load(path: &Path) -> Result<ReducedModel, Error> {
@@ -104,6 +109,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             pack::write(&output, &m)?;
             println!("wrote {}", output.display());
         }
+        Command::Render(args) => render_cmd::run(&args, &load(&args.model)?)?,
     }
     Ok(())
 }
