@@ -20,21 +20,21 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nalgebra::{Matrix3, Point3, Vector3};
+use pienerf_runtime::ReducedModel;
 use pienerf_runtime::camera;
 use pienerf_runtime::field::gaussians::read_splats;
 use pienerf_runtime::field::{Aabb, RadianceField};
-use pienerf_runtime::sparse::CsrMatrix;
-use pienerf_runtime::{h5util, model_h5};
 use pienerf_runtime::render::{self, Image, RenderOptions, RestMap};
+use pienerf_runtime::sparse::CsrMatrix;
 use pienerf_runtime::warp::{DeformedIp, Warp, WarpKind, WarpOptions, ip_spacing};
-use pienerf_runtime::ReducedModel;
+use pienerf_runtime::{h5util, model_h5};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::kernels::Kernels;
+use crate::modal::ShiftedFactor;
 use crate::qgmls::{self, Basis};
 use crate::scene::{self, Scene};
-use crate::modal::ShiftedFactor;
 use crate::{supports, voxelize};
 
 /// Default amounts: shear factor, squash fraction, twist and bend angles in degrees.
@@ -392,7 +392,12 @@ struct Discretisation {
 
 /// Reads `/kernels` and `/matrices/mass` (not the stiffness or the mode basis) of a model.
 fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
-    let missing = || Error::input(path, "the model has no /kernels or /matrices/mass (full-space data)");
+    let missing = || {
+        Error::input(
+            path,
+            "the model has no /kernels or /matrices/mass (full-space data)",
+        )
+    };
     let file = model_h5::open_model(path)?;
     let e = h5util::h5err(path);
     let k = file.group("kernels").map_err(|_| missing())?;
@@ -407,23 +412,42 @@ fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
     let dims = h5util::read_vec_attr::<i64>(&g, "shape").map_err(&e)?;
     let (data, nnz) = h5util::read_array::<f64>(&g, "data", &[None], path)?;
     let (indices, _) = h5util::read_array::<i64>(&g, "indices", &[Some(nnz[0])], path)?;
-    let n = usize::try_from(dims.first().copied().unwrap_or(-1)).map_err(|_| Error::input(path, "bad mass shape"))?;
+    let n = usize::try_from(dims.first().copied().unwrap_or(-1))
+        .map_err(|_| Error::input(path, "bad mass shape"))?;
     let (indptr, _) = h5util::read_array::<i64>(&g, "indptr", &[Some(n + 1)], path)?;
     let to_usize = |v: Vec<i64>| -> Result<Vec<usize>> {
         v.into_iter()
             .map(|x| usize::try_from(x).map_err(|_| Error::input(path, "negative CSR index")))
             .collect()
     };
-    let mass = CsrMatrix { nrows: n, ncols: n, indptr: to_usize(indptr)?, indices: to_usize(indices)?, data };
-    mass.validate().map_err(|r| Error::input(path, format!("/matrices/mass: {r}")))?;
+    let mass = CsrMatrix {
+        nrows: n,
+        ncols: n,
+        indptr: to_usize(indptr)?,
+        indices: to_usize(indices)?,
+        data,
+    };
+    mass.validate()
+        .map_err(|r| Error::input(path, format!("/matrices/mass: {r}")))?;
     if n != 3 * basis.slots() * shape[0] {
-        return Err(Error::input(path, format!("mass is {n}×{n} for {} kernels", shape[0])));
+        return Err(Error::input(
+            path,
+            format!("mass is {n}×{n} for {} kernels", shape[0]),
+        ));
     }
     let s = model.scale;
     Ok(Discretisation {
-        points: model.ips.position.iter().map(|p| p.map(|v| v * s)).collect(),
+        points: model
+            .ips
+            .position
+            .iter()
+            .map(|p| p.map(|v| v * s))
+            .collect(),
         kernels: Kernels {
-            position: pos.chunks_exact(3).map(|p| [p[0] * s, p[1] * s, p[2] * s]).collect(),
+            position: pos
+                .chunks_exact(3)
+                .map(|p| [p[0] * s, p[1] * s, p[2] * s])
+                .collect(),
             radius: radius.iter().map(|r| r * s).collect(),
         },
         basis,
@@ -434,7 +458,12 @@ fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
 /// The (x, x) component block of a matrix in the `(i·S+a)·3+c` layout.
 fn component_block(m: &CsrMatrix) -> CsrMatrix {
     let n = m.nrows / 3;
-    let mut out = CsrMatrix { nrows: n, ncols: n, indptr: vec![0], ..Default::default() };
+    let mut out = CsrMatrix {
+        nrows: n,
+        ncols: n,
+        indptr: vec![0],
+        ..Default::default()
+    };
     for r in 0..n {
         for p in m.indptr[3 * r]..m.indptr[3 * r + 1] {
             if m.indices[p] % 3 == 0 {
@@ -479,7 +508,9 @@ fn projection_rhs(
                 let n = e * s + a;
                 let g = &sf.gradient[n * 3..n * 3 + 3];
                 for c in 0..3 {
-                    let second: f64 = (0..3).map(|l| h[l] * h[l] / 12.0 * g[l] * grad[(c, l)]).sum();
+                    let second: f64 = (0..3)
+                        .map(|l| h[l] * h[l] / 12.0 * g[l] * grad[(c, l)])
+                        .sum();
                     b[(i * s + a) * 3 + c] += rho_v * (sf.value[n] * u[c] + second);
                 }
             }
@@ -557,7 +588,9 @@ fn time_warp(warp: &Warp, points: &[Point3<f64>]) -> f64 {
 /// Runs the benchmark.
 pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     if opts.views == 0 || opts.width == 0 || opts.height == 0 {
-        return Err(Error::Invalid("--views and --size must be at least 1".into()));
+        return Err(Error::Invalid(
+            "--views and --size must be at least 1".into(),
+        ));
     }
     let mut seconds = Vec::new();
     let mut clock = Instant::now();
@@ -653,7 +686,13 @@ fn union(a: &Aabb, b: &Aabb) -> Aabb {
     )
 }
 
-fn write_pair(dir: &Path, opts: &BenchOptions, v: usize, gt: &Image, warped: &Image) -> Result<PathBuf> {
+fn write_pair(
+    dir: &Path,
+    opts: &BenchOptions,
+    v: usize,
+    gt: &Image,
+    warped: &Image,
+) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = format!(
         "{}_{}_{}_view{v}.png",
@@ -733,13 +772,23 @@ mod tests {
     use pienerf_runtime::fd::{approximate_jacobian, relative_error};
 
     fn spot_like_box() -> Aabb {
-        Aabb::new(Point3::new(-0.47, -0.74, -0.67), Point3::new(0.47, 0.95, 1.05))
+        Aabb::new(
+            Point3::new(-0.47, -0.74, -0.67),
+            Point3::new(0.47, 0.95, 1.05),
+        )
     }
 
     #[test]
     fn forward_jacobians_match_finite_differences_and_inverses_invert() {
         let b = spot_like_box();
-        for d in ["shear:0.3", "squash:0.3", "twist:60", "bend:60", "bend:-45", "twist:0"] {
+        for d in [
+            "shear:0.3",
+            "squash:0.3",
+            "twist:60",
+            "bend:60",
+            "bend:-45",
+            "twist:0",
+        ] {
             let map = AnalyticMap::new(d.parse().unwrap(), &b);
             for p in [
                 Point3::new(0.1, 0.2, 0.3),
@@ -748,7 +797,13 @@ mod tests {
             ] {
                 let (x, f) = map.forward(&p);
                 let fd = approximate_jacobian(
-                    |v| map.forward(&Point3::new(v[0], v[1], v[2])).0.coords.as_slice().to_vec(),
+                    |v| {
+                        map.forward(&Point3::new(v[0], v[1], v[2]))
+                            .0
+                            .coords
+                            .as_slice()
+                            .to_vec()
+                    },
                     p.coords.as_slice(),
                     1e-6,
                 );
@@ -775,7 +830,12 @@ mod tests {
         // Bend: the length axis (z here) becomes an arc of 60° in total.
         let map = AnalyticMap::new(Deformation::Bend(60.0), &b);
         let c = b.center();
-        let end = |z: f64| map.forward(&Point3::new(c.x, c.y, z)).1.column(2).into_owned();
+        let end = |z: f64| {
+            map.forward(&Point3::new(c.x, c.y, z))
+                .1
+                .column(2)
+                .into_owned()
+        };
         let (t0, t1) = (end(b.min.z), end(b.max.z));
         let turn = t0.normalize().dot(&t1.normalize()).acos().to_degrees();
         assert!((turn - 60.0).abs() < 1e-9, "{turn}");
@@ -783,7 +843,14 @@ mod tests {
 
     #[test]
     fn bad_deformations_are_refused() {
-        for bad in ["wobble", "shear:x", "squash:1.0", "squash:-0.1", "bend:200", "twist:inf"] {
+        for bad in [
+            "wobble",
+            "shear:x",
+            "squash:1.0",
+            "squash:-0.1",
+            "bend:200",
+            "twist:inf",
+        ] {
             assert!(bad.parse::<Deformation>().is_err(), "{bad}");
         }
         assert_eq!("twist".parse::<Deformation>(), Ok(Deformation::Twist(60.0)));

@@ -28,7 +28,17 @@ fn fixtures(dir: &Path) -> (String, String) {
     ok(&precompute(&["voxelize", m, "-o", g, "--resolution", "24"]));
     let mo = model.to_str().unwrap();
     ok(&precompute(&[
-        "build", m, "-o", mo, "--ip-spacing", "0.03", "--kernels", "30", "--modes", "9", "--json",
+        "build",
+        m,
+        "-o",
+        mo,
+        "--ip-spacing",
+        "0.03",
+        "--kernels",
+        "30",
+        "--modes",
+        "9",
+        "--json",
     ]));
     (mo.to_string(), g.to_string())
 }
@@ -41,8 +51,22 @@ fn deform_bench_scores_warps_and_rejects_bad_input() {
     let mut psnr = Vec::new();
     for warp in ["linear", "quadratic"] {
         let o = precompute(&[
-            "deform-bench", &model, "--scene", &grid, "--deformation", "twist:40", "--warp", warp,
-            "--size", "32", "24", "--views", "2", "--images", images.to_str().unwrap(), "--json",
+            "deform-bench",
+            &model,
+            "--scene",
+            &grid,
+            "--deformation",
+            "twist:40",
+            "--warp",
+            warp,
+            "--size",
+            "32",
+            "24",
+            "--views",
+            "2",
+            "--images",
+            images.to_str().unwrap(),
+            "--json",
         ]);
         ok(&o);
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -76,7 +100,12 @@ fn deform_bench_scores_warps_and_rejects_bad_input() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
     let o = precompute(&[
-        "deform-bench", bare.to_str().unwrap(), "--scene", &grid, "--deformation", "shear",
+        "deform-bench",
+        bare.to_str().unwrap(),
+        "--scene",
+        &grid,
+        "--deformation",
+        "shear",
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");

@@ -57,7 +57,7 @@ fn write_spot_gaussians() {
     }
     let sigma = TANGENT_SIGMAS_PER_SPACING * (total / SPLATS as f64).sqrt();
     let mut rng = Lcg(7);
-    let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(SPLATS); 17];
+    let mut cols: Vec<Vec<f64>> = (0..17).map(|_| Vec::with_capacity(SPLATS)).collect();
     for _ in 0..SPLATS {
         let t = cumulative
             .partition_point(|&c| c < rng.next())
@@ -71,8 +71,9 @@ fn write_spot_gaussians() {
         let p = a * bary[0] + b * bary[1] + c * bary[2];
         let n = (b - a).cross(&(c - a)).normalize();
         // Rotation taking +z to the normal: the splat's third axis is the flat one.
-        let rot = Rotation3::rotation_between(&Vector3::z(), &n)
-            .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let rot = Rotation3::rotation_between(&Vector3::z(), &n).unwrap_or_else(|| {
+            Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        });
         let q = UnitQuaternion::from_rotation_matrix(&rot);
         let colour = mesh.colour_at(t, bary);
         let row = [

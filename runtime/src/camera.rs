@@ -139,8 +139,12 @@ pub fn from_transforms_json(
         .iter()
         .enumerate()
         .map(|(i, fr)| {
-            let m = matrix4(&fr["transform_matrix"])
-                .ok_or_else(|| Error::invalid(path, format!("frames[{i}].transform_matrix must be a finite 4×4 array")))?;
+            let m = matrix4(&fr["transform_matrix"]).ok_or_else(|| {
+                Error::invalid(
+                    path,
+                    format!("frames[{i}].transform_matrix must be a finite 4×4 array"),
+                )
+            })?;
             camera_from_matrix(&m, fov_x, width, height)
                 .map_err(|r| Error::invalid(path, format!("frames[{i}]: {r}")))
         })
@@ -172,8 +176,10 @@ pub fn camera_from_matrix(
     height: usize,
 ) -> std::result::Result<Camera, String> {
     let rotation = Matrix3::from_fn(|i, j| m[i][j]);
-    let err = (rotation.transpose() * rotation - Matrix3::identity()).abs().max();
-    if !(err <= MAX_ROTATION_ERROR) || rotation.determinant() <= 0.0 {
+    let err = (rotation.transpose() * rotation - Matrix3::identity())
+        .abs()
+        .max();
+    if err.is_nan() || err > MAX_ROTATION_ERROR || rotation.determinant() <= 0.0 {
         return Err(format!(
             "the upper 3×3 block is not a rotation (|RᵀR − I| = {err:.2e})"
         ));
@@ -258,7 +264,9 @@ mod tests {
             r#"{"camera_angle_x": 0.7, "frames": []}"#,
             r#"{"camera_angle_x": 0.7, "frames": [{"transform_matrix": [[1,0,0]]}]}"#,
         ] {
-            let e = from_transforms_json(bad, p, 16, 16).unwrap_err().to_string();
+            let e = from_transforms_json(bad, p, 16, 16)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("t.json") && !e.contains('\n'), "{e}");
         }
     }

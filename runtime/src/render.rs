@@ -289,7 +289,8 @@ pub mod output {
 
     /// Writes `image` as a PNG at `path`.
     pub fn write_png(path: &Path, image: &Image) -> Result<()> {
-        let bytes = encode_png(image).map_err(|r| Error::Other(format!("{}: PNG: {r}", path.display())))?;
+        let bytes =
+            encode_png(image).map_err(|r| Error::Other(format!("{}: PNG: {r}", path.display())))?;
         atomic::write_bytes(path, &bytes).map_err(|e| Error::io(path, e))
     }
 
@@ -303,7 +304,8 @@ pub mod output {
         }
         let mut bytes = Vec::new();
         {
-            let mut enc = gif::Encoder::new(&mut bytes, w, h, &[]).map_err(|e| fail(e.to_string()))?;
+            let mut enc =
+                gif::Encoder::new(&mut bytes, w, h, &[]).map_err(|e| fail(e.to_string()))?;
             enc.set_repeat(gif::Repeat::Infinite)
                 .map_err(|e| fail(e.to_string()))?;
             for im in frames {
@@ -331,8 +333,8 @@ mod tests {
     fn ball_grid() -> RadianceGrid {
         let n = 24;
         let b = Aabb::new(Point3::new(-1.0, -1.0, -1.0), Point3::new(1.0, 1.0, 1.0));
-        let mut g = RadianceGrid::new([n; 3], b, vec![0.0; n * n * n], vec![0.0; 3 * n * n * n])
-            .unwrap();
+        let mut g =
+            RadianceGrid::new([n; 3], b, vec![0.0; n * n * n], vec![0.0; 3 * n * n * n]).unwrap();
         for z in 0..n {
             for y in 0..n {
                 for x in 0..n {
@@ -418,8 +420,20 @@ mod tests {
     #[test]
     fn rays_missing_the_box_see_the_background() {
         let b = Aabb::new(Point3::new(-1.0, -1.0, -1.0), Point3::new(1.0, 1.0, 1.0));
-        assert!(slab(&b, &Point3::new(0.0, 5.0, 0.0), &Vector3::new(0.0, 1.0, 0.0)).is_none());
-        let (t0, t1) = slab(&b, &Point3::new(0.0, 0.0, 5.0), &Vector3::new(0.0, 0.0, -1.0)).unwrap();
+        assert!(
+            slab(
+                &b,
+                &Point3::new(0.0, 5.0, 0.0),
+                &Vector3::new(0.0, 1.0, 0.0)
+            )
+            .is_none()
+        );
+        let (t0, t1) = slab(
+            &b,
+            &Point3::new(0.0, 0.0, 5.0),
+            &Vector3::new(0.0, 0.0, -1.0),
+        )
+        .unwrap();
         assert!((t0 - 4.0).abs() < 1e-12 && (t1 - 6.0).abs() < 1e-12);
     }
 }

@@ -84,21 +84,12 @@ impl DeformedIp {
         f: &[[f64; 3]; 3],
         grad_f: &[[[f64; 3]; 3]; 3],
     ) -> Self {
-        let mut out = DeformedIp {
+        DeformedIp {
             position: x.map(|v| v as f32),
             displacement: std::array::from_fn(|c| (x[c] - rest[c]) as f32),
-            f: [0.0; 9],
-            grad_f: [0.0; 27],
-        };
-        for c in 0..3 {
-            for j in 0..3 {
-                out.f[3 * c + j] = f[c][j] as f32;
-                for l in 0..3 {
-                    out.grad_f[9 * c + 3 * j + l] = grad_f[c][j][l] as f32;
-                }
-            }
+            f: std::array::from_fn(|i| f[i / 3][i % 3] as f32),
+            grad_f: std::array::from_fn(|i| grad_f[i / 9][(i / 3) % 3][i % 3] as f32),
         }
-        out
     }
 }
 
@@ -319,7 +310,9 @@ impl WarpIp {
             position: ip.position,
             displacement: ip.displacement,
             f: ip.f,
-            f_inv: inv.map_or([0.0; 9], |m| std::array::from_fn(|i| m[(i / 3, i % 3)] as f32)),
+            f_inv: inv.map_or([0.0; 9], |m| {
+                std::array::from_fn(|i| m[(i / 3, i % 3)] as f32)
+            }),
             grad_f,
             invertible: inv.is_some(),
         }
@@ -377,7 +370,7 @@ fn solve3(a: &[[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
         a[1][0] * a[2][1] - a[1][1] * a[2][0],
     ];
     let det = a[0][0] * c0[0] + a[0][1] * c0[1] + a[0][2] * c0[2];
-    if !(det.abs() > MIN_DETERMINANT) {
+    if det.is_nan() || det.abs() <= MIN_DETERMINANT {
         return None;
     }
     let inv = 1.0 / det;
@@ -412,7 +405,9 @@ fn max_stretch(f: &[f32; 9]) -> f64 {
         v = w / lambda;
     }
     // The Frobenius norm bounds σ_max from above; never report less than a sure lower bound.
-    lambda.sqrt().max(m.column_iter().map(|c| c.norm()).fold(0.0, f64::max))
+    lambda
+        .sqrt()
+        .max(m.column_iter().map(|c| c.norm()).fold(0.0, f64::max))
 }
 
 /// Cells per search radius along each axis: smaller cells give shorter candidate lists (a
@@ -689,7 +684,13 @@ impl Warp {
             sum_w += w;
             (0..3).for_each(|a| sum[a] += w * delta[a]);
         }
-        (sum_w > 0.0).then(|| Point3::new(x.x + sum[0] / sum_w, x.y + sum[1] / sum_w, x.z + sum[2] / sum_w))
+        (sum_w > 0.0).then(|| {
+            Point3::new(
+                x.x + sum[0] / sum_w,
+                x.y + sum[1] / sum_w,
+                x.z + sum[2] / sum_w,
+            )
+        })
     }
 
     /// Warps many points (sequentially; parallelise over batches).
@@ -710,7 +711,8 @@ impl Warp {
                 .unwrap_or_else(|| ip.linear(d)),
             _ => return None,
         };
-        if !(norm(q) <= self.trust) {
+        let len = norm(q);
+        if len.is_nan() || len > self.trust {
             return None;
         }
         Some(std::array::from_fn(|a| {
@@ -725,8 +727,10 @@ mod tests {
     use crate::fd::{approximate_jacobian, relative_error};
     use crate::model::testing::synthetic;
 
-    /// An analytic deformation: position, F[c][j] and ∇F[c][j][l] at rest point X.
-    type Map = dyn Fn([f64; 3]) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]);
+    /// Position, F[c][j] and ∇F[c][j][l] of a deformation at one rest point.
+    type Jet = ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]);
+    /// An analytic deformation: its jet at rest point X.
+    type Map = dyn Fn([f64; 3]) -> Jet;
 
     /// IPs on a regular lattice of spacing h filling the unit ball.
     fn ball_lattice(h: f64) -> Vec<[f64; 3]> {
@@ -756,7 +760,7 @@ mod tests {
     }
 
     /// Twist about the y axis by `rate` radians per unit height: smooth, not polynomial.
-    fn twist(rate: f64) -> impl Fn([f64; 3]) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]) {
+    fn twist(rate: f64) -> impl Fn([f64; 3]) -> Jet {
         move |p: [f64; 3]| {
             let [x, y, z] = p;
             let (s, c) = (rate * y).sin_cos();
@@ -786,7 +790,7 @@ mod tests {
     }
 
     /// A quadratic map x = X + A X + ½ B(X, X), with a B not symmetric in (c, j).
-    fn quadratic_map(p: [f64; 3]) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]) {
+    fn quadratic_map(p: [f64; 3]) -> Jet {
         let a = [[0.1, 0.05, 0.0], [0.0, -0.1, 0.08], [0.03, 0.0, 0.12]];
         let mut b = [[[0.0; 3]; 3]; 3];
         b[0][1][1] = 0.4; // x bends with y²
@@ -810,7 +814,11 @@ mod tests {
 
     /// Largest |warp(map(X)) − X| over quasi-random X inside the ball, with IP spacing 0.08
     /// (25 IPs across, about Spot's density).
-    fn round_trip_error(map: &Map, kind: WarpKind, grad_transform: Option<fn(&mut DeformedIp)>) -> f64 {
+    fn round_trip_error(
+        map: &Map,
+        kind: WarpKind,
+        grad_transform: Option<fn(&mut DeformedIp)>,
+    ) -> f64 {
         let h = 0.08;
         let pts = ball_lattice(h);
         let mut ips = deform(&pts, map);
@@ -829,7 +837,9 @@ mod tests {
                 0.8 * (t * 0.732_051).fract() - 0.4,
             ];
             let x = map(rest).0;
-            let back = warp.warp(&Point3::from(x)).expect("interior point explained");
+            let back = warp
+                .warp(&Point3::from(x))
+                .expect("interior point explained");
             worst = worst.max((back - Point3::from(rest)).norm());
             checked += 1;
         }
@@ -845,7 +855,10 @@ mod tests {
         let quad = round_trip_error(&tw, WarpKind::Quadratic, None);
         let lin = round_trip_error(&tw, WarpKind::Linear, None);
         assert!(quad < 1e-5 * size, "quadratic twist round trip {quad}");
-        assert!(lin > 10.0 * quad, "linear {lin} should be much worse than {quad}");
+        assert!(
+            lin > 10.0 * quad,
+            "linear {lin} should be much worse than {quad}"
+        );
         let exact = round_trip_error(&quadratic_map, WarpKind::Quadratic, None);
         assert!(exact < 1e-6 * size, "quadratic map round trip {exact}");
     }
@@ -867,7 +880,10 @@ mod tests {
         let good = round_trip_error(&quadratic_map, WarpKind::Quadratic, None);
         let bad = round_trip_error(&quadratic_map, WarpKind::Quadratic, Some(transpose));
         assert!(good < 1e-6, "{good}");
-        assert!(bad > 1e3 * good && bad > 1e-4, "transposed slices gave {bad}");
+        assert!(
+            bad > 1e3 * good && bad > 1e-4,
+            "transposed slices gave {bad}"
+        );
     }
 
     #[test]
@@ -942,7 +958,10 @@ mod tests {
             // Selection runs in f32: equal up to f32 rounding of the squared distances.
             assert_eq!(got.len(), brute.len(), "at {p:?}");
             for (g, b) in got.iter().zip(&brute) {
-                assert!((g - b).abs() <= 1e-6 * r * r, "at {p:?}: {got:?} vs {brute:?}");
+                assert!(
+                    (g - b).abs() <= 1e-6 * r * r,
+                    "at {p:?}: {got:?} vs {brute:?}"
+                );
             }
         }
     }
@@ -980,7 +999,9 @@ mod tests {
             .map(|a| {
                 rot[(c, a)]
                     * (0..zs.len())
-                        .map(|m| zs[m] * model.modes.hessian[mode(m) * 27 + 9 * a + 3 * j + l] as f64)
+                        .map(|m| {
+                            zs[m] * model.modes.hessian[mode(m) * 27 + 9 * a + 3 * j + l] as f64
+                        })
                         .sum::<f64>()
             })
             .sum::<f64>()
@@ -1007,7 +1028,10 @@ mod tests {
         let n = (2.0 / (0.5 * h)) as i32;
         for i in 0..n {
             for j in 0..n {
-                let (x, y) = (-1.0 + (i as f64 + 0.5) * 0.5 * h, -1.0 + (j as f64 + 0.5) * 0.5 * h);
+                let (x, y) = (
+                    -1.0 + (i as f64 + 0.5) * 0.5 * h,
+                    -1.0 + (j as f64 + 0.5) * 0.5 * h,
+                );
                 let mut z = -1.0;
                 while z < 1.0 {
                     if x * x + y * y + z * z < 0.95 {

@@ -26,7 +26,8 @@ fn fixtures(dir: &Path) -> (String, String) {
     model_h5::write_model(&model, &synthetic(400, 8, 3), None).unwrap();
     let n = 16;
     let b = Aabb::new(Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 1.0, 1.0));
-    let mut g = RadianceGrid::new([n; 3], b, vec![0.0; n * n * n], vec![0.6; 3 * n * n * n]).unwrap();
+    let mut g =
+        RadianceGrid::new([n; 3], b, vec![0.0; n * n * n], vec![0.6; 3 * n * n * n]).unwrap();
     for z in 0..n {
         for y in 0..n {
             for x in 0..n {
@@ -53,8 +54,18 @@ fn render_writes_pngs_and_a_gif_atomically() {
     let (model, grid) = fixtures(dir.path());
     let out = dir.path().join("frames");
     let o = runtime(&[
-        "render", &model, "--scene", &grid, "--orbit", "2", "--size", "24", "16", "-o",
-        out.to_str().unwrap(), "--json",
+        "render",
+        &model,
+        "--scene",
+        &grid,
+        "--orbit",
+        "2",
+        "--size",
+        "24",
+        "16",
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -64,7 +75,10 @@ fn render_writes_pngs_and_a_gif_atomically() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     names.sort();
-    assert_eq!(names, ["frame_0000_view_000.png", "frame_0000_view_001.png"]);
+    assert_eq!(
+        names,
+        ["frame_0000_view_000.png", "frame_0000_view_001.png"]
+    );
     let png = std::fs::read(out.join(&names[0])).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     // IHDR width and height, big-endian.
@@ -73,8 +87,19 @@ fn render_writes_pngs_and_a_gif_atomically() {
 
     let gif = dir.path().join("anim.gif");
     let o = runtime(&[
-        "render", &model, "--scene", &grid, "--orbit", "3", "--size", "16", "16", "--warp",
-        "linear", "-o", gif.to_str().unwrap(),
+        "render",
+        &model,
+        "--scene",
+        &grid,
+        "--orbit",
+        "3",
+        "--size",
+        "16",
+        "16",
+        "--warp",
+        "linear",
+        "-o",
+        gif.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&gif).unwrap();
@@ -100,16 +125,57 @@ fn render_rejects_bad_input_with_one_line_and_exit_2() {
     let obj = dir.path().join("s.obj");
     std::fs::write(&obj, "v 0 0 0\n").unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["render", &model, "--scene", obj.to_str().unwrap(), "-o", out], "s.obj"),
-        (vec!["render", &model, "--scene", &grid, "--size", "0", "8", "-o", out], "--size"),
-        (vec!["render", &model, "--scene", &grid, "--orbit", "0", "-o", out], "--orbit"),
         (
-            vec!["render", &model, "--scene", &grid, "--camera", bad_json.to_str().unwrap(), "-o", out],
+            vec![
+                "render",
+                &model,
+                "--scene",
+                obj.to_str().unwrap(),
+                "-o",
+                out,
+            ],
+            "s.obj",
+        ),
+        (
+            vec![
+                "render", &model, "--scene", &grid, "--size", "0", "8", "-o", out,
+            ],
+            "--size",
+        ),
+        (
+            vec![
+                "render", &model, "--scene", &grid, "--orbit", "0", "-o", out,
+            ],
+            "--orbit",
+        ),
+        (
+            vec![
+                "render",
+                &model,
+                "--scene",
+                &grid,
+                "--camera",
+                bad_json.to_str().unwrap(),
+                "-o",
+                out,
+            ],
             "t.json",
         ),
-        (vec!["render", "missing.h5", "--scene", &grid, "-o", out], "missing.h5"),
         (
-            vec!["render", &model, "--scene", &grid, "--trajectory", "nope.h5", "-o", out],
+            vec!["render", "missing.h5", "--scene", &grid, "-o", out],
+            "missing.h5",
+        ),
+        (
+            vec![
+                "render",
+                &model,
+                "--scene",
+                &grid,
+                "--trajectory",
+                "nope.h5",
+                "-o",
+                out,
+            ],
             "nope.h5",
         ),
     ];

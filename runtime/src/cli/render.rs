@@ -60,7 +60,8 @@ fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
         Some("ply") => {
             let splats = read_splats(path)?;
             let scale = render::gaussian_density_scale(&splats);
-            let field = GaussianField::new(&splats).map_err(|e| Error::invalid(path, e.to_string()))?;
+            let field =
+                GaussianField::new(&splats).map_err(|e| Error::invalid(path, e.to_string()))?;
             Ok((Box::new(field), scale))
         }
         _ => Err(Error::invalid(
@@ -70,7 +71,12 @@ fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
     }
 }
 
-fn cameras(args: &RenderArgs, field: &dyn RadianceField, w: usize, h: usize) -> Result<Vec<Camera>, Error> {
+fn cameras(
+    args: &RenderArgs,
+    field: &dyn RadianceField,
+    w: usize,
+    h: usize,
+) -> Result<Vec<Camera>, Error> {
     if let Some(p) = &args.camera {
         let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
         return camera::from_transforms_json(&text, p, w, h);
@@ -136,7 +142,10 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     }
     let bar = (!args.json).then(|| {
         let b = indicatif::ProgressBar::new((states.len() * cams.len()) as u64);
-        b.set_style(indicatif::ProgressStyle::with_template("render {bar:40} {pos}/{len} {eta}").expect("valid template"));
+        b.set_style(
+            indicatif::ProgressStyle::with_template("render {bar:40} {pos}/{len} {eta}")
+                .expect("valid template"),
+        );
         b
     });
     let start = Instant::now();
