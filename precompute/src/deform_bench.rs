@@ -24,7 +24,7 @@ use pienerf_runtime::ReducedModel;
 use pienerf_runtime::camera;
 use pienerf_runtime::field::gaussians::read_splats;
 use pienerf_runtime::field::{Aabb, RadianceField};
-use pienerf_runtime::render::{self, Image, RenderOptions, RestMap};
+use pienerf_runtime::render::{self, Identity, Image, RenderOptions, RestMap};
 use pienerf_runtime::sparse::CsrMatrix;
 use pienerf_runtime::warp::{DeformedIp, Warp, WarpKind, WarpOptions, ip_spacing};
 use pienerf_runtime::{h5util, model_h5};
@@ -295,7 +295,7 @@ pub struct BenchOptions {
     pub width: usize,
     pub height: usize,
     pub views: usize,
-    /// Folder for side-by-side PNGs (ground truth | warped), one per view.
+    /// Folder for side-by-side PNGs (rest | ground truth | warped), one per view.
     pub images: Option<PathBuf>,
 }
 
@@ -304,6 +304,9 @@ pub struct BenchOptions {
 pub struct ViewScore {
     pub mse: f64,
     pub psnr: f64,
+    /// PSNR of the undeformed render against the ground truth (the score of not warping at
+    /// all: how visible the deformation is).
+    pub rest_psnr: f64,
     /// Seconds for the warped render of this view.
     pub render_seconds: f64,
 }
@@ -348,7 +351,9 @@ impl BenchReport {
             "psnr": self.psnr,
             "mse": self.mse,
             "per_view": self.views.iter().map(|v| serde_json::json!({
-                "psnr": v.psnr, "mse": v.mse, "render_seconds": v.render_seconds })).collect::<Vec<_>>(),
+                "psnr": v.psnr, "mse": v.mse, "rest_psnr": v.rest_psnr,
+                "render_seconds": v.render_seconds })).collect::<Vec<_>>(),
+            "rest_psnr": self.views.iter().map(|v| v.rest_psnr).sum::<f64>() / self.views.len().max(1) as f64,
             "warp_points_per_second": self.warp_points_per_second,
             "warp_all_samples_per_second": self.warp_all_samples_per_second,
             "warp_points_timed": self.warp_points_timed,
@@ -633,13 +638,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
         let (warped, _) = render::render(field.as_ref(), &warp, cam, &render_opts);
         let render_seconds = t.elapsed().as_secs_f64();
         let mse = gt.mse(&warped);
+        let (rest, _) = render::render(field.as_ref(), &Identity(field_box), cam, &render_opts);
         views.push(ViewScore {
             mse,
             psnr: render::psnr(mse),
+            rest_psnr: render::psnr(gt.mse(&rest)),
             render_seconds,
         });
         if let Some(dir) = &opts.images {
-            images.push(write_pair(dir, opts, v, &gt, &warped)?);
+            images.push(write_strip(dir, opts, v, &[&rest, &gt, &warped])?);
         }
     }
     lap("render", &mut seconds);
@@ -686,13 +693,8 @@ fn union(a: &Aabb, b: &Aabb) -> Aabb {
     )
 }
 
-fn write_pair(
-    dir: &Path,
-    opts: &BenchOptions,
-    v: usize,
-    gt: &Image,
-    warped: &Image,
-) -> Result<PathBuf> {
+/// Writes `rest | truth | warped` side by side.
+fn write_strip(dir: &Path, opts: &BenchOptions, v: usize, images: &[&Image]) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = format!(
         "{}_{}_{}_view{v}.png",
@@ -701,7 +703,7 @@ fn write_pair(
         opts.warp.name()
     );
     let path = dir.join(name);
-    render::output::write_png(&path, &Image::side_by_side(&[gt, warped]))?;
+    render::output::write_png(&path, &Image::side_by_side(images))?;
     Ok(path)
 }
 
@@ -727,7 +729,7 @@ pub struct DeformBenchArgs {
     /// Number of orbit views.
     #[arg(long, default_value_t = 4)]
     pub views: usize,
-    /// Write ground truth | warped side by side, one PNG per view, into this folder.
+    /// Write rest | ground truth | warped side by side, one PNG per view, into this folder.
     #[arg(long)]
     pub images: Option<PathBuf>,
     /// Print a JSON summary on standard output.

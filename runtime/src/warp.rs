@@ -7,7 +7,7 @@
 //! 2. [`Warp::new`]: a uniform grid ("spatial hash") over the deformed IPs, rebuilt per frame;
 //!    the IPs are stored cell-sorted together with the per-IP data the warp needs.
 //! 3. [`Warp::warp`]: for a deformed sample `x`, the (up to) [`WarpOptions::neighbours`] IPs
-//!    nearest to `x` **in deformed space** within the search radius each give a rest point
+//!    nearest to `x` **in deformed space**, among those within their radius `r_k`, each give a rest point
 //!    `X_k + q_k` by solving their local map for `q_k`; the accepted ones are blended with
 //!    weights of their **deformed-space** distance. A sample that no IP explains is `None`.
 //!
@@ -30,7 +30,8 @@
 //!
 //! An IP's solution is accepted when `F_k` is invertible (`det F_k >` [`MIN_DETERMINANT`]) and
 //! `|q_k| ≤ reach · h`: its Taylor expansion is trusted only that far from the IP. Blending
-//! weights are `w_k = (1 − (|x − x_k|/R)²)²` with R the deformed-space search radius.
+//! weights are `w_k = (1 − (|x − x_k|/r_k)²)²` with `r_k = reach · h · σ_max(F_k)` the IP's
+//! deformed-space radius (σ_max the largest singular value of F_k).
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
@@ -45,9 +46,11 @@ pub const DEFAULT_NEIGHBOURS: usize = 3;
 /// Most IPs that can be blended per sample.
 pub const MAX_NEIGHBOURS: usize = 3;
 /// Default trust radius of an IP's local map, in rest IP spacings: a sample whose rest offset
-/// `|q|` from every nearby IP exceeds it is empty. Large enough to cover the field's falloff
-/// just outside the outermost IPs (which sit up to about one spacing inside the surface).
-pub const DEFAULT_REACH: f64 = 1.5;
+/// `|q|` from every nearby IP exceeds it is empty. It covers the farthest interior point of a
+/// lattice cell (√3/2 ≈ 0.87) with margin, and the field's falloff just outside the outermost
+/// IPs: on Spot's grid and 3DGS scenes a rest render through the warp equals the unwarped one
+/// exactly. Smaller values shorten the candidate lists (∝ reach³).
+pub const DEFAULT_REACH: f64 = 1.2;
 /// Default Newton convergence tolerance on `|g(q)|`, in rest IP spacings.
 pub const DEFAULT_NEWTON_TOLERANCE: f64 = 1e-6;
 /// Default bound on Newton iterations of the quadratic warp (it converges quadratically from
@@ -415,17 +418,19 @@ fn max_stretch(f: &[f32; 9]) -> f64 {
 /// list each IP in more cells (≈ (2n + 1)³ at most).
 const CELLS_PER_RADIUS: f64 = 2.0;
 
-/// One entry of a cell's candidate list: an IP's deformed position (copied, so that a query
-/// streams one contiguous list) and its index into the IP array.
+/// One entry of a cell's candidate list: an IP's deformed position and radius (copied, so
+/// that a query streams one contiguous list) and its index into the IP array.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C)]
 struct Candidate {
     position: [f32; 3],
     index: u32,
+    /// The IP's own squared search radius `r_k²`.
+    radius2: f32,
 }
 
 /// Uniform grid over the deformed IPs (a perfect hash of the integer cell coordinates). Cell c
-/// lists every IP within the search radius R of some point of the cell,
+/// lists every IP k whose own radius `r_k` reaches some point of the cell,
 /// `candidates[start[c]..start[c + 1]]`, so a query scans one contiguous list.
 #[derive(Clone, Debug)]
 struct SpatialHash {
@@ -436,11 +441,15 @@ struct SpatialHash {
     candidates: Vec<Candidate>,
     /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
     position: Vec<[f32; 3]>,
+    /// Per-IP deformed-space radii `r_k`, scene units.
+    radius: Vec<f64>,
     ips: Vec<WarpIp>,
 }
 
 impl SpatialHash {
-    fn build(ips: &[DeformedIp], radius: f64) -> Self {
+    /// `radius[k]` is IP k's deformed-space radius; the grid is sized by the largest.
+    fn build(ips: &[DeformedIp], radii: Vec<f64>) -> Self {
+        let radius = radii.iter().copied().fold(f64::MIN_POSITIVE, f64::max);
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
         for ip in ips {
@@ -463,18 +472,19 @@ impl SpatialHash {
             start: Vec::new(),
             candidates: Vec::new(),
             position: ips.iter().map(|ip| ip.position).collect(),
+            radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),
         };
-        hash.fill(radius);
+        hash.fill();
         hash
     }
 
     /// Lists every IP in the cells its R-ball touches (counting pass, then filling pass).
-    fn fill(&mut self, radius: f64) {
+    fn fill(&mut self) {
         let n_cells: usize = self.dims.iter().product();
         let mut count = vec![0u32; n_cells + 1];
         for k in 0..self.position.len() {
-            self.cells_near(k, radius, |c| count[c + 1] += 1);
+            self.cells_near(k, self.radius[k], |c| count[c + 1] += 1);
         }
         for c in 0..n_cells {
             count[c + 1] += count[c];
@@ -485,8 +495,9 @@ impl SpatialHash {
             let entry = Candidate {
                 position: self.position[k],
                 index: k as u32,
+                radius2: (self.radius[k] * self.radius[k]) as f32,
             };
-            self.cells_near(k, radius, |c| {
+            self.cells_near(k, self.radius[k], |c| {
                 candidates[next[c] as usize] = entry;
                 next[c] += 1;
             });
@@ -536,9 +547,9 @@ impl SpatialHash {
         (c[2] as usize * self.dims[1] + c[1] as usize) * self.dims[0] + c[0] as usize
     }
 
-    /// The (up to) `k` IPs nearest to `p` strictly within `radius`, nearest first, as
+    /// The (up to) `k` IPs nearest to `p` strictly within their own radius, nearest first, as
     /// (index into `ips`, squared distance); returns how many were found.
-    fn nearest(&self, p: [f64; 3], radius: f64, k: usize, out: &mut [(u32, f64); 3]) -> usize {
+    fn nearest(&self, p: [f64; 3], k: usize, out: &mut [(u32, f64); 3]) -> usize {
         let c = self.coords(p);
         if !self.inside(c) {
             return 0;
@@ -548,13 +559,13 @@ impl SpatialHash {
         // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
         let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
-        let mut worst = (radius * radius) as f32;
+        let mut worst = f32::INFINITY;
         let pf = p.map(|v| v as f32);
         for cand in list {
             let q = cand.position;
             let (dx, dy, dz) = (pf[0] - q[0], pf[1] - q[1], pf[2] - q[2]);
             let d2 = dx * dx + dy * dy + dz * dz;
-            if d2 < worst {
+            if d2 < worst && d2 < cand.radius2 {
                 insert_sorted(&mut best, &mut found, k, (cand.index, d2));
                 if found == k {
                     worst = best[k - 1].1;
@@ -592,7 +603,7 @@ fn insert_sorted<T: PartialOrd + Copy>(
 pub struct Warp {
     options: WarpOptions,
     hash: SpatialHash,
-    /// Deformed-space search radius R, scene units.
+    /// Largest deformed-space search radius `max_k r_k`, scene units.
     radius: f64,
     /// Rest-space trust radius `reach · h`, scene units.
     trust: f64,
@@ -603,8 +614,9 @@ pub struct Warp {
 
 impl Warp {
     /// Builds the frame's spatial hash. `spacing` is the rest IP spacing h (scene units, e.g.
-    /// [`ip_spacing`]). The deformed-space search radius is `reach · h · max_k σ_max(F_k)`, so
-    /// that every IP whose trust region can contain a sample is found.
+    /// [`ip_spacing`]). IP k's deformed-space radius is `r_k = reach · h · σ_max(F_k)`, the
+    /// image of its rest-space trust ball's radius under its stretch, so every IP whose trust
+    /// region can contain a sample is found.
     pub fn new(ips: &[DeformedIp], spacing: f64, options: WarpOptions) -> Result<Self> {
         if ips.is_empty() {
             return Err(Error::Other("warp: no integration points".into()));
@@ -631,13 +643,13 @@ impl Warp {
         if !finite {
             return Err(Error::Other("warp: non-finite deformed IP data".into()));
         }
-        let stretch = ips
-            .par_iter()
-            .map(|ip| max_stretch(&ip.f))
-            .reduce(|| 0.0, f64::max);
         let trust = options.reach * spacing;
-        let radius = trust * stretch.max(f64::MIN_POSITIVE);
-        let hash = SpatialHash::build(ips, radius);
+        let radii: Vec<f64> = ips
+            .par_iter()
+            .map(|ip| trust * max_stretch(&ip.f).max(f64::MIN_POSITIVE))
+            .collect();
+        let hash = SpatialHash::build(ips, radii);
+        let radius = hash.radius.iter().copied().fold(0.0, f64::max);
         let hi: [f64; 3] =
             std::array::from_fn(|a| hash.origin[a] + hash.dims[a] as f64 * hash.cell);
         let bounds = Aabb::new(Point3::from(hash.origin), Point3::from(hi));
@@ -655,7 +667,7 @@ impl Warp {
         &self.options
     }
 
-    /// The deformed-space search radius R, scene units.
+    /// The largest deformed-space IP radius `max_k r_k`, scene units.
     pub fn search_radius(&self) -> f64 {
         self.radius
     }
@@ -669,10 +681,7 @@ impl Warp {
     pub fn warp(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
         let p = [x.x, x.y, x.z];
         let mut near = [(0u32, 0.0f64); 3];
-        let found = self
-            .hash
-            .nearest(p, self.radius, self.options.neighbours, &mut near);
-        let r2 = self.radius * self.radius;
+        let found = self.hash.nearest(p, self.options.neighbours, &mut near);
         let mut sum_w = 0.0;
         let mut sum = [0.0; 3];
         for &(i, d2) in &near[..found] {
@@ -680,7 +689,8 @@ impl Warp {
             let Some(delta) = self.rest_offset(ip, p) else {
                 continue;
             };
-            let w = (1.0 - d2 / r2).max(0.0).powi(2);
+            let r = self.hash.radius[i as usize];
+            let w = (1.0 - d2 / (r * r)).max(0.0).powi(2);
             sum_w += w;
             (0..3).for_each(|a| sum[a] += w * delta[a]);
         }
@@ -935,7 +945,7 @@ mod tests {
         let tw = twist(1.0);
         let ips = deform(&pts, &tw);
         let warp = Warp::new(&ips, 0.13, WarpOptions::default()).unwrap();
-        let r = warp.search_radius();
+        let hash = &warp.hash;
         for i in 0..200 {
             let t = i as f64;
             let p = [
@@ -944,14 +954,16 @@ mod tests {
                 2.4 * (t * 0.732_051).fract() - 1.2,
             ];
             let mut near = [(0u32, 0.0); 3];
-            let n = warp.hash.nearest(p, r, 3, &mut near);
-            let mut brute: Vec<f64> = warp
-                .hash
+            let n = hash.nearest(p, 3, &mut near);
+            let mut brute: Vec<f64> = hash
                 .position
                 .iter()
-                .map(|q| (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum::<f64>())
-                .filter(|&d2| d2 < r * r)
+                .zip(&hash.radius)
+                .map(|(q, &r)| ((0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum::<f64>(), r))
+                .filter(|&(d2, r)| d2 < r * r)
+                .map(|(d2, _)| d2)
                 .collect();
+            let r = warp.search_radius();
             brute.sort_by(f64::total_cmp);
             brute.truncate(3);
             let got: Vec<f64> = near[..n].iter().map(|v| v.1).collect();
