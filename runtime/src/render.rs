@@ -83,14 +83,16 @@ impl RenderOptions {
     }
 }
 
-/// The density multiplier that makes a 3DGS field render as its splats do: a ray through a
-/// splat's centre along an axis of standard deviation s gathers optical depth
-/// `o·√(2π)·s`, so dividing by `√(2π)·s̃` (s̃ = the median splat standard deviation, scene
-/// units, over all axes) gives a typical splat an optical depth of about its opacity.
+/// The density multiplier that makes a 3DGS field render about as opaque as its splats: a ray
+/// through a splat's centre along an axis of standard deviation s gathers optical depth
+/// `o·√(2π)·s·scale`, so `scale = 1/(√(2π) s̃)` with s̃ the median over splats of their
+/// **smallest** standard deviation (scene units) gives a typical splat at least an optical
+/// depth equal to its opacity from every direction (splats are mostly flat; 3DGS
+/// alpha-compositing gives each splat α = opacity from every direction).
 pub fn gaussian_density_scale(splats: &[crate::field::gaussians::Splat]) -> f64 {
     let mut s: Vec<f64> = splats
         .iter()
-        .flat_map(|sp| sp.log_scale.map(f64::exp))
+        .map(|sp| sp.log_scale.iter().copied().fold(f64::INFINITY, f64::min).exp())
         .collect();
     if s.is_empty() {
         return 1.0;
