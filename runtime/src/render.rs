@@ -92,7 +92,13 @@ impl RenderOptions {
 pub fn gaussian_density_scale(splats: &[crate::field::gaussians::Splat]) -> f64 {
     let mut s: Vec<f64> = splats
         .iter()
-        .map(|sp| sp.log_scale.iter().copied().fold(f64::INFINITY, f64::min).exp())
+        .map(|sp| {
+            sp.log_scale
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min)
+                .exp()
+        })
         .collect();
     if s.is_empty() {
         return 1.0;
