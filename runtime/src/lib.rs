@@ -4,6 +4,7 @@
 //! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
 
 pub mod atomic;
+pub mod camera;
 pub mod dynamics;
 pub mod error;
 pub mod fd;
@@ -13,9 +14,11 @@ pub mod material;
 pub mod model;
 pub mod pack;
 pub mod ply;
+pub mod render;
 pub mod sparse;
 pub mod state;
 pub mod trajectory;
+pub mod warp;
 
 #[cfg(feature = "hdf5")]
 pub mod h5util;

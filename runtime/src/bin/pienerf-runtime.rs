@@ -12,6 +12,9 @@ use clap::{Parser, Subcommand};
 mod simulate_cmd;
 use pienerf_runtime::{Error, ReducedModel, model_h5, pack};
 
+#[path = "../cli/render.rs"]
+mod render_cmd;
+
 #[derive(Parser)]
 #[command(
     name = "pienerf-runtime",
@@ -40,6 +43,8 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Render a model's radiance field at rest or along a trajectory (PNGs or a GIF).
+    Render(render_cmd::RenderArgs),
 }
 
 fn load(path: &Path) -> Result<ReducedModel, Error> {
@@ -113,6 +118,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             pack::write(&output, &m)?;
             println!("wrote {}", output.display());
         }
+        Command::Render(args) => render_cmd::run(&args, &load(&args.model)?)?,
     }
     Ok(())
 }
