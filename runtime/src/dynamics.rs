@@ -393,7 +393,11 @@ impl<'m> Simulator<'m> {
             .pokes
             .iter()
             .map(|p| {
-                if !(p.t1 > p.t0) || p.force.iter().chain(&p.point).any(|v| !v.is_finite()) {
+                if p.t1 <= p.t0
+                    || p.t0.is_nan()
+                    || p.t1.is_nan()
+                    || p.force.iter().chain(&p.point).any(|v| !v.is_finite())
+                {
                     return Err(format!(
                         "poke at {:?}: needs finite values and T1 > T0",
                         p.point
@@ -981,7 +985,7 @@ impl<'m> Simulator<'m> {
         sf: &StepFrame,
     ) -> Option<(DVector<f64>, Evaluation, bool)> {
         let r = self.r;
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             return None;
         }
         let mut alpha = 1.0;
