@@ -6,6 +6,14 @@ use std::process::Command;
 use pienerf_runtime::model::testing::synthetic;
 use pienerf_runtime::model_h5;
 
+/// HDF5 opens files without close-on-exec: a file another test thread is writing can stay
+/// locked inside a spawned child. The tests of this binary therefore run one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn precompute(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-precompute"))
         .args(args)
@@ -19,6 +27,7 @@ fn stderr(o: &std::process::Output) -> String {
 
 #[test]
 fn inspect_prints_text_and_json() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("m.h5");
     let model = synthetic(40, 9, 2);
@@ -53,6 +62,7 @@ fn assert_one_line_error(path: &Path, needle: &str) {
 
 #[test]
 fn inspect_rejects_bad_files_with_one_line() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let good = dir.path().join("good.h5");
     model_h5::write_model(&good, &synthetic(3000, 10, 3), None).unwrap();
@@ -105,6 +115,7 @@ fn inspect_rejects_bad_files_with_one_line() {
 
 #[test]
 fn usage_errors_exit_2() {
+    let _serial = serial();
     let o = precompute(&["inspect"]);
     assert_eq!(o.status.code(), Some(2));
     let o = precompute(&["no-such-command"]);

@@ -5,6 +5,14 @@ use std::process::Command;
 use pienerf_runtime::model::testing::synthetic;
 use pienerf_runtime::{model_h5, pack};
 
+/// HDF5 opens files without close-on-exec: a file another test thread is writing can stay
+/// locked inside a spawned child. The tests of this binary therefore run one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn runtime(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-runtime"))
         .args(args)
@@ -14,6 +22,7 @@ fn runtime(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn info_reads_both_forms_and_pack_converts() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let h5 = dir.path().join("m.h5");
     let model = synthetic(25, 8, 9);
@@ -36,6 +45,7 @@ fn info_reads_both_forms_and_pack_converts() {
 
 #[test]
 fn info_rejects_a_corrupt_pack_with_one_line() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.pien");
     std::fs::write(&p, b"PIENERF\0\x01\x00\x00\x00garbage").unwrap();
@@ -59,6 +69,7 @@ fn sim_model(dir: &std::path::Path) -> std::path::PathBuf {
 
 #[test]
 fn simulate_writes_a_trajectory_and_a_json_summary() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let model = sim_model(dir.path());
     let traj = dir.path().join("traj.h5");
@@ -110,6 +121,7 @@ fn simulate_writes_a_trajectory_and_a_json_summary() {
 
 #[test]
 fn simulate_rejects_bad_input_with_one_line_and_writes_nothing() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let model = sim_model(dir.path());
     let m = model.to_str().unwrap();
