@@ -252,6 +252,11 @@ pub struct Simulator<'m> {
     /// each mode, m per unit coordinate (a bound for the contact broad phase).
     rest_radius: f64,
     mode_reach: Vec<f64>,
+    /// `Σ_k ρ_k V_k U_k,m` per mode (kg·m per unit coordinate): the gravity load is its dot
+    /// product with the body-frame gravity.
+    mass_moments: Vec<Vector3<f64>>,
+    /// Elastic energy at the current z (J), kept from the last evaluation.
+    elastic_energy: f64,
     pokes: Vec<ResolvedPoke>,
     /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
     factor: Option<Cholesky<f64, Dyn>>,
@@ -344,6 +349,8 @@ impl<'m> Simulator<'m> {
             ground_stiffness,
             rest_radius,
             mode_reach: Vec::new(),
+            mass_moments: Vec::new(),
+            elastic_energy: 0.0,
             pokes: Vec::new(),
             factor: None,
             time: 0.0,
@@ -358,6 +365,15 @@ impl<'m> Simulator<'m> {
             })
             .collect();
         sim.pokes = sim.resolve_pokes()?;
+        sim.mass_moments = (0..r)
+            .map(|m| {
+                (0..model.ips.len())
+                    .map(|k| {
+                        sim.mode_displacement(k, m) * (model.ips.density[k] * model.ips.volume[k])
+                    })
+                    .sum()
+            })
+            .collect();
         sim.a = sim.acceleration_now();
         if sim.free {
             sim.rigid.a = Vector3::from(sim.opts.gravity);
@@ -458,6 +474,7 @@ impl<'m> Simulator<'m> {
         self.v = DVector::from_column_slice(v);
         self.a = DVector::zeros(self.r);
         self.a = self.acceleration_now();
+        self.elastic_energy = self.forces.energy(z);
     }
 
     /// Sets the rigid velocity (m/s) and angular velocity (rad/s), world axes; also places
@@ -493,20 +510,16 @@ impl<'m> Simulator<'m> {
             .into_inner()
             .transpose();
         let g_body = rt * Vector3::from(self.opts.gravity);
-        let ips = &self.model.ips;
         let mut load = DVector::zeros(self.r);
-        for k in 0..ips.len() {
-            let w = ips.density[k] * ips.volume[k];
-            for m in 0..self.r {
-                load[m] += w * self.mode_displacement(k, m).dot(&g_body);
-            }
+        for (m, moment) in self.mass_moments.iter().enumerate() {
+            load[m] = moment.dot(&g_body);
         }
         load
     }
 
     /// Elastic potential energy at the current state, J.
     pub fn elastic_energy(&self) -> f64 {
-        self.forces.energy(self.z.as_slice())
+        self.elastic_energy
     }
 
     /// Kinetic energy of the elastic and rigid motion, J.
@@ -631,13 +644,9 @@ impl<'m> Simulator<'m> {
             .into_inner()
             .transpose();
         let g_body = rt * Vector3::from(self.opts.gravity);
-        let ips = &self.model.ips;
         let mut load = DVector::zeros(self.r);
-        for k in 0..ips.len() {
-            let w = ips.density[k] * ips.volume[k];
-            for m in 0..self.r {
-                load[m] += w * self.mode_displacement(k, m).dot(&g_body);
-            }
+        for (m, moment) in self.mass_moments.iter().enumerate() {
+            load[m] = moment.dot(&g_body);
         }
         let linear_load = load - &self.damping * &v_pred;
         let t_end = self.time + dt;
@@ -820,6 +829,7 @@ impl<'m> Simulator<'m> {
             self.a.clone(),
             self.rigid.clone(),
             self.time,
+            self.elastic_energy,
         );
         if self.opts.dt != dt {
             self.opts.dt = dt;
@@ -848,7 +858,7 @@ impl<'m> Simulator<'m> {
             return rep;
         }
         let restore = |sim: &mut Self| {
-            (sim.z, sim.v, sim.a, sim.rigid, sim.time) = saved.clone();
+            (sim.z, sim.v, sim.a, sim.rigid, sim.time, sim.elastic_energy) = saved.clone();
             sim.factor = None;
         };
         if depth == MAX_SUBSTEP_DEPTH {
@@ -962,6 +972,7 @@ impl<'m> Simulator<'m> {
         if !newton.reuse_tangent {
             self.factor = None;
         }
+        self.elastic_energy = ev.energy;
         self.finish_step(&y, &sf);
         report
     }

@@ -32,6 +32,8 @@ use crate::model::ReducedModel;
 
 /// Per-IP variables of the tangent's quadratic form (F: 9, g: 3, Ĥ: 9).
 const LOCAL_VARS: usize = 21;
+/// Packed f32 values per point and mode (9 gradient + 27 Hessian).
+const PACKED: usize = 36;
 /// IPs per chunk of the tangent's matrix product.
 const TANGENT_CHUNK: usize = 64;
 /// IPs per parallel task of the force evaluation.
@@ -57,6 +59,10 @@ pub struct ReducedForces<'m> {
     points: Vec<u32>,
     weights: Vec<f64>,
     cuboids: Vec<CuboidPoint>,
+    /// Mode data of the quadrature points for the used modes, packed `[point][mode][36]`
+    /// (9 gradient then 27 Hessian entries, the model's order): one contiguous f32 stream per
+    /// point, so a force evaluation reads only what it needs.
+    packed: Vec<f32>,
     /// The reduced matrix of the quadratic `D` term, r×r.
     k_d: DMatrix<f64>,
 }
@@ -121,9 +127,11 @@ impl<'m> ReducedForces<'m> {
             points,
             weights,
             cuboids,
+            packed: Vec::new(),
             k_d: DMatrix::zeros(r, r),
         };
         forces.k_d = forces.quadratic_part();
+        forces.packed = forces.pack();
         Ok(forces)
     }
 
@@ -149,6 +157,24 @@ impl<'m> ReducedForces<'m> {
             g: &self.model.modes.gradient[base * 9..(base + self.r) * 9],
             h: &self.model.modes.hessian[base * 27..(base + self.r) * 27],
         }
+    }
+
+    fn pack(&self) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.points.len() * self.r * PACKED);
+        for &k in &self.points {
+            let m = self.modes_of(k as usize);
+            for (g, h) in m.g.chunks_exact(9).zip(m.h.chunks_exact(27)) {
+                out.extend_from_slice(g);
+                out.extend_from_slice(h);
+            }
+        }
+        out
+    }
+
+    /// Packed mode data of quadrature point i (`r × 36`).
+    fn packed_of(&self, i: usize) -> &[f32] {
+        let len = self.r * PACKED;
+        &self.packed[i * len..(i + 1) * len]
     }
 
     /// `K_D = Σ_k c_D Σ_l h_l² H_{·,l}ᵀ H_{·,l}` over all IPs.
@@ -180,34 +206,29 @@ impl<'m> ReducedForces<'m> {
             .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
     }
 
-    /// `H = F − I` and the D_l at IP k.
-    fn kinematics(&self, k: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
-        let m = self.modes_of(k);
-        let mut f = [0.0f64; 9];
-        let mut h = [0.0f64; 27];
-        for ((&zm, g), hm) in z.iter().zip(m.g.chunks_exact(9)).zip(m.h.chunks_exact(27)) {
-            for (acc, &gi) in f.iter_mut().zip(g) {
-                *acc += zm * gi as f64;
-            }
-            for (acc, &hi) in h.iter_mut().zip(hm) {
-                *acc += zm * hi as f64;
+    /// `H = F − I` and the D_l at quadrature point i.
+    fn kinematics(&self, i: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
+        let mut acc = [0.0f64; PACKED];
+        for (&zm, gh) in z.iter().zip(self.packed_of(i).chunks_exact(PACKED)) {
+            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
+            for j in 0..PACKED {
+                acc[j] += zm * gh[j] as f64;
             }
         }
-        let hm = Matrix3::from_fn(|c, j| f[3 * c + j]);
-        let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| h[9 * c + 3 * j + l]));
+        let hm = Matrix3::from_fn(|c, j| acc[3 * c + j]);
+        let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| acc[9 + 9 * c + 3 * j + l]));
         (hm, d)
     }
 
     /// Energy only (for line searches).
     pub fn energy(&self, z: &[f64]) -> f64 {
         self.check(z);
-        let nonlinear: f64 = self
-            .points
-            .par_iter()
-            .zip(&self.weights)
-            .map(|(&k, &w)| {
-                let k = k as usize;
-                let (h, d) = self.kinematics(k, z);
+        let nonlinear: f64 = (0..self.points.len())
+            .into_par_iter()
+            .with_min_len(FORCE_CHUNK)
+            .map(|i| {
+                let (k, w) = (self.points[i] as usize, self.weights[i]);
+                let (h, d) = self.kinematics(i, z);
                 let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
                 w * local_response(self.material, &self.cuboids[k], &kin, false).energy
             })
@@ -248,9 +269,8 @@ impl<'m> ReducedForces<'m> {
                 let mut force = vec![0.0; r];
                 let mut energy = 0.0;
                 for &i in chunk {
-                    let k = self.points[i] as usize;
                     let w = self.weights[i];
-                    energy += w * self.accumulate_force(k, z, w, &mut force);
+                    energy += w * self.accumulate_force(i, z, w, &mut force);
                 }
                 (energy, force)
             })
@@ -263,31 +283,31 @@ impl<'m> ReducedForces<'m> {
             )
     }
 
-    /// Adds IP k's weighted force to `force`, returns its (unweighted) energy W.
-    fn accumulate_force(&self, k: usize, z: &[f64], w: f64, force: &mut [f64]) -> f64 {
-        let (h, d) = self.kinematics(k, z);
+    /// Adds quadrature point i's weighted force to `force`, returns its (unweighted) energy W.
+    fn accumulate_force(&self, i: usize, z: &[f64], w: f64, force: &mut [f64]) -> f64 {
+        let k = self.points[i] as usize;
+        let (h, d) = self.kinematics(i, z);
         let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
         let resp = local_response(self.material, &self.cuboids[k], &kin, false);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
         let p = resp.d_f + crate::material::flatten(&cofactor_derivative(&kin.f, &d_hat));
-        let mut omega = [0.0f64; 27];
+        // The force per mode is one dot product with (P, ω), ω_{cjl} = cof_cj c_l.
+        let mut dual = [0.0f64; PACKED];
         for c in 0..3 {
             for j in 0..3 {
+                dual[3 * c + j] = p[3 * c + j];
                 for l in 0..3 {
-                    omega[9 * c + 3 * j + l] = kin.cof[(c, j)] * resp.d_g[l];
+                    dual[9 + 9 * c + 3 * j + l] = kin.cof[(c, j)] * resp.d_g[l];
                 }
             }
         }
-        let m = self.modes_of(k);
-        let p: [f64; 9] = p.into();
-        for ((out, g), h) in force
-            .iter_mut()
-            .zip(m.g.chunks_exact(9))
-            .zip(m.h.chunks_exact(27))
-        {
-            let sg: f64 = p.iter().zip(g).map(|(a, &b)| a * b as f64).sum();
-            let sh: f64 = omega.iter().zip(h).map(|(a, &b)| a * b as f64).sum();
-            *out += w * (sg + sh);
+        for (out, gh) in force.iter_mut().zip(self.packed_of(i).chunks_exact(PACKED)) {
+            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
+            let mut s = [0.0f64; 4];
+            for j in 0..PACKED {
+                s[j % 4] += dual[j] * gh[j] as f64;
+            }
+            *out += w * (s[0] + s[1] + s[2] + s[3]);
         }
         resp.energy
     }
@@ -303,8 +323,7 @@ impl<'m> ReducedForces<'m> {
                 let mut bt = DMatrix::<f64>::zeros(r, rows);
                 let mut tb = DMatrix::<f64>::zeros(rows, r);
                 for (slot, &i) in chunk.iter().enumerate() {
-                    let k = self.points[i] as usize;
-                    self.local_tangent(k, z, self.weights[i], slot * LOCAL_VARS, &mut bt, &mut tb);
+                    self.local_tangent(i, z, self.weights[i], slot * LOCAL_VARS, &mut bt, &mut tb);
                 }
                 let mut acc = DMatrix::<f64>::zeros(r, r);
                 acc.gemm(1.0, &bt, &tb, 0.0);
@@ -313,19 +332,19 @@ impl<'m> ReducedForces<'m> {
             .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
     }
 
-    /// Writes IP k's `B` (transposed, into columns `col..col+21` of `bt`) and `w·T·B` (rows
+    /// Writes quadrature point i's `B` (transposed, into columns `col..col+21` of `bt`) and `w·T·B` (rows
     /// `col..col+21` of `tb`).
     fn local_tangent(
         &self,
-        k: usize,
+        i: usize,
         z: &[f64],
         w: f64,
         col: usize,
         bt: &mut DMatrix<f64>,
         tb: &mut DMatrix<f64>,
     ) {
-        let r = self.r;
-        let (h, d) = self.kinematics(k, z);
+        let k = self.points[i] as usize;
+        let (h, d) = self.kinematics(i, z);
         let kin = LocalKinematics::from_displacement_gradient(&h, &d, true);
         let f = kin.f;
         let resp = local_response(self.material, &self.cuboids[k], &kin, true);
@@ -343,11 +362,9 @@ impl<'m> ReducedForces<'m> {
         t.fixed_view_mut::<9, 9>(12, 0).copy_from(&kin.det_hessian);
         let y = [0, 1, 2].map(|l| crate::material::flatten(&cofactor_derivative(&f, &d[l])));
         let cof = crate::material::flatten(&kin.cof);
-        let m = self.modes_of(k);
         let mut b = SVector::<f64, LOCAL_VARS>::zeros();
-        for mode in 0..r {
-            let g = &m.g[mode * 9..mode * 9 + 9];
-            let h = &m.h[mode * 27..mode * 27 + 27];
+        for (mode, gh) in self.packed_of(i).chunks_exact(PACKED).enumerate() {
+            let (g, h) = gh.split_at(9);
             for i in 0..9 {
                 b[i] = g[i] as f64;
             }
