@@ -637,18 +637,7 @@ impl<'m> Simulator<'m> {
         };
         let inertia = self.world_inertia();
         let omega = inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
-        let rt = self
-            .rigid
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
-            .transpose();
-        let g_body = rt * Vector3::from(self.opts.gravity);
-        let mut load = DVector::zeros(self.r);
-        for (m, moment) in self.mass_moments.iter().enumerate() {
-            load[m] = moment.dot(&g_body);
-        }
-        let linear_load = load - &self.damping * &v_pred;
+        let linear_load = self.gravity_load() - &self.damping * &v_pred;
         let t_end = self.time + dt;
         let pokes = (0..self.pokes.len())
             .filter(|&i| self.pokes[i].t0 <= t_end && t_end < self.pokes[i].t1)
