@@ -5,6 +5,7 @@
 //! [`export`] to `model.h5` and `model.pien`.
 
 pub mod assembly;
+pub mod cubature;
 pub mod error;
 pub mod export;
 pub mod fullspace;

@@ -85,6 +85,13 @@ struct BuildArgs {
     /// James 2005) instead of the linear modes; same number of modes.
     #[arg(long)]
     modal_derivatives: bool,
+    /// Fit a cubature of at most N integration points (An et al. 2008) and store it in the
+    /// model; the runtime then evaluates the nonlinear forces at those points only.
+    #[arg(long, value_name = "N")]
+    cubature: Option<usize>,
+    /// Relative training error at which the cubature fit stops.
+    #[arg(long, value_name = "E", default_value_t = pienerf_precompute::cubature::DEFAULT_ERROR_TARGET, requires = "cubature")]
+    cubature_error: f64,
     /// Polynomial basis of the GMLS fit.
     #[arg(long, value_enum, default_value = "quadratic")]
     basis: BasisArg,
@@ -127,6 +134,10 @@ impl BuildArgs {
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
             progress: !self.json,
             modal_derivatives: self.modal_derivatives,
+            cubature: self.cubature.map(|max_points| pipeline::CubatureSettings {
+                max_points,
+                error_target: self.cubature_error,
+            }),
         }
     }
 }
@@ -226,6 +237,15 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
     for (i, (f, res)) in r.frequencies_hz().iter().zip(&r.residuals).enumerate() {
         let kind = if i < r.rigid_modes { "  rigid" } else { "" };
         println!("{i:4}  {f:14.4}   {res:.1e}{kind}");
+    }
+    if let Some(c) = &r.cubature {
+        println!(
+            "cubature: {} points, training error {:.2}%, held-back poses {:.2}% (worst {:.2}%)",
+            c.points,
+            100.0 * c.training_error,
+            100.0 * c.validation_error,
+            100.0 * c.validation_max
+        );
     }
     let stages: Vec<String> = r
         .seconds

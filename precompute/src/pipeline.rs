@@ -9,6 +9,7 @@ use pienerf_runtime::model_h5::FullSpace;
 use serde_json::json;
 
 use crate::assembly::{self, Operator};
+use crate::cubature::{self, CubatureOptions};
 use crate::error::{Error, Result};
 use crate::export;
 use crate::fullspace::NonlinearModel;
@@ -72,6 +73,31 @@ pub struct BuildOptions {
     /// derivatives (`--modal-derivatives`): the derivatives of all elastic modes computed, PCA
     /// to the same number of elastic vectors (see [`crate::modal_derivatives`]).
     pub modal_derivatives: bool,
+    /// Fit a cubature (`--cubature N`, `--cubature-error E`) and store it in the model.
+    pub cubature: Option<CubatureSettings>,
+}
+
+/// The cubature requested by `build --cubature N --cubature-error E`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CubatureSettings {
+    /// Point budget N.
+    pub max_points: usize,
+    /// Relative training error at which the greedy selection stops
+    /// (default [`cubature::DEFAULT_ERROR_TARGET`]).
+    pub error_target: f64,
+}
+
+/// The fitted cubature, for the report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CubatureReport {
+    pub points: usize,
+    pub training_error: f64,
+    /// RMS relative force error on the held-back poses.
+    pub validation_error: f64,
+    /// Largest relative force error on a held-back pose.
+    pub validation_max: f64,
+    pub training_poses: usize,
+    pub candidates: usize,
 }
 
 /// Seconds per stage, in pipeline order.
@@ -124,6 +150,8 @@ pub struct BuildReport {
     pub basis_kind: &'static str,
     /// With `--modal-derivatives`: (linear modes used, derivatives, worst solve residual).
     pub modal_derivatives: Option<(usize, usize, f64)>,
+    /// With `--cubature`: the fit.
+    pub cubature: Option<CubatureReport>,
     pub seconds: StageTimes,
     pub pack: PathBuf,
 }
@@ -165,6 +193,10 @@ impl BuildReport {
             "basis_kind": self.basis_kind,
             "modal_derivatives": self.modal_derivatives.map(|(linear, count, residual)| json!({
                 "linear_modes": linear, "derivatives": count, "worst_solve_residual": residual })),
+            "cubature": self.cubature.as_ref().map(|c| json!({
+                "points": c.points, "training_error": c.training_error,
+                "validation_error": c.validation_error, "validation_max": c.validation_max,
+                "training_poses": c.training_poses, "candidates": c.candidates })),
             "seconds": seconds,
             "pack": self.pack,
         })
@@ -235,9 +267,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         BASIS_KIND_LINEAR_MODES
     };
     let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
-    let stages_so_far = times.0.clone();
-    let pack = times.time("export", opts.progress, || {
-        let vectors = column_major(&modal.vectors);
+    let vectors = column_major(&modal.vectors);
+    let mut model = times.time("mode_data", opts.progress, || {
         let modes = export::Modes {
             eigenvalues: &modal.eigenvalues,
             rigid_modes: modal.rigid_modes,
@@ -245,9 +276,33 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
             dofs,
         };
         let data = export::mode_data(&sf, &modes);
-        let mut provenance = provenance(opts);
-        provenance.stage_seconds = stages_so_far;
-        let model = export::reduced_model(ips, data, opts.scale, provenance, Cubature::default());
+        Ok(export::reduced_model(
+            ips,
+            data,
+            opts.scale,
+            provenance(opts),
+            Cubature::default(),
+        ))
+    })?;
+    drop(vectors);
+    let mut cubature_report = None;
+    if let Some(settings) = opts.cubature {
+        // The stage draws its own bar (points chosen).
+        let fit = times.time("cubature", false, || {
+            fit_cubature(&model, settings, opts.progress)
+        })?;
+        cubature_report = Some(CubatureReport {
+            points: fit.cubature.ip_index.len(),
+            training_error: fit.cubature.training_error.unwrap_or(f64::NAN),
+            validation_error: fit.validation_error,
+            validation_max: fit.validation_max,
+            training_poses: fit.training_poses,
+            candidates: fit.candidates,
+        });
+        model.cubature = fit.cubature;
+    }
+    model.provenance.stage_seconds = times.0.clone();
+    let pack = times.time("export", opts.progress, || {
         let mut full = full_space(&kernels, opts, k, m, &modal, dofs);
         full.basis_kind = basis_kind.to_string();
         export::write(&opts.output, &model, &full)
@@ -274,6 +329,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         shift: modal.shift,
         basis_kind,
         modal_derivatives: derivatives,
+        cubature: cubature_report,
         seconds: times,
         pack,
     })
@@ -390,6 +446,29 @@ fn derivative_basis(
     };
     let out =
         modal_derivatives::derivative_basis(&nl, k, m, modal, elastic, elastic, Some(&callback));
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    out
+}
+
+/// Fits the cubature on all elastic modes of `model` (Neo-Hookean, the runtime's default).
+fn fit_cubature(
+    model: &pienerf_runtime::ReducedModel,
+    settings: CubatureSettings,
+    progress: bool,
+) -> Result<cubature::CubatureFit> {
+    let opts = CubatureOptions {
+        error_target: settings.error_target,
+        ..CubatureOptions::new(settings.max_points)
+    };
+    let bar = progress.then(|| progress_bar(settings.max_points as u64, "cubature"));
+    let callback = |done: usize, _budget: usize| {
+        if let Some(b) = &bar {
+            b.set_position(done as u64);
+        }
+    };
+    let out = cubature::fit(model, &opts, Some(&callback));
     if let Some(b) = bar {
         b.finish_and_clear();
     }

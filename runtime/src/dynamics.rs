@@ -1018,6 +1018,68 @@ impl Simulator<'_> {
     }
 }
 
+/// Statics under a general load: the reduced equilibrium `f_int(z) = f`, where `load` is the
+/// generalised force on the elastic coordinates (`[r]`, N·m per unit coordinate; for point
+/// forces `F_k` (N) at IPs, `f_m = Σ_k U_{k,m} · F_k` with the mode displacements U). Newton with
+/// backtracking (Armijo) line search on `Π(z) = U(z) − fᵀz`, the tangent made positive definite
+/// by [`solve_positive`]; the load is applied in `load_steps` equal increments, each solved
+/// from the previous solution. Converged when `‖∇Π‖ ≤ tolerance · ‖f‖` at every increment.
+pub fn static_solve(
+    forces: &ReducedForces,
+    load: &[f64],
+    load_steps: usize,
+    tolerance: f64,
+) -> Result<Vec<f64>, String> {
+    let r = forces.coordinates();
+    if load.len() != r || load_steps == 0 || !load.iter().all(|v| v.is_finite()) {
+        return Err(format!(
+            "static solve: {} load values for {r} coordinates, {load_steps} load steps",
+            load.len()
+        ));
+    }
+    let full = DVector::from_column_slice(load);
+    let fnorm = full.norm();
+    let mut z = DVector::<f64>::zeros(r);
+    if fnorm == 0.0 {
+        return Ok(z.as_slice().to_vec());
+    }
+    for step in 1..=load_steps {
+        let f = &full * (step as f64 / load_steps as f64);
+        let mut converged = false;
+        for _ in 0..STATIC_MAX_ITERATIONS {
+            let ev = forces.evaluate(z.as_slice(), true);
+            let grad = &ev.force - &f;
+            if grad.norm() <= tolerance * fnorm {
+                converged = true;
+                break;
+            }
+            let (dir, _) = solve_positive(ev.tangent.expect("tangent"), &grad);
+            let phi0 = ev.energy - f.dot(&z);
+            let slope = grad.dot(&dir);
+            let mut alpha = 1.0;
+            loop {
+                let trial = &z + &dir * alpha;
+                let phi = forces.energy(trial.as_slice()) - f.dot(&trial);
+                if phi <= phi0 + ARMIJO * alpha * slope + 1e-12 * phi0.abs() || alpha < 1e-10 {
+                    z = trial;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+        }
+        if !converged {
+            return Err(format!(
+                "static solve did not converge in {STATIC_MAX_ITERATIONS} Newton iterations at \
+                 load step {step} of {load_steps}"
+            ));
+        }
+    }
+    Ok(z.as_slice().to_vec())
+}
+
+/// Newton iterations allowed per load increment of [`static_solve`].
+const STATIC_MAX_ITERATIONS: usize = 100;
+
 #[cfg(test)]
 mod tests {
     use super::*;

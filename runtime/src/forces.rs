@@ -296,6 +296,29 @@ impl<'m> ReducedForces<'m> {
         resp.energy
     }
 
+    /// IP k's own (unweighted) nonlinear energy `W_k` (J) and its force `∂W_k/∂z` (`[r]`), for
+    /// any model IP `k < n` whether or not it is a quadrature point; the quadratic `K_D` part is
+    /// not included. Summed over all IPs and added to [`ReducedForces::quadratic_force`] it gives
+    /// the all-IP force (the per-IP columns a cubature is fitted to).
+    pub fn ip_force(&self, k: usize, z: &[f64]) -> (f64, DVector<f64>) {
+        self.check(z);
+        assert!(k < self.model.ips.len(), "IP index {k} out of range");
+        let mut force = vec![0.0; self.r];
+        let energy = self.accumulate_force(k, z, 1.0, &mut force);
+        (energy, DVector::from_vec(force))
+    }
+
+    /// The exact quadratic part of the force, `K_D z` (`[r]`).
+    pub fn quadratic_force(&self, z: &[f64]) -> DVector<f64> {
+        self.check(z);
+        &self.k_d * DVector::from_column_slice(z)
+    }
+
+    /// The reduced matrix `K_D` of the quadratic `D` term (r×r, summed over all IPs).
+    pub fn quadratic_matrix(&self) -> &DMatrix<f64> {
+        &self.k_d
+    }
+
     fn nonlinear_tangent(&self, z: &[f64]) -> DMatrix<f64> {
         let r = self.r;
         let idx: Vec<usize> = (0..self.points.len()).collect();
@@ -456,6 +479,44 @@ mod tests {
             (&t - &want).norm() / want.norm()
         );
         let _ = unflatten;
+    }
+
+    #[test]
+    fn per_ip_forces_sum_to_the_all_ip_force() {
+        let m = model();
+        let f =
+            ReducedForces::new(&m, MaterialModel::NeoHookean, Some(6), Quadrature::AllIps).unwrap();
+        let z = z0(6, 0.7);
+        let ev = f.evaluate(&z, false);
+        let mut sum = f.quadratic_force(&z);
+        let mut energy = 0.5 * DVector::from_column_slice(&z).dot(&sum);
+        for k in 0..m.ips.len() {
+            let (e, g) = f.ip_force(k, &z);
+            sum += g;
+            energy += e;
+        }
+        assert!((&sum - &ev.force).norm() <= 1e-12 * ev.force.norm());
+        assert!((energy - ev.energy).abs() <= 1e-12 * ev.energy.abs());
+        let (e3, g3) = f.ip_force(3, &z);
+        let g_fd = approximate_gradient(
+            |x| {
+                let one = ReducedForces::new(
+                    &m,
+                    MaterialModel::NeoHookean,
+                    Some(6),
+                    Quadrature::Weighted {
+                        ips: vec![3],
+                        weights: vec![1.0],
+                    },
+                )
+                .unwrap();
+                one.energy(x) - 0.5 * DVector::from_column_slice(x).dot(&one.quadratic_force(x))
+            },
+            &z,
+            1e-6,
+        );
+        assert!(e3 > 0.0 && relative_error(g3.as_slice(), &g_fd, 1e-9) < 1e-6);
+        assert_eq!(f.quadratic_matrix().nrows(), 6);
     }
 
     #[test]

@@ -23,6 +23,7 @@ fn build(scene: &std::path::Path, modes: usize, pins: Vec<PinBox>) -> BuildRepor
         command_line: "test".into(),
         progress: false,
         modal_derivatives: false,
+        cubature: None,
     };
     let report = pipeline::build(&opts).unwrap();
     assert!(out.path().join("model.h5").is_file() && out.path().join("model.pien").is_file());
