@@ -123,14 +123,22 @@ pub fn fit(
     let forces = ReducedForces::new(model, opts.material, opts.modes, Quadrature::AllIps)
         .map_err(|e| Error::Invalid(format!("cubature: {e}")))?;
     let r = forces.coordinates();
-    let poses_wanted = opts
-        .training_poses
-        .unwrap_or_else(|| MIN_TRAINING_POSES.max((EQUATIONS_PER_POINT * opts.max_points).div_ceil(r)));
+    let poses_wanted = opts.training_poses.unwrap_or_else(|| {
+        MIN_TRAINING_POSES.max((EQUATIONS_PER_POINT * opts.max_points).div_ceil(r))
+    });
     let mut rng = Rng(opts.seed);
     let train = poses(model, r, poses_wanted, &mut rng);
-    let held_back = poses(model, r, opts.validation_poses, &mut Rng(opts.seed ^ VALIDATION_STREAM));
+    let held_back = poses(
+        model,
+        r,
+        opts.validation_poses,
+        &mut Rng(opts.seed ^ VALIDATION_STREAM),
+    );
     let targets: Vec<DVector<f64>> = train.iter().map(|z| nonlinear_target(&forces, z)).collect();
-    let scales: Vec<f64> = targets.iter().map(|b| 1.0 / b.norm().max(f64::MIN_POSITIVE)).collect();
+    let scales: Vec<f64> = targets
+        .iter()
+        .map(|b| 1.0 / b.norm().max(f64::MIN_POSITIVE))
+        .collect();
     let b = stack(&targets, &scales);
     let pool = candidate_pool(model.ips.len(), opts.candidate_pool, &mut rng);
     let columns = candidate_columns(&forces, &pool, &train, &scales);
@@ -165,7 +173,9 @@ const VALIDATION_STREAM: u64 = 0xA5A5_5A5A_0F0F_F0F0;
 
 fn validate(model: &ReducedModel, opts: &CubatureOptions) -> Result<()> {
     if opts.max_points == 0 {
-        return Err(Error::Invalid("--cubature: the point budget must be at least 1".into()));
+        return Err(Error::Invalid(
+            "--cubature: the point budget must be at least 1".into(),
+        ));
     }
     if !(opts.error_target.is_finite() && opts.error_target > 0.0 && opts.error_target < 1.0) {
         return Err(Error::Invalid(format!(
@@ -174,7 +184,9 @@ fn validate(model: &ReducedModel, opts: &CubatureOptions) -> Result<()> {
         )));
     }
     if opts.candidate_pool == 0 || opts.training_poses == Some(0) {
-        return Err(Error::Invalid("cubature: no candidates or no training poses".into()));
+        return Err(Error::Invalid(
+            "cubature: no candidates or no training poses".into(),
+        ));
     }
     let first = model.modes.rigid_modes;
     if model.modes.eigenvalues[first..].iter().any(|&l| !(l > 0.0)) {
@@ -234,7 +246,10 @@ fn stack(blocks: &[DVector<f64>], scales: &[f64]) -> DVector<f64> {
     let r = blocks.first().map_or(0, |b| b.len());
     DVector::from_iterator(
         blocks.len() * r,
-        blocks.iter().zip(scales).flat_map(|(b, &s)| b.iter().map(move |v| v * s)),
+        blocks
+            .iter()
+            .zip(scales)
+            .flat_map(|(b, &s)| b.iter().map(move |v| v * s)),
     )
 }
 
@@ -365,7 +380,13 @@ fn best_candidate(
         .filter(|&c| !excluded[c])
         .map(|c| (c, a.column(c).dot(residual) / norms[c]))
         .filter(|&(_, s)| s > 0.0)
-        .reduce_with(|x, y| if y.1 > x.1 || (y.1 == x.1 && y.0 < x.0) { y } else { x })
+        .reduce_with(|x, y| {
+            if y.1 > x.1 || (y.1 == x.1 && y.0 < x.0) {
+                y
+            } else {
+                x
+            }
+        })
         .map(|(c, _)| c)
 }
 
@@ -545,7 +566,10 @@ mod tests {
         for mask in 1u32..(1 << p) {
             let set: Vec<usize> = (0..p).filter(|&i| mask & (1 << i) != 0).collect();
             let sub = a.select_columns(&set);
-            let s = (sub.transpose() * &sub).cholesky().unwrap().solve(&(sub.transpose() * b));
+            let s = (sub.transpose() * &sub)
+                .cholesky()
+                .unwrap()
+                .solve(&(sub.transpose() * b));
             if s.iter().all(|&v| v >= 0.0) {
                 let res = (&sub * &s - b).norm_squared();
                 if res < best.0 {
@@ -604,7 +628,11 @@ mod tests {
         let m = model();
         let poses = training_poses(&m, 6, 200, 1);
         let peaks: Vec<f64> = poses.iter().map(|z| max_gradient_norm(&m, z)).collect();
-        assert!(peaks.iter().all(|&p| p >= STRAIN_MIN * 0.999 && p <= STRAIN_MAX * 1.001));
+        assert!(
+            peaks
+                .iter()
+                .all(|&p| p >= STRAIN_MIN * 0.999 && p <= STRAIN_MAX * 1.001)
+        );
         let lo = peaks.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = peaks.iter().copied().fold(0.0, f64::max);
         assert!(lo < 3.0 * STRAIN_MIN && hi > STRAIN_MAX / 3.0, "{lo} {hi}");
@@ -624,13 +652,24 @@ mod tests {
         assert!(err <= DEFAULT_ERROR_TARGET, "training error {err}");
         assert!(!c.ip_index.is_empty() && c.ip_index.len() <= 60);
         assert!(c.weight.iter().all(|&w| w > 0.0 && w.is_finite()));
-        assert!(c.ip_index.windows(2).all(|w| w[0] < w[1]) && c.ip_index[59.min(c.ip_index.len() - 1)] < 60);
+        assert!(
+            c.ip_index.windows(2).all(|w| w[0] < w[1])
+                && c.ip_index[59.min(c.ip_index.len() - 1)] < 60
+        );
         // The history's errors end at the reported one and fall overall.
         assert_eq!(fit.history.last().unwrap().1, err);
         assert!(fit.history[0].1 > err);
         assert!(fit.validation_error.is_finite() && fit.validation_max >= fit.validation_error);
         // A tighter budget stops at the budget with a larger error.
-        let small = super::fit(&m, &CubatureOptions { max_points: 3, ..opts.clone() }, None).unwrap();
+        let small = super::fit(
+            &m,
+            &CubatureOptions {
+                max_points: 3,
+                ..opts.clone()
+            },
+            None,
+        )
+        .unwrap();
         assert!(small.cubature.ip_index.len() <= 3);
         assert!(small.cubature.training_error.unwrap() > err);
     }

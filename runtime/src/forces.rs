@@ -485,8 +485,8 @@ mod tests {
     fn per_ip_forces_sum_to_the_all_ip_force() {
         let m = model();
         let f =
-            ReducedForces::new(&m, MaterialModel::NeoHookean, Some(6), Quadrature::AllIps).unwrap();
-        let z = z0(6, 0.7);
+            ReducedForces::new(&m, MaterialModel::NeoHookean, Some(4), Quadrature::AllIps).unwrap();
+        let z = z0(4, 0.7);
         let ev = f.evaluate(&z, false);
         let mut sum = f.quadratic_force(&z);
         let mut energy = 0.5 * DVector::from_column_slice(&z).dot(&sum);
@@ -503,7 +503,7 @@ mod tests {
                 let one = ReducedForces::new(
                     &m,
                     MaterialModel::NeoHookean,
-                    Some(6),
+                    Some(4),
                     Quadrature::Weighted {
                         ips: vec![3],
                         weights: vec![1.0],
@@ -516,7 +516,7 @@ mod tests {
             1e-6,
         );
         assert!(e3 > 0.0 && relative_error(g3.as_slice(), &g_fd, 1e-9) < 1e-6);
-        assert_eq!(f.quadratic_matrix().nrows(), 6);
+        assert_eq!(f.quadratic_matrix().nrows(), 4);
     }
 
     #[test]

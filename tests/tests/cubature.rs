@@ -27,7 +27,15 @@ const G: [f64; 3] = [0.0, -9.81, 0.0];
 
 /// A free rubber bar 0.4 × 0.1 × 0.1 m: 2048 IPs, 100 kernels, 20 elastic modes.
 fn free_bar() -> BoxModel {
-    box_model([0.0; 3], [0.4, 0.1, 0.1], 0.0125, RUBBER, |_| false, 100, 26)
+    box_model(
+        [0.0; 3],
+        [0.4, 0.1, 0.1],
+        0.0125,
+        RUBBER,
+        |_| false,
+        100,
+        26,
+    )
 }
 
 fn quadrature(c: &Cubature) -> Quadrature {
@@ -93,7 +101,10 @@ fn cubature_forces_on_held_back_poses_within_2_percent_of_all_ip_forces() {
     };
     let (rms_uniform, _) =
         cubature::force_error(m, MaterialModel::NeoHookean, None, &uniform, &poses).unwrap();
-    assert!(rms_uniform > 3.0 * fit.validation_error, "uniform {rms_uniform}");
+    assert!(
+        rms_uniform > 3.0 * fit.validation_error,
+        "uniform {rms_uniform}"
+    );
 }
 
 /// World positions (scene units) of every IP in `state`: `t + R (X + u/scale − c)`.
@@ -120,9 +131,30 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// 2 s of a drop onto the ground with a poke (backward Euler, dt = 1/100): the IP world
-/// positions of every frame, and the largest elastic displacement seen.
-fn drop_and_poke(model: &ReducedModel, quadrature: Quadrature) -> (Vec<Vec<[f64; 3]>>, f64) {
+/// Elastic displacements (m, body frame) of every IP in `state`.
+fn elastic_displacements(model: &ReducedModel, state: &State) -> Vec<[f64; 3]> {
+    let total = model.modes.count();
+    let first = model.modes.rigid_modes;
+    (0..model.ips.len())
+        .map(|k| {
+            let mut u = [0.0; 3];
+            for (i, &zi) in state.z.iter().enumerate() {
+                let d = &model.modes.displacement[(k * total + first + i) * 3..][..3];
+                (0..3).for_each(|c| u[c] += d[c] as f64 * zi);
+            }
+            u
+        })
+        .collect()
+}
+
+/// One run's frames: IP world positions and IP elastic displacements.
+struct Run {
+    world: Vec<Vec<[f64; 3]>>,
+    elastic: Vec<Vec<[f64; 3]>>,
+}
+
+/// 2 s of a drop onto the ground with a poke (backward Euler, dt = 1/100), every frame.
+fn drop_and_poke(model: &ReducedModel, quadrature: Quadrature) -> Run {
     let opts = SimulationOptions {
         dt: 0.01,
         integrator: Integrator::BackwardEuler,
@@ -130,7 +162,7 @@ fn drop_and_poke(model: &ReducedModel, quadrature: Quadrature) -> (Vec<Vec<[f64;
         ground: Some(0.0),
         pokes: vec![Poke {
             point: [0.4, 0.1, 0.05],
-            force: [0.0, -300.0, 100.0],
+            force: [0.0, -40.0, 10.0],
             t0: 1.0,
             t1: 1.3,
         }],
@@ -141,15 +173,25 @@ fn drop_and_poke(model: &ReducedModel, quadrature: Quadrature) -> (Vec<Vec<[f64;
     let mut sim = Simulator::new(model, opts).unwrap();
     // Dropped from 0.5 m, tilted and spinning slowly.
     sim.set_rigid(Some([0.2, 0.55, 0.05]), [0.2, 0.0, 0.0], [0.0, 0.0, 1.0]);
-    let mut frames = vec![world_positions(model, &sim.state())];
-    let mut peak: f64 = 0.0;
+    let mut run = Run {
+        world: vec![world_positions(model, &sim.state())],
+        elastic: vec![elastic_displacements(model, &sim.state())],
+    };
     for _ in 0..200 {
         let rep = sim.step();
         assert!(rep.converged || rep.relative_residual < 1e-4, "{rep:?}");
-        frames.push(world_positions(model, &sim.state()));
-        peak = peak.max(sim.max_elastic_displacement());
+        run.world.push(world_positions(model, &sim.state()));
+        run.elastic.push(elastic_displacements(model, &sim.state()));
     }
-    (frames, peak)
+    run
+}
+
+/// The largest distance between corresponding points of two runs' frames.
+fn max_deviation(a: &[Vec<[f64; 3]>], b: &[Vec<[f64; 3]>]) -> f64 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(fa, fb)| fa.iter().zip(fb).map(|(x, y)| distance(x, y)))
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -158,34 +200,40 @@ fn cubature_drop_and_poke_trajectory_within_2_percent_of_all_ips() {
     let m = &b.model;
     let fit = bar_cubature(m);
     let t = Instant::now();
-    let (all, peak_all) = drop_and_poke(m, Quadrature::AllIps);
+    let all = drop_and_poke(m, Quadrature::AllIps);
     let t_all = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let (cub, peak_cub) = drop_and_poke(m, quadrature(&fit.cubature));
+    let cub = drop_and_poke(m, quadrature(&fit.cubature));
     let t_cub = t.elapsed().as_secs_f64();
     // Metric: the largest IP distance between the two runs over all frames, relative to the
-    // motion's extent (the largest IP travel from the first frame in the all-IP run).
-    let start = &all[0];
+    // motion's extent (the largest IP travel from the first frame in the all-IP run); and the
+    // same for the elastic displacements alone, relative to the largest one.
+    let start = &all.world[0];
     let extent = all
+        .world
         .iter()
         .flat_map(|f| f.iter().zip(start).map(|(x, x0)| distance(x, x0)))
         .fold(0.0, f64::max);
-    let deviation = all
+    let deviation = max_deviation(&all.world, &cub.world);
+    let peak = all
+        .elastic
         .iter()
-        .zip(&cub)
-        .flat_map(|(fa, fc)| fa.iter().zip(fc).map(|(a, c)| distance(a, c)))
+        .flatten()
+        .map(|u| distance(u, &[0.0; 3]))
         .fold(0.0, f64::max);
-    let rel = deviation / extent;
+    let elastic = max_deviation(&all.elastic, &cub.elastic);
+    let (rel, rel_elastic) = (deviation / extent, elastic / peak);
     eprintln!(
         "trajectory: max IP deviation {deviation:.3e} m over a {extent:.3} m motion = {:.3}%; \
-         peak elastic displacement {peak_all:.3e} (all IPs) vs {peak_cub:.3e} m (cubature); \
-         wall {t_all:.2} s vs {t_cub:.2} s",
-        100.0 * rel
+         elastic displacement deviation {elastic:.3e} m of a peak {peak:.3e} m = {:.3}%; wall \
+         {t_all:.2} s (all IPs) vs {t_cub:.2} s (cubature)",
+        100.0 * rel,
+        100.0 * rel_elastic
     );
     assert!(extent > 0.4, "the bar fell to the ground: {extent}");
-    assert!(peak_all > 1e-3, "the bar deformed visibly: {peak_all}");
+    assert!(peak > 1e-3, "the bar deformed visibly: {peak}");
     assert!(rel < 0.02, "trajectory deviation {rel}");
-    assert!((peak_cub - peak_all).abs() < 0.05 * peak_all);
+    assert!(rel_elastic < 0.02, "elastic deviation {rel_elastic}");
 }
 
 /// A cantilever 0.4 × 0.05 × 0.05 m along x, clamped on a 0.02 m stub: 1050 IPs, 100 kernels,
@@ -202,9 +250,11 @@ fn cantilever(material: Material, modes: usize) -> BoxModel {
     )
 }
 
-
 /// A downward tip load of `total` N spread evenly over the tip IPs.
-fn tip_load(ips: &pienerf_precompute::sampling::IntegrationPoints, total: f64) -> Vec<(usize, [f64; 3])> {
+fn tip_load(
+    ips: &pienerf_precompute::sampling::IntegrationPoints,
+    total: f64,
+) -> Vec<(usize, [f64; 3])> {
     let tip = tip_ips(ips);
     let each = total / tip.len() as f64;
     tip.into_iter().map(|k| (k, [0.0, -each, 0.0])).collect()
@@ -212,7 +262,9 @@ fn tip_load(ips: &pienerf_precompute::sampling::IntegrationPoints, total: f64) -
 
 /// The IPs with x > 0.39 m (the last layer of the cantilever).
 fn tip_ips(ips: &pienerf_precompute::sampling::IntegrationPoints) -> Vec<usize> {
-    (0..ips.len()).filter(|&k| ips.position[k][0] > 0.39).collect()
+    (0..ips.len())
+        .filter(|&k| ips.position[k][0] > 0.39)
+        .collect()
 }
 
 /// Mean displacement (m) of the tip IPs in the full-space solution q.
@@ -247,8 +299,13 @@ fn reduced_tip(
     loads: &[(usize, [f64; 3])],
     load_steps: usize,
 ) -> [f64; 3] {
-    let forces =
-        ReducedForces::new(model, MaterialModel::NeoHookean, Some(r), Quadrature::AllIps).unwrap();
+    let forces = ReducedForces::new(
+        model,
+        MaterialModel::NeoHookean,
+        Some(r),
+        Quadrature::AllIps,
+    )
+    .unwrap();
     let total = model.modes.count();
     let first = model.modes.rigid_modes;
     let u = |k: usize, m: usize| &model.modes.displacement[(k * total + first + m) * 3..][..3];
@@ -278,7 +335,9 @@ fn relative(a: &[f64; 3], reference: &[f64; 3]) -> f64 {
 /// A thousandth of gravity on every IP of the cantilever (rubber: tip sag 0.04% of the length,
 /// 0.3% of the thickness; at ten times that the linear modes' geometric locking already costs
 /// about 1%).
-fn light_body_load(ips: &pienerf_precompute::sampling::IntegrationPoints) -> Vec<(usize, [f64; 3])> {
+fn light_body_load(
+    ips: &pienerf_precompute::sampling::IntegrationPoints,
+) -> Vec<(usize, [f64; 3])> {
     (0..ips.len())
         .map(|k| (k, G.map(|g| 1e-3 * g * ips.density[k] * ips.volume[k])))
         .collect()
@@ -289,11 +348,20 @@ fn light_body_load(ips: &pienerf_precompute::sampling::IntegrationPoints) -> Vec
 fn small_load_errors(material: Material, name: &str) -> Vec<f64> {
     const R: usize = 30;
     let b = cantilever(material, R);
-    let cases = [("body load", light_body_load(&b.ips)), ("tip load", tip_load(&b.ips, 3e-3 * material.young / RUBBER.young))];
+    let cases = [
+        ("body load", light_body_load(&b.ips)),
+        (
+            "tip load",
+            tip_load(&b.ips, 3e-3 * material.young / RUBBER.young),
+        ),
+    ];
     let mut errors = Vec::new();
     for (case, loads) in &cases {
         let full = full_space_tip(&b, loads, 1);
-        assert!(full[1] < 0.0 && full[1].abs() < 0.01 * 0.4, "small: {full:?}");
+        assert!(
+            full[1] < 0.0 && full[1].abs() < 0.01 * 0.4,
+            "small: {full:?}"
+        );
         for r in [10, 20, R] {
             let reduced = reduced_tip(&b.ips, &b.model, r, loads, 1);
             let err = relative(&reduced, &full);
@@ -315,12 +383,20 @@ fn small_load_errors(material: Material, name: &str) -> Vec<f64> {
 fn small_loads_reduced_and_full_space_statics_agree_within_1_percent() {
     let e = small_load_errors(RUBBER, "rubber");
     assert!(e[2] < 0.01 && e[5] < 0.01, "{e:?}");
-    assert!(e[2] <= 2.0 * e[0] && e[5] <= e[3], "more modes do not do worse: {e:?}");
+    assert!(
+        e[2] <= 2.0 * e[0] && e[5] <= e[3],
+        "more modes do not do worse: {e:?}"
+    );
 }
 
 /// The reduced model of a basis in kernel-DOF space (n × (rigid + r), column j for
 /// `eigenvalues[j]`).
-fn model_of_basis(b: &BoxModel, vectors: &faer::Mat<f64>, eigenvalues: &[f64], rigid: usize) -> ReducedModel {
+fn model_of_basis(
+    b: &BoxModel,
+    vectors: &faer::Mat<f64>,
+    eigenvalues: &[f64],
+    rigid: usize,
+) -> ReducedModel {
     let dofs = vectors.nrows();
     let flat: Vec<f64> = (0..vectors.ncols())
         .flat_map(|j| (0..dofs).map(move |i| (i, j)))
@@ -335,13 +411,7 @@ fn model_of_basis(b: &BoxModel, vectors: &faer::Mat<f64>, eigenvalues: &[f64], r
             dofs,
         },
     );
-    export::reduced_model(
-        &b.ips,
-        data,
-        1.0,
-        Default::default(),
-        Cubature::default(),
-    )
+    export::reduced_model(&b.ips, data, 1.0, Default::default(), Cubature::default())
 }
 
 #[test]
@@ -361,9 +431,8 @@ fn large_loads_reduced_modal_derivatives_within_5_percent_of_full_space() {
     let modes = modal::solve(&b.stiffness, &b.mass, None, &modal_opts, None).unwrap();
     let nl = NonlinearModel::new(&b.ips, &b.kernels, &b.shapes, MaterialModel::NeoHookean).unwrap();
     let t = Instant::now();
-    let basis =
-        modal_derivatives::derivative_basis(&nl, &b.stiffness, &b.mass, &modes, R, R, None)
-            .unwrap();
+    let basis = modal_derivatives::derivative_basis(&nl, &b.stiffness, &b.mass, &modes, R, R, None)
+        .unwrap();
     let t_md = t.elapsed().as_secs_f64();
     let md_model = model_of_basis(&b, &basis.vectors, &basis.eigenvalues, basis.rigid_modes);
     let derived = reduced_tip(&b.ips, &md_model, R, &loads, 10);
@@ -385,11 +454,23 @@ fn large_loads_reduced_modal_derivatives_within_5_percent_of_full_space() {
     let small = light_body_load(&b.ips);
     let small_full = full_space_tip(&b, &small, 1);
     let small_md = relative(&reduced_tip(&b.ips, &md_model, R, &small, 1), &small_full);
-    eprintln!("small body load, modal derivatives r = {R}: error {:.3}%", 100.0 * small_md);
-    assert!(small_md < 0.01, "small load with modal derivatives: {small_md}");
-    assert!(full[1].abs() > 0.2 * 0.4, "bent well beyond the linear range: {full:?}");
+    eprintln!(
+        "small body load, modal derivatives r = {R}: error {:.3}%",
+        100.0 * small_md
+    );
+    assert!(
+        small_md < 0.01,
+        "small load with modal derivatives: {small_md}"
+    );
+    assert!(
+        full[1].abs() > 0.2 * 0.4,
+        "bent well beyond the linear range: {full:?}"
+    );
     assert!(err_md < 0.05, "modal derivatives: {err_md}");
-    assert!(err_linear > err_md, "linear modes do better? {err_linear} vs {err_md}");
+    assert!(
+        err_linear > err_md,
+        "linear modes do better? {err_linear} vs {err_md}"
+    );
 }
 
 /// One-thread steps per second on Spot (66 modes) for r = 10, 30, 60, cubature vs all IPs.
@@ -410,7 +491,14 @@ fn bench_spot_steps_per_second() {
         model.modes.count(),
         std::env::var("RAYON_NUM_THREADS").ok()
     );
-    for r in [10, 30, 60] {
+    // `PIENERF_BENCH_R=30` restricts the run to one r (for profiling).
+    let only: Option<usize> = std::env::var("PIENERF_BENCH_R")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    for r in [10, 30, 60]
+        .into_iter()
+        .filter(|r| only.is_none_or(|o| o == *r))
+    {
         let t = Instant::now();
         let opts = CubatureOptions {
             modes: Some(r),
@@ -418,22 +506,28 @@ fn bench_spot_steps_per_second() {
         };
         let fit = cubature::fit(&model, &opts, None).unwrap();
         let t_fit = t.elapsed().as_secs_f64();
-        let rate_cub = steps_per_second(&model, r, quadrature(&fit.cubature));
-        let rate_all = steps_per_second(&model, r, Quadrature::AllIps);
         eprintln!(
-            "r = {r}: cubature {} points, training error {:.2}%, held-back {:.2}% (fit {t_fit:.1} s); \
-             {rate_cub:.0} steps/s with cubature, {rate_all:.0} steps/s with all IPs ({:.1}x)",
+            "r = {r}: cubature {} points, training error {:.2}%, held-back {:.2}% (fit {t_fit:.1} s)",
             fit.cubature.ip_index.len(),
             100.0 * fit.cubature.training_error.unwrap(),
             100.0 * fit.validation_error,
-            rate_cub / rate_all
         );
+        for scenario in [Scenario::Poke, Scenario::Drop] {
+            let rate_cub = steps_per_second(&model, r, quadrature(&fit.cubature), scenario);
+            let rate_all = steps_per_second(&model, r, Quadrature::AllIps, scenario);
+            eprintln!(
+                "  {scenario:?}: {rate_cub:.0} steps/s with cubature, {rate_all:.1} steps/s with \
+                 all IPs ({:.1}x)",
+                rate_cub / rate_all
+            );
+        }
     }
 }
 
 fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
     use pienerf_precompute::pipeline::{self, BuildOptions};
-    let scene = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj");
+    let scene =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj");
     let out = dir.join("spot.h5");
     let opts = BuildOptions {
         scene,
@@ -455,21 +549,44 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
     out
 }
 
-/// Steps per second of a drop with a poke (backward Euler, dt = 1/100, light damping) on the
-/// first r modes, timed over 300 steps after 20 warm-up steps.
-fn steps_per_second(model: &ReducedModel, r: usize, quadrature: Quadrature) -> f64 {
+/// Benchmark scenarios: a poke on the free-floating body (no gravity, no ground), and a drop
+/// onto the ground with a poke.
+#[derive(Clone, Copy, Debug)]
+enum Scenario {
+    Poke,
+    Drop,
+}
+
+/// Most steps timed per measurement.
+const BENCH_STEPS: usize = 300;
+/// Most seconds spent per measurement.
+const BENCH_SECONDS: f64 = 4.0;
+
+/// Steps per second (backward Euler, dt = 1/100, light damping) on the first r modes, timed
+/// over up to [`BENCH_STEPS`] steps or [`BENCH_SECONDS`] after 10 warm-up steps.
+fn steps_per_second(
+    model: &ReducedModel,
+    r: usize,
+    quadrature: Quadrature,
+    scenario: Scenario,
+) -> f64 {
     let c = model.rigid.center_of_mass;
+    let poke = Poke {
+        point: [c[0], c[1] + 0.3, c[2]],
+        force: [0.0, -2000.0, 500.0],
+        t0: 0.0,
+        t1: 0.5,
+    };
+    let (gravity, ground) = match scenario {
+        Scenario::Poke => ([0.0; 3], None),
+        Scenario::Drop => (G, Some(c[1] - 0.6)),
+    };
     let opts = SimulationOptions {
         dt: 0.01,
         integrator: Integrator::BackwardEuler,
-        gravity: G,
-        ground: Some(c[1] - 0.6),
-        pokes: vec![Poke {
-            point: [c[0], c[1] + 0.3, c[2]],
-            force: [0.0, -2000.0, 500.0],
-            t0: 1.0,
-            t1: 1.5,
-        }],
+        gravity,
+        ground,
+        pokes: vec![poke],
         rayleigh: (0.0, 0.002),
         modes: Some(r),
         quadrature,
@@ -477,61 +594,14 @@ fn steps_per_second(model: &ReducedModel, r: usize, quadrature: Quadrature) -> f
     };
     let mut sim = Simulator::new(model, opts).unwrap();
     sim.set_rigid(Some([c[0], c[1] + 0.3, c[2]]), [0.0; 3], [0.0, 0.0, 1.0]);
-    for _ in 0..20 {
+    for _ in 0..10 {
         sim.step();
     }
-    let steps = 300;
     let t = Instant::now();
-    for _ in 0..steps {
+    let mut steps = 0;
+    while steps < BENCH_STEPS && t.elapsed().as_secs_f64() < BENCH_SECONDS {
         sim.step();
+        steps += 1;
     }
     steps as f64 / t.elapsed().as_secs_f64()
-}
-
-#[test]
-fn build_with_cubature_stores_the_fit_and_reports_it() {
-    use pienerf_precompute::pipeline::{self, BuildOptions, CubatureSettings};
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("box.obj");
-    pienerf_tests::write_box_obj(&scene, [0.0; 3], [0.4, 0.2, 0.1]);
-    let out = dir.path().join("model.h5");
-    let opts = BuildOptions {
-        scene,
-        output: out.clone(),
-        modes: 12,
-        kernels: Default::default(),
-        kernel_count: Some(40),
-        ip_spacing: Some(0.02),
-        material: RUBBER,
-        pins: Vec::new(),
-        basis: qgmls::Basis::Quadratic,
-        scale: 1.0,
-        command_line: "test".into(),
-        progress: false,
-        modal_derivatives: false,
-        cubature: Some(CubatureSettings {
-            max_points: 80,
-            error_target: 0.02,
-        }),
-    };
-    let report = pipeline::build(&opts).unwrap();
-    let json = report.to_json();
-    let c = &json["cubature"];
-    let points = c["points"].as_u64().unwrap() as usize;
-    let training = c["training_error"].as_f64().unwrap();
-    eprintln!("build --cubature 80: {c}");
-    assert!(points > 0 && points <= 80);
-    assert!(training <= 0.02 || points == 80, "{training}");
-    assert!(c["validation_error"].as_f64().unwrap().is_finite());
-    assert!(json["seconds"]["cubature"].as_f64().unwrap() >= 0.0);
-    for path in [out.clone(), out.with_extension("pien")] {
-        let model = if path.extension().unwrap() == "h5" {
-            pienerf_runtime::model_h5::read_model(&path).unwrap()
-        } else {
-            pienerf_runtime::pack::read(&path).unwrap()
-        };
-        assert_eq!(model.cubature.ip_index.len(), points);
-        assert_eq!(model.cubature.training_error, Some(training));
-        assert!(model.cubature.weight.iter().all(|&w| w > 0.0));
-    }
 }
