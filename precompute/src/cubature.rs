@@ -189,7 +189,10 @@ fn validate(model: &ReducedModel, opts: &CubatureOptions) -> Result<()> {
         ));
     }
     let first = model.modes.rigid_modes;
-    if model.modes.eigenvalues[first..].iter().any(|&l| !(l > 0.0)) {
+    if model.modes.eigenvalues[first..]
+        .iter()
+        .any(|&l| l.is_nan() || l <= 0.0)
+    {
         return Err(Error::Invalid(
             "cubature: the elastic eigenvalues must be positive".into(),
         ));
@@ -306,7 +309,7 @@ fn select(
 ) -> Result<Greedy> {
     let norms: Vec<f64> = a.column_iter().map(|c| c.norm()).collect();
     let b_norm = b.norm();
-    if !(b_norm > 0.0) || norms.iter().any(|v| !v.is_finite()) {
+    if b_norm.is_nan() || b_norm <= 0.0 || norms.iter().any(|v| !v.is_finite()) {
         return Err(Error::Numerical(
             "cubature: the training forces are zero or not finite".into(),
         ));
@@ -631,7 +634,7 @@ mod tests {
         assert!(
             peaks
                 .iter()
-                .all(|&p| p >= STRAIN_MIN * 0.999 && p <= STRAIN_MAX * 1.001)
+                .all(|&p| (STRAIN_MIN * 0.999..=STRAIN_MAX * 1.001).contains(&p))
         );
         let lo = peaks.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = peaks.iter().copied().fold(0.0, f64::max);
