@@ -209,12 +209,7 @@ impl<'m> ReducedForces<'m> {
     /// `H = F − I` and the D_l at quadrature point i.
     fn kinematics(&self, i: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
         let mut acc = [0.0f64; PACKED];
-        for (&zm, gh) in z.iter().zip(self.packed_of(i).chunks_exact(PACKED)) {
-            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
-            for j in 0..PACKED {
-                acc[j] += zm * gh[j] as f64;
-            }
-        }
+        simd::combine_rows(z, self.packed_of(i), &mut acc);
         let hm = Matrix3::from_fn(|c, j| acc[3 * c + j]);
         let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| acc[9 + 9 * c + 3 * j + l]));
         (hm, d)
@@ -301,14 +296,7 @@ impl<'m> ReducedForces<'m> {
                 }
             }
         }
-        for (out, gh) in force.iter_mut().zip(self.packed_of(i).chunks_exact(PACKED)) {
-            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
-            let mut s = [0.0f64; 4];
-            for j in 0..PACKED {
-                s[j % 4] += dual[j] * gh[j] as f64;
-            }
-            *out += w * (s[0] + s[1] + s[2] + s[3]);
-        }
+        simd::project_rows(&dual, self.packed_of(i), w, force);
         resp.energy
     }
 
@@ -405,6 +393,127 @@ impl<'m> ReducedForces<'m> {
             for v in 0..LOCAL_VARS {
                 bt[(mode, col + v)] = b[v];
                 tb[(col + v, mode)] = tbm[v];
+            }
+        }
+    }
+}
+
+/// The two streaming loops over packed mode data, compiled twice: for the baseline target and,
+/// on x86-64 CPUs that have them (checked at run time), with AVX2 and FMA, which lets the
+/// compiler vectorise the f32 → f64 widening and the multiply-adds.
+mod simd {
+    use super::PACKED;
+
+    /// `acc += Σ_m z_m row_m` over the rows (`r × 36` f32).
+    #[inline(always)]
+    fn combine_generic(z: &[f64], rows: &[f32], acc: &mut [f64; PACKED]) {
+        for (&zm, gh) in z.iter().zip(rows.chunks_exact(PACKED)) {
+            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
+            for j in 0..PACKED {
+                acc[j] += zm * gh[j] as f64;
+            }
+        }
+    }
+
+    /// `force_m += w · dual · row_m` for every row.
+    #[inline(always)]
+    fn project_generic(dual: &[f64; PACKED], rows: &[f32], w: f64, force: &mut [f64]) {
+        // Four rows at a time with four lanes each: sixteen independent multiply-add chains.
+        let mut quads = force.chunks_exact_mut(4);
+        let mut row_quads = rows.chunks_exact(4 * PACKED);
+        for (out, gh) in (&mut quads).zip(&mut row_quads) {
+            let gh: &[f32; 4 * PACKED] = gh.try_into().expect("packed rows");
+            let mut s = [[0.0f64; 4]; 4];
+            for c in 0..PACKED / 4 {
+                for (row, acc) in s.iter_mut().enumerate() {
+                    for l in 0..4 {
+                        let j = 4 * c + l;
+                        acc[l] += dual[j] * gh[row * PACKED + j] as f64;
+                    }
+                }
+            }
+            for (o, acc) in out.iter_mut().zip(&s) {
+                *o += w * ((acc[0] + acc[1]) + (acc[2] + acc[3]));
+            }
+        }
+        for (out, gh) in quads
+            .into_remainder()
+            .iter_mut()
+            .zip(row_quads.remainder().chunks_exact(PACKED))
+        {
+            let gh: &[f32; PACKED] = gh.try_into().expect("packed row");
+            let mut s = [0.0f64; 4];
+            for c in 0..PACKED / 4 {
+                for l in 0..4 {
+                    s[l] += dual[4 * c + l] * gh[4 * c + l] as f64;
+                }
+            }
+            *out += w * ((s[0] + s[1]) + (s[2] + s[3]));
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn combine_avx2(z: &[f64], rows: &[f32], acc: &mut [f64; PACKED]) {
+        combine_generic(z, rows, acc)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn project_avx2(dual: &[f64; PACKED], rows: &[f32], w: f64, force: &mut [f64]) {
+        project_generic(dual, rows, w, force)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn has_avx2() -> bool {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+
+    pub fn combine_rows(z: &[f64], rows: &[f32], acc: &mut [f64; PACKED]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { combine_avx2(z, rows, acc) };
+        }
+        combine_generic(z, rows, acc)
+    }
+
+    pub fn project_rows(dual: &[f64; PACKED], rows: &[f32], w: f64, force: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { project_avx2(dual, rows, w, force) };
+        }
+        project_generic(dual, rows, w, force)
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn dispatched_loops_match_the_generic_ones() {
+            for r in [6, 7, 9] {
+                let rows: Vec<f32> = (0..r * PACKED)
+                    .map(|i| ((i * 37 % 101) as f32) * 0.01 - 0.5)
+                    .collect();
+                let z: Vec<f64> = (0..r).map(|i| i as f64 * 0.3 - 1.0).collect();
+                let (mut a, mut b) = ([0.0; PACKED], [0.0; PACKED]);
+                combine_rows(&z, &rows, &mut a);
+                combine_generic(&z, &rows, &mut b);
+                assert!(
+                    a.iter()
+                        .zip(&b)
+                        .all(|(x, y)| (x - y).abs() <= 1e-12 * (1.0 + y.abs()))
+                );
+                let (mut fa, mut fb) = (vec![0.0; r], vec![0.0; r]);
+                project_rows(&a, &rows, 0.7, &mut fa);
+                project_generic(&a, &rows, 0.7, &mut fb);
+                assert!(
+                    fa.iter()
+                        .zip(&fb)
+                        .all(|(x, y)| (x - y).abs() <= 1e-12 * (1.0 + y.abs()))
+                );
             }
         }
     }

@@ -193,8 +193,11 @@ pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
     let (mut iterations, mut unconverged, mut regularized, mut tangents) = (0usize, 0, 0, 0usize);
     let mut max_disp = 0.0f64;
     let start = Instant::now();
+    let mut stepping = 0.0;
     for step in 1..=args.steps {
+        let t = Instant::now();
         let rep = sim.step();
+        stepping += t.elapsed().as_secs_f64();
         iterations += rep.newton_iterations;
         unconverged += usize::from(!rep.converged);
         regularized += usize::from(rep.regularized);
@@ -214,7 +217,8 @@ pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
     bar.finish_and_clear();
     trajectory::write(&args.output, &traj).with_context(|| "writing the trajectory")?;
     let final_energy = sim.kinetic_energy() + sim.elastic_energy();
-    let steps_per_second = args.steps as f64 / seconds.max(1e-12);
+    // The stepping rate counts only `Simulator::step`, not recording frames or the progress bar.
+    let steps_per_second = args.steps as f64 / stepping.max(1e-12);
     let mean_iterations = iterations as f64 / args.steps.max(1) as f64;
     if args.json {
         let v = serde_json::json!({
@@ -226,6 +230,7 @@ pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
             "force_points": sim.forces().point_count(),
             "free_body": sim.is_free(),
             "seconds": seconds,
+            "seconds_stepping": stepping,
             "steps_per_second": steps_per_second,
             "newton_iterations_mean": mean_iterations,
             "unconverged_steps": unconverged,
