@@ -61,6 +61,8 @@ pub const EIGEN_FLOOR: f64 = 1e-8;
 pub const REUSE_CONTRACTION: f64 = 0.25;
 /// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
 pub const GROUND_STIFFNESS: f64 = 1.0;
+/// Fraction of the body's radius always kept as the contact candidates' height margin.
+pub const CONTACT_MARGIN: f64 = 0.05;
 /// Number of nearest IPs that share a poke's force (by volume).
 pub const POKE_IPS: usize = 8;
 /// Largest relative growth of the mechanical energy (kinetic + elastic + gravity + ground,
@@ -278,6 +280,8 @@ struct StepFrame {
     linear_load: DVector<f64>,
     /// Active pokes at the end of the step.
     pokes: Vec<usize>,
+    /// IPs that may reach the ground during the step (see [`Simulator::contact_candidates`]).
+    contact_candidates: Vec<usize>,
 }
 
 /// Skew-symmetric cross-product matrix `[a]×`.
@@ -570,8 +574,9 @@ impl<'m> Simulator<'m> {
         let Some(ground) = self.may_touch_ground(y) else {
             return 0.0;
         };
-        (0..self.model.ips.len())
-            .map(|k| {
+        sf.contact_candidates
+            .iter()
+            .map(|&k| {
                 let depth = ground - self.ip_position(k, y, sf, false).0.y;
                 if depth > 0.0 {
                     0.5 * self.ground_stiffness[k] * depth * depth
@@ -653,7 +658,40 @@ impl<'m> Simulator<'m> {
             gamma,
             linear_load,
             pokes,
+            contact_candidates: self.contact_candidates(dt),
         }
+    }
+
+    /// The IPs that can touch the ground within a step of `dt`: those whose current height
+    /// above it is below a margin of [`CONTACT_MARGIN`] of the body's radius plus twice the
+    /// distance the frame, the rotation, the elastic motion and gravity can carry a point in
+    /// one step. The others are skipped for the step (a point that moves farther is caught at
+    /// the next step).
+    fn contact_candidates(&self, dt: f64) -> Vec<usize> {
+        let Some(ground) = self.opts.ground else {
+            return Vec::new();
+        };
+        let ground = ground * self.model.scale;
+        let inertia = self.world_inertia();
+        let omega = inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
+        let elastic: f64 = (0..self.r)
+            .map(|m| self.v[m].abs() * self.mode_reach[m])
+            .sum();
+        let reach = self.rigid.v.norm() + omega.norm() * self.rest_radius + elastic;
+        let g = Vector3::from(self.opts.gravity).norm();
+        let margin = CONTACT_MARGIN * self.rest_radius + 2.0 * (reach * dt + g * dt * dt);
+        let rot = self.rigid.rotation.to_rotation_matrix().into_inner();
+        (0..self.model.ips.len())
+            .filter(|&k| {
+                let local = self.offsets[k] + self.displacement(k, self.z.as_slice());
+                let y = if self.free {
+                    self.rigid.c.y + (rot * local).y
+                } else {
+                    self.rigid.c.y + local.y
+                };
+                y - ground < margin
+            })
+            .collect()
     }
 
     /// World position (m) of IP k and its Jacobian (3 × dims) at the unknowns `y`.
@@ -774,7 +812,7 @@ impl<'m> Simulator<'m> {
         }
         let mut contacts = 0;
         if let Some(ground) = self.may_touch_ground(y) {
-            for k in 0..self.model.ips.len() {
+            for &k in &sf.contact_candidates {
                 let (x, _) = self.ip_position(k, y, sf, false);
                 let depth = ground - x.y;
                 if depth <= 0.0 {

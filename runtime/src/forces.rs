@@ -426,9 +426,9 @@ mod simd {
             let mut s = [[0.0f64; 4]; 4];
             for c in 0..PACKED / 4 {
                 for (row, acc) in s.iter_mut().enumerate() {
-                    for l in 0..4 {
+                    for (l, a) in acc.iter_mut().enumerate() {
                         let j = 4 * c + l;
-                        acc[l] += dual[j] * gh[row * PACKED + j] as f64;
+                        *a += dual[j] * gh[row * PACKED + j] as f64;
                     }
                 }
             }
