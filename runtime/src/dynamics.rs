@@ -546,8 +546,27 @@ impl<'m> Simulator<'m> {
     }
 
     /// The current state as step unknowns (θ = 0) with the frame it refers to.
-    fn current_unknowns(&self) -> (DVector<f64>, StepFrame) {
-        let sf = self.prepare();
+    /// Only the frame rotation and (with `contacts`) the contact candidates of the returned
+    /// frame are meaningful: it serves position and energy queries, not a step.
+    fn current_unknowns(&self, contacts: bool) -> (DVector<f64>, StepFrame) {
+        let (beta, gamma) = self.opts.integrator.coefficients();
+        let sf = StepFrame {
+            z_pred: self.z.clone(),
+            v_pred: self.v.clone(),
+            c_pred: self.rigid.c,
+            omega_dt: Vector3::zeros(),
+            inertia: Matrix3::zeros(),
+            r_n: self.rigid.rotation,
+            beta,
+            gamma,
+            linear_load: DVector::zeros(self.r),
+            pokes: Vec::new(),
+            contact_candidates: if contacts {
+                self.contact_candidates(self.opts.dt)
+            } else {
+                Vec::new()
+            },
+        };
         let mut y = DVector::zeros(self.dims());
         y.rows_mut(0, self.r).copy_from(&self.z);
         if self.free {
@@ -559,7 +578,7 @@ impl<'m> Simulator<'m> {
     /// Mechanical energy (J): kinetic + elastic + ground penalty + gravity potential, and a
     /// positive scale for relative comparisons (the same without the gravity potential).
     fn mechanical_energy(&self) -> (f64, f64) {
-        let (y, sf) = self.current_unknowns();
+        let (y, sf) = self.current_unknowns(true);
         let ground = self.ground_energy(&y, &sf);
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
@@ -589,7 +608,7 @@ impl<'m> Simulator<'m> {
 
     /// World positions (m) of the IPs of every poke.
     fn poke_positions(&self) -> Vec<Vec<Vector3<f64>>> {
-        let (y, sf) = self.current_unknowns();
+        let (y, sf) = self.current_unknowns(false);
         self.pokes
             .iter()
             .map(|p| {
@@ -1105,7 +1124,7 @@ pub fn solve_positive(a: DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, bool)
 }
 
 /// Statics: the reduced equilibrium `f_int(z) = Σ_k ρ_k V_k U_kᵀ g` of a pinned body under
-/// gravity `g` (m/s²), by Newton with line search on `U(z) − f·z`. Returns z.
+/// gravity `g` (m/s²), by [`static_solve`] in one load step. Returns z.
 pub fn static_gravity_sag(
     forces: &ReducedForces,
     model: &ReducedModel,
@@ -1116,38 +1135,16 @@ pub fn static_gravity_sag(
     let first = model.modes.rigid_modes;
     let total = model.modes.count();
     let g = Vector3::from(gravity);
-    let mut f = DVector::<f64>::zeros(r);
+    let mut f = vec![0.0; r];
     for k in 0..model.ips.len() {
         let w = model.ips.density[k] * model.ips.volume[k];
-        for m in 0..r {
+        for (m, fm) in f.iter_mut().enumerate() {
             let i = (k * total + first + m) * 3;
             let d = &model.modes.displacement[i..i + 3];
-            f[m] += w * (d[0] as f64 * g.x + d[1] as f64 * g.y + d[2] as f64 * g.z);
+            *fm += w * (d[0] as f64 * g.x + d[1] as f64 * g.y + d[2] as f64 * g.z);
         }
     }
-    let mut z = DVector::zeros(r);
-    let fnorm = f.norm().max(f64::MIN_POSITIVE);
-    for _ in 0..100 {
-        let ev = forces.evaluate(z.as_slice(), true);
-        let grad = &ev.force - &f;
-        if grad.norm() <= tolerance * fnorm {
-            return Ok(z.as_slice().to_vec());
-        }
-        let (dir, _) = solve_positive(ev.tangent.expect("tangent"), &grad);
-        let phi0 = ev.energy - f.dot(&z);
-        let slope = grad.dot(&dir);
-        let mut alpha = 1.0;
-        loop {
-            let trial = &z + &dir * alpha;
-            let phi = forces.energy(trial.as_slice()) - f.dot(&trial);
-            if phi <= phi0 + ARMIJO * alpha * slope + 1e-12 * phi0.abs() || alpha < 1e-10 {
-                z = trial;
-                break;
-            }
-            alpha *= 0.5;
-        }
-    }
-    Err("static solve did not converge in 100 Newton iterations".into())
+    static_solve(forces, &f, 1, tolerance)
 }
 
 impl Simulator<'_> {
