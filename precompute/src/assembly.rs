@@ -2,22 +2,24 @@
 //!
 //! # Energy at rest (seed §B, linearised)
 //! At every IP k (volume V, cuboid edges h_l, Lamé μ, λ) with displacement gradient
-//! `H = ∇u` and its spatial derivatives `∂_l H`, the cuboid-integrated Neo-Hookean energy of
-//! seed eq. 11–14 expands to second order about the rest state as
+//! `H = ∇u` and its spatial derivatives `∂_l H`, the cuboid-integrated Neo-Hookean energy
+//! (seed eq. 11–14, with the second-order term of `log J` that the seed drops, see
+//! `pienerf_runtime::material`) expands to second order about the rest state as
 //!
 //! ```text
-//! E_k = V [ μ |sym H|² + λ/2 (tr H)² ]  +  V/24 Σ_l h_l² [ μ |∂_l H|² + λ (tr ∂_l H)² ]
+//! E_k = V [ μ |sym H|² + λ/2 (tr H)² ]  +  V/12 Σ_l h_l² [ μ |sym ∂_l H|² + λ/2 (tr ∂_l H)² ]
 //! ```
 //!
-//! (the first bracket is linear elasticity at the cuboid centre; the second is the seed's
-//! `V/12 Σ h² ‖∇F·c‖²` term of `μ/2 tr FFᵀ` plus its `V/(12J²) ∇Jᵀ C ∇J` term of `λ/2 log² J`;
-//! the `−μ log J` term has no cuboid correction under the seed's first-order expansion).
+//! i.e. exactly the integral of linear elasticity over the cuboid when H varies linearly in it.
+//! (The seed's expansion lacks the `μ ∂_l H : ∂_l Hᵀ` half of the second bracket, so a spatially
+//! varying rotation — bending — costs spurious energy: with n IPs across a beam its bending
+//! stiffness comes out `1 + 0.385/n²` too high for ν = 0.3.)
 //! K is its Hessian. For two scalar shape functions α, β (slots of covering kernels) with
 //! gradients g and Hessian columns `G^l = ∂_l ∇N`, the 3×3 block is
 //!
 //! ```text
 //! K_αβ = V [ μ (g_α·g_β) I + μ g_β g_αᵀ + λ g_α g_βᵀ ]
-//!      + Σ_l V h_l²/12 [ μ (G^l_α·G^l_β) I + λ G^l_α G^l_βᵀ ]
+//!      + Σ_l V h_l²/12 [ μ (G^l_α·G^l_β) I + μ G^l_β G^l_αᵀ + λ G^l_α G^l_βᵀ ]
 //! ```
 //!
 //! The mass is `M_αβ = ρ V [ N_α N_β + Σ_l h_l²/12 ∂_l N_α ∂_l N_β ] I` (the cuboid's second
@@ -239,6 +241,10 @@ fn add_stiffness_row(
         axpy(out, f.v_lambda * ga[c], &sh.grad[d]);
         for ((w, gl), hess) in f.w_lambda.iter().zip(&gla).zip(&sh.hess) {
             axpy(out, w * gl[c], &hess[d]);
+        }
+        // μ ∂_l H : ∂_l Hᵀ, the second-order term of −μ log J (module docs).
+        for ((w, gl), hess) in f.w_mu.iter().zip(&gla).zip(&sh.hess) {
+            axpy(out, w * gl[d], &hess[c]);
         }
         if c == d {
             for j in 0..3 {

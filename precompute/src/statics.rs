@@ -33,8 +33,14 @@ pub fn ip_load_vector(sf: &ShapeFunctions, dofs: usize, loads: &[(usize, [f64; 3
 /// Solves `K u = f` for symmetric positive definite K (pinned bodies) by sparse Cholesky.
 pub fn solve(k: &CsrMatrix, f: &[f64]) -> Result<Vec<f64>> {
     // K − σM with M = K and σ = 0 is K itself: the modal factorisation serves statics too.
-    let mut factor = ShiftedFactor::analyse(k, k)?;
-    factor.factorize(0.0)?;
+    solve_shifted(k, k, 0.0, f)
+}
+
+/// Solves `(K − σM) u = f` by sparse Cholesky (K − σM must be positive definite). With σ < 0
+/// small this solves a free body under a self-equilibrated load: the rigid part of u is zero.
+pub fn solve_shifted(k: &CsrMatrix, m: &CsrMatrix, sigma: f64, f: &[f64]) -> Result<Vec<f64>> {
+    let mut factor = ShiftedFactor::analyse(k, m)?;
+    factor.factorize(sigma)?;
     let mut x = Mat::<f64>::from_fn(f.len(), 1, |i, _| f[i]);
     factor.solve_in_place(x.as_mut());
     Ok((0..f.len()).map(|i| x[(i, 0)]).collect())

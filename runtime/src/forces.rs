@@ -7,16 +7,19 @@
 //! model's **f32** storage and are widened to f64 as they are read; all arithmetic is f64.
 //!
 //! # Structure used for speed
-//! The energy of an IP is `W(F, g) + ½ c_D Σ_l h_l² ‖D_l‖²` with `g_l = cof F : D_l`
-//! ([`crate::material::LocalResponse`]). The second term is quadratic in z: its reduced matrix
-//! `K_D` is summed once over **all** IPs when the forces are set up (exact, also under
-//! cubature). For `W`, with `c_l = ∂W/∂g_l` and `D̂ = Σ_l c_l D_l`:
-//! - force `f_m = P : G_m + Σ_l c_l cof : H_{m,l}` with `P = ∂W/∂F + dcof(F)[D̂]`;
-//! - tangent `K_mn = b_mᵀ T b_n` over 21 per-IP variables `b_m = (G_m, γ_m, Ĥ_m)`, where
-//!   `γ_{l,m} = dcof(F)[D_l] : G_m + cof : H_{m,l}` (the derivative of g), `Ĥ_m = Σ_l c_l
-//!   H_{m,l}`, and `T = [[W_FF + Z(D̂), W_Fg, Z(F)], [W_gF, W_gg, 0], [Z(F), 0, 0]]` carries the
-//!   second derivatives of `g` exactly. The r×r accumulation runs as a matrix product over
-//!   chunks of IPs.
+//! The energy of an IP is `W(F, g, e) + ½ c_D Σ_l h_l² ‖D_l‖²` with `g_l = cof F : D_l` and
+//! `e_l = F : cof D_l` ([`crate::material::LocalResponse`]). The second term is quadratic in
+//! z: its reduced matrix `K_D` is summed once over **all** IPs when the forces are set up
+//! (exact, also under cubature). For `W`, with `c_l = ∂W/∂g_l`, `d_l = ∂W/∂e_l`,
+//! `D̂ = Σ_l c_l D_l` and `Y_l = dcof(F)[D_l]`:
+//! - force `f_m = P : G_m + Σ_l Q_l : H_{m,l}` with `P = ∂W/∂F + dcof(F)[D̂] + Σ_l d_l cof D_l`
+//!   and `Q_l = c_l cof F + d_l Y_l`;
+//! - tangent `K_mn = b_mᵀ T b_n` over 42 per-IP variables `b_m = (G_m, γ_m, ε_m, H_m)`, where
+//!   `γ_{l,m} = Y_l : G_m + cof F : H_{m,l}` and `ε_{l,m} = cof D_l : G_m + Y_l : H_{m,l}` (the
+//!   derivatives of g and e), and T holds `W_FF + Z(D̂)`, `W_Fg`, `W_gg`, `W_Fe`, the blocks
+//!   `c_l Z(F) + d_l Z(D_l)` between G and `H_l`, and `d_l Z(F)` on each `H_l`: the second
+//!   derivatives of g and e exactly. The r×r accumulation runs as a matrix product over chunks
+//!   of IPs.
 //!
 //! Cubature (a weighted subset of IPs) scales each selected IP's `W` by its weight; the
 //! quadratic `K_D` part is always exact.
@@ -25,13 +28,13 @@ use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, SVector};
 use rayon::prelude::*;
 
 use crate::material::{
-    CuboidPoint, LocalKinematics, MaterialModel, cofactor_derivative, local_response,
-    quadratic_gradient_coefficient, triple_product_matrix,
+    CuboidPoint, LocalKinematics, MaterialModel, cofactor, cofactor_derivative, flatten,
+    local_response, quadratic_gradient_coefficient, triple_product_matrix,
 };
 use crate::model::ReducedModel;
 
-/// Per-IP variables of the tangent's quadratic form (F: 9, g: 3, Ĥ: 9).
-const LOCAL_VARS: usize = 21;
+/// Per-IP variables of the tangent's quadratic form (F: 9, g: 3, e: 3, D: 27).
+const LOCAL_VARS: usize = 42;
 /// Packed f32 values per point and mode (9 gradient + 27 Hessian).
 const PACKED: usize = 36;
 /// IPs per chunk of the tangent's matrix product.
@@ -285,14 +288,19 @@ impl<'m> ReducedForces<'m> {
         let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
         let resp = local_response(self.material, &self.cuboids[k], &kin, false);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
-        let p = resp.d_f + crate::material::flatten(&cofactor_derivative(&kin.f, &d_hat));
-        // The force per mode is one dot product with (P, ω), ω_{cjl} = cof_cj c_l.
+        let mut p = resp.d_f + flatten(&cofactor_derivative(&kin.f, &d_hat));
+        let mut q = [Matrix3::zeros(); 3];
+        for l in 0..3 {
+            p += flatten(&cofactor(&d[l])) * resp.d_e[l];
+            q[l] = kin.cof * resp.d_g[l] + cofactor_derivative(&kin.f, &d[l]) * resp.d_e[l];
+        }
+        // The force per mode is one dot product with (P, Q), Q laid out as the packed D data.
         let mut dual = [0.0f64; PACKED];
         for c in 0..3 {
             for j in 0..3 {
                 dual[3 * c + j] = p[3 * c + j];
-                for l in 0..3 {
-                    dual[9 + 9 * c + 3 * j + l] = kin.cof[(c, j)] * resp.d_g[l];
+                for (l, ql) in q.iter().enumerate() {
+                    dual[9 + 9 * c + 3 * j + l] = ql[(c, j)];
                 }
             }
         }
@@ -343,8 +351,8 @@ impl<'m> ReducedForces<'m> {
             .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
     }
 
-    /// Writes quadrature point i's `B` (transposed, into columns `col..col+21` of `bt`) and `w·T·B` (rows
-    /// `col..col+21` of `tb`).
+    /// Writes quadrature point i's `B` (transposed, into columns `col..col+LOCAL_VARS` of `bt`)
+    /// and `w·T·B` (rows `col..col+LOCAL_VARS` of `tb`).
     fn local_tangent(
         &self,
         i: usize,
@@ -360,34 +368,28 @@ impl<'m> ReducedForces<'m> {
         let f = kin.f;
         let resp = local_response(self.material, &self.cuboids[k], &kin, true);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
-        let mut t = SMatrix::<f64, LOCAL_VARS, LOCAL_VARS>::zeros();
-        t.fixed_view_mut::<9, 9>(0, 0)
-            .copy_from(&(resp.d_ff + triple_product_matrix(&d_hat)));
-        t.fixed_view_mut::<9, 3>(0, 9).copy_from(&resp.d_fg);
-        t.fixed_view_mut::<3, 9>(9, 0)
-            .copy_from(&resp.d_fg.transpose());
-        for l in 0..3 {
-            t[(9 + l, 9 + l)] = resp.d_gg[l];
-        }
-        t.fixed_view_mut::<9, 9>(0, 12).copy_from(&kin.det_hessian);
-        t.fixed_view_mut::<9, 9>(12, 0).copy_from(&kin.det_hessian);
-        let y = [0, 1, 2].map(|l| crate::material::flatten(&cofactor_derivative(&f, &d[l])));
-        let cof = crate::material::flatten(&kin.cof);
+        let t = local_hessian(&kin, &resp, &d, &d_hat);
+        let y = [0, 1, 2].map(|l| flatten(&cofactor_derivative(&f, &d[l])));
+        let cof_d = [0, 1, 2].map(|l| flatten(&cofactor(&d[l])));
+        let cof = flatten(&kin.cof);
         let mut b = SVector::<f64, LOCAL_VARS>::zeros();
         for (mode, gh) in self.packed_of(i).chunks_exact(PACKED).enumerate() {
             let (g, h) = gh.split_at(9);
-            for i in 0..9 {
-                b[i] = g[i] as f64;
+            for cj in 0..9 {
+                b[cj] = g[cj] as f64;
+                for l in 0..3 {
+                    b[15 + 9 * l + cj] = h[3 * cj + l] as f64;
+                }
             }
             for l in 0..3 {
-                let mut gamma = 0.0;
+                let (mut gamma, mut eps) = (0.0, 0.0);
                 for cj in 0..9 {
-                    gamma += y[l][cj] * b[cj] + cof[cj] * h[3 * cj + l] as f64;
+                    let hl = b[15 + 9 * l + cj];
+                    gamma += y[l][cj] * b[cj] + cof[cj] * hl;
+                    eps += cof_d[l][cj] * b[cj] + y[l][cj] * hl;
                 }
                 b[9 + l] = gamma;
-            }
-            for cj in 0..9 {
-                b[12 + cj] = (0..3).map(|l| resp.d_g[l] * h[3 * cj + l] as f64).sum();
+                b[12 + l] = eps;
             }
             let tbm = t * b * w;
             for v in 0..LOCAL_VARS {
@@ -396,6 +398,35 @@ impl<'m> ReducedForces<'m> {
             }
         }
     }
+}
+
+/// The symmetric `T` of one IP over the local variables `(F, g, e, D_0, D_1, D_2)` (module
+/// docs): `W`'s own second derivatives plus `W_g`, `W_e` times the second derivatives of g, e.
+fn local_hessian(
+    kin: &LocalKinematics,
+    resp: &crate::material::LocalResponse,
+    d: &[Matrix3<f64>; 3],
+    d_hat: &Matrix3<f64>,
+) -> SMatrix<f64, LOCAL_VARS, LOCAL_VARS> {
+    let mut t = SMatrix::<f64, LOCAL_VARS, LOCAL_VARS>::zeros();
+    t.fixed_view_mut::<9, 9>(0, 0)
+        .copy_from(&(resp.d_ff + triple_product_matrix(d_hat)));
+    t.fixed_view_mut::<9, 3>(0, 9).copy_from(&resp.d_fg);
+    t.fixed_view_mut::<3, 9>(9, 0)
+        .copy_from(&resp.d_fg.transpose());
+    t.fixed_view_mut::<9, 3>(0, 12).copy_from(&resp.d_fe);
+    t.fixed_view_mut::<3, 9>(12, 0)
+        .copy_from(&resp.d_fe.transpose());
+    for l in 0..3 {
+        t[(9 + l, 9 + l)] = resp.d_gg[l];
+        let fd = kin.det_hessian * resp.d_g[l] + triple_product_matrix(&d[l]) * resp.d_e[l];
+        let at = 15 + 9 * l;
+        t.fixed_view_mut::<9, 9>(0, at).copy_from(&fd);
+        t.fixed_view_mut::<9, 9>(at, 0).copy_from(&fd.transpose());
+        t.fixed_view_mut::<9, 9>(at, at)
+            .copy_from(&(kin.det_hessian * resp.d_e[l]));
+    }
+    t
 }
 
 /// The two streaming loops over packed mode data, compiled twice: for the baseline target and,

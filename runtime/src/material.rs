@@ -8,11 +8,21 @@
 //! 36-vector `v` with `v[3c + j] = F[c][j]` and `v[9 + 9l + 3c + j] = D_l[c][j]`.
 //!
 //! # Integrated energies (V = volume, h_l = cuboid edge along axis l, all SI)
-//! Neo-Hookean, `Ψ = μ/2 (tr FᵀF − 3) − μ ℓ(J) + λ/2 ℓ(J)²`:
+//! Neo-Hookean, `Ψ = μ/2 (tr FᵀF − 3) − μ ℓ(J) + λ/2 ℓ(J)²`, with `g_l = ∂_l J = cof F : D_l`
+//! and `e_l = ½ ∂_l² J = F : cof D_l` (J along the cuboid is a cubic in X when F is linear):
 //!
-//! `U = V Ψ(F) + μV/24 Σ_l h_l² ‖D_l‖² + λV/24 ℓ'(J)² Σ_l h_l² (cof F : D_l)²`
+//! ```text
+//! U = V Ψ(F) + μV/24 Σ_l h_l² ‖D_l‖² + λV/24 ℓ'(J)² Σ_l h_l² g_l²
+//!            − μV/24 Σ_l h_l² (ℓ''(J) g_l² + 2 ℓ'(J) e_l)
+//! ```
 //!
-//! which is seed eq. 12–14 (`∂_l J = cof F : D_l`, and `∇J/J` becomes `ℓ'(J) ∇J`).
+//! The first line is seed eq. 12–14 (`∇J/J` becomes `ℓ'(J) ∇J`). The second line is the
+//! second-order cuboid term of `−μ ℓ(J)`, `−μ V/24 Σ_l h_l² ∂_l² ℓ(J)`, which the seed's
+//! first-order expansion of `log J` drops. Without it the `‖D_l‖²` term charges energy for a
+//! spatially varying rotation (bending: `D_l` skew at `F = I`), which stiffens thin parts by
+//! `0.385/n²` with n IPs across them (ν = 0.3). With it the tangent at rest is exactly the
+//! cuboid integral of linear elasticity, `V/12 Σ_l h_l² [μ ‖sym D_l‖² + λ/2 (tr D_l)²]` in its
+//! second-moment part, and the energy stays invariant under rotations (`e_l`, `g_l` and J are).
 //!
 //! ARAP, `Ψ = μ ‖F − R‖²` with `R` the rotation of the polar decomposition of `F` (seed eq. 8
 //! with its cuboid term, scaled by μ so that its small-strain shear stiffness equals the
@@ -76,13 +86,14 @@ pub struct CuboidPoint {
     pub lambda: f64,
 }
 
-/// The continued logarithm ℓ and its first three derivatives at J.
+/// The continued logarithm ℓ and its first four derivatives at J.
 #[derive(Clone, Copy, Debug)]
 pub struct SafeLog {
     pub value: f64,
     pub d1: f64,
     pub d2: f64,
     pub d3: f64,
+    pub d4: f64,
 }
 
 impl SafeLog {
@@ -93,6 +104,7 @@ impl SafeLog {
                 d1: 1.0 / j,
                 d2: -1.0 / (j * j),
                 d3: 2.0 / (j * j * j),
+                d4: -6.0 / (j * j * j * j),
             }
         } else {
             let j0 = J_SAFE;
@@ -102,6 +114,7 @@ impl SafeLog {
                 d1: 1.0 / j0 - t / (j0 * j0),
                 d2: -1.0 / (j0 * j0),
                 d3: 0.0,
+                d4: 0.0,
             }
         }
     }
@@ -176,10 +189,11 @@ pub fn unflatten(v: &[f64]) -> Matrix3<f64> {
 }
 
 /// Everything about one IP's energy that the reduced projection needs, in the variables
-/// `(F, g)` with `g_l = cof F : D_l`, apart from the part that is quadratic in `D`
-/// (`½ c_D Σ_l h_l² ‖D_l‖²` with `c_D` = [`quadratic_gradient_coefficient`]).
+/// `(F, g, e)` with `g_l = cof F : D_l` and `e_l = F : cof D_l`, apart from the part that is
+/// quadratic in `D` (`½ c_D Σ_l h_l² ‖D_l‖²` with `c_D` = [`quadratic_gradient_coefficient`]).
 ///
-/// The full energy is `W(F, g(F, D)) + ½ c_D Σ h_l² ‖D_l‖²`.
+/// The full energy is `W(F, g(F, D), e(F, D)) + ½ c_D Σ h_l² ‖D_l‖²`. W is linear in e and
+/// has no g–e coupling (`∂²W/∂e² = ∂²W/∂g∂e = 0`) for both models.
 #[derive(Clone, Debug)]
 pub struct LocalResponse {
     /// `W`, J.
@@ -194,6 +208,10 @@ pub struct LocalResponse {
     pub d_fg: SMatrix<f64, 9, 3>,
     /// `∂²W/∂g²` (diagonal).
     pub d_gg: [f64; 3],
+    /// `∂W/∂e_l`, J·m².
+    pub d_e: [f64; 3],
+    /// `∂²W/∂F∂e_l`, column l.
+    pub d_fe: SMatrix<f64, 9, 3>,
 }
 
 /// The constitutive quantities at one IP for one model.
@@ -206,8 +224,10 @@ pub struct LocalKinematics {
     pub cof: Matrix3<f64>,
     /// `∂²J/∂F² = Z(F)`.
     pub det_hessian: Matrix9,
-    /// `g_l = cof F : D_l`.
+    /// `g_l = cof F : D_l` (`∂_l J`).
     pub g: [f64; 3],
+    /// `e_l = F : cof D_l` (`½ ∂_l² J` along the cuboid).
+    pub e: [f64; 3],
 }
 
 impl LocalKinematics {
@@ -231,6 +251,7 @@ impl LocalKinematics {
         let f = h + Matrix3::identity();
         let cof = cofactor(&f);
         let g = [cof.dot(&d[0]), cof.dot(&d[1]), cof.dot(&d[2])];
+        let e = d.each_ref().map(|dl| f.dot(&cofactor(dl)));
         LocalKinematics {
             f,
             h: *h,
@@ -242,6 +263,7 @@ impl LocalKinematics {
                 Matrix9::zeros()
             },
             g,
+            e,
         }
     }
 }
@@ -304,34 +326,40 @@ fn neo_hookean_local(p: &CuboidPoint, k: &LocalKinematics, hessian: bool) -> Loc
         l.value = k.j_minus_one.ln_1p();
     }
     let (mu_energy, mu_stress) = neo_hookean_mu_part(mu, k, &l);
-    let s = lambda * v / 24.0;
-    let a = l.d1 * l.d1;
-    let a1 = 2.0 * l.d1 * l.d2;
-    let a2 = 2.0 * (l.d2 * l.d2 + l.d1 * l.d3);
+    let (s, t) = (lambda * v / 24.0, mu * v / 24.0);
+    // The cuboid terms are A(J) q + B(J) p with q = Σ h² g², p = Σ h² e (module docs):
+    // A = s ℓ'² − t ℓ'', B = −2t ℓ'; a1, a2 and b1, b2 are their J-derivatives.
+    let a0 = s * l.d1 * l.d1 - t * l.d2;
+    let a1 = 2.0 * s * l.d1 * l.d2 - t * l.d3;
+    let a2 = 2.0 * s * (l.d2 * l.d2 + l.d1 * l.d3) - t * l.d4;
+    let (b0, b1, b2) = (-2.0 * t * l.d1, -2.0 * t * l.d2, -2.0 * t * l.d3);
     let q: f64 = (0..3).map(|i| p.extent_sq[i] * k.g[i] * k.g[i]).sum();
-    let energy = v * (mu_energy + 0.5 * lambda * l.value * l.value) + s * a * q;
+    let pe: f64 = (0..3).map(|i| p.extent_sq[i] * k.e[i]).sum();
+    let energy = v * (mu_energy + 0.5 * lambda * l.value * l.value) + a0 * q + b0 * pe;
     let cof = flatten(&k.cof);
-    let coef_j = v * (-mu + lambda * l.value) * l.d1 + s * a1 * q;
-    let d_f = flatten(&mu_stress) * v + cof * (v * lambda * l.value * l.d1 + s * a1 * q);
-    let d_g = [0, 1, 2].map(|i| 2.0 * s * a * p.extent_sq[i] * k.g[i]);
+    let coef_j = v * (-mu + lambda * l.value) * l.d1 + a1 * q + b1 * pe;
+    let d_f = flatten(&mu_stress) * v + cof * (v * lambda * l.value * l.d1 + a1 * q + b1 * pe);
     let mut out = LocalResponse {
         energy,
         d_f,
-        d_g,
+        d_g: [0, 1, 2].map(|i| 2.0 * a0 * p.extent_sq[i] * k.g[i]),
         d_ff: Matrix9::zeros(),
         d_fg: SMatrix::zeros(),
-        d_gg: [0, 1, 2].map(|i| 2.0 * s * a * p.extent_sq[i]),
+        d_gg: [0.0; 3],
+        d_e: [0, 1, 2].map(|i| b0 * p.extent_sq[i]),
+        d_fe: SMatrix::zeros(),
     };
     if hessian {
         let cc = cof * cof.transpose();
-        let coef_cc = v * (lambda * l.d1 * l.d1 + (-mu + lambda * l.value) * l.d2) + s * a2 * q;
+        let coef_cc =
+            v * (lambda * l.d1 * l.d1 + (-mu + lambda * l.value) * l.d2) + a2 * q + b2 * pe;
         out.d_ff = Matrix9::identity() * (v * mu) + cc * coef_cc + k.det_hessian * coef_j;
         for i in 0..3 {
             out.d_fg
-                .set_column(i, &(cof * (2.0 * s * a1 * p.extent_sq[i] * k.g[i])));
+                .set_column(i, &(cof * (2.0 * a1 * p.extent_sq[i] * k.g[i])));
+            out.d_fe.set_column(i, &(cof * (b1 * p.extent_sq[i])));
+            out.d_gg[i] = 2.0 * a0 * p.extent_sq[i];
         }
-    } else {
-        out.d_gg = [0.0; 3];
     }
     out
 }
@@ -372,6 +400,8 @@ fn arap_local(p: &CuboidPoint, k: &LocalKinematics, hessian: bool) -> LocalRespo
         d_ff: Matrix9::zeros(),
         d_fg: SMatrix::zeros(),
         d_gg: [0.0; 3],
+        d_e: [0.0; 3],
+        d_fe: SMatrix::zeros(),
     };
     if hessian {
         let mut dr = Matrix9::zeros();
@@ -442,8 +472,10 @@ pub fn gradient(
     let mut out = Vector36::zeros();
     let mut pf = w.d_f;
     for (l, dl) in d.iter().enumerate() {
-        pf += flatten(&(k.det_hessian_apply(dl))) * w.d_g[l];
-        let dl = flatten(&k.cof) * w.d_g[l] + flatten(dl) * (cd * p.extent_sq[l]);
+        // ∂g_l/∂F = ∂e_l/∂D_l = Y_l; ∂g_l/∂D_l = cof F; ∂e_l/∂F = cof D_l.
+        let y = flatten(&k.det_hessian_apply(dl));
+        pf += y * w.d_g[l] + flatten(&cofactor(dl)) * w.d_e[l];
+        let dl = flatten(&k.cof) * w.d_g[l] + y * w.d_e[l] + flatten(dl) * (cd * p.extent_sq[l]);
         out.fixed_rows_mut::<9>(9 + 9 * l).copy_from(&dl);
     }
     out.fixed_rows_mut::<9>(0).copy_from(&pf);
@@ -468,32 +500,37 @@ pub fn hessian(
     let w = local_response(model, p, &k, true);
     let cd = quadratic_gradient_coefficient(model, p);
     let cof = flatten(&k.cof);
-    // Jacobian of (F, g) with respect to v: dF/dv = [I 0], dg_l/dv = [Y_l, cof at block l].
+    // Jacobians of g and e with respect to v: dg_l/dv = [Y_l, cof F at block l],
+    // de_l/dv = [cof D_l, Y_l at block l].
     let mut dg = SMatrix::<f64, 3, 36>::zeros();
-    let mut zsum = Matrix9::zeros();
+    let mut de = SMatrix::<f64, 3, 36>::zeros();
     let mut d_hat = Matrix3::zeros();
     for (l, dl) in d.iter().enumerate() {
         let y = flatten(&k.det_hessian_apply(dl));
         dg.fixed_view_mut::<1, 9>(l, 0).copy_from(&y.transpose());
         dg.fixed_view_mut::<1, 9>(l, 9 + 9 * l)
             .copy_from(&cof.transpose());
+        de.fixed_view_mut::<1, 9>(l, 0)
+            .copy_from(&flatten(&cofactor(dl)).transpose());
+        de.fixed_view_mut::<1, 9>(l, 9 + 9 * l)
+            .copy_from(&y.transpose());
         d_hat += dl * w.d_g[l];
     }
-    zsum += triple_product_matrix(&d_hat);
     let mut h = Hessian36::zeros();
-    // W_FF + Σ_l (∂W/∂g_l) ∂²g_l/∂F².
-    h.fixed_view_mut::<9, 9>(0, 0).copy_from(&(w.d_ff + zsum));
-    // Σ_l (∂W/∂g_l) ∂²g_l/∂F∂D_l = (∂W/∂g_l) Z(F).
-    for l in 0..3 {
-        let block = k.det_hessian * w.d_g[l];
+    // W_FF + Σ_l (∂W/∂g_l) ∂²g_l/∂F² (∂²e_l/∂F² = 0).
+    h.fixed_view_mut::<9, 9>(0, 0)
+        .copy_from(&(w.d_ff + triple_product_matrix(&d_hat)));
+    for (l, dl) in d.iter().enumerate() {
+        // ∂²g_l/∂F∂D_l = Z(F), ∂²e_l/∂F∂D_l = Z(D_l), ∂²e_l/∂D_l² = Z(F).
+        let block = k.det_hessian * w.d_g[l] + triple_product_matrix(dl) * w.d_e[l];
         h.fixed_view_mut::<9, 9>(0, 9 + 9 * l).copy_from(&block);
         h.fixed_view_mut::<9, 9>(9 + 9 * l, 0)
             .copy_from(&block.transpose());
-        for i in 0..9 {
-            h[(9 + 9 * l + i, 9 + 9 * l + i)] += cd * p.extent_sq[l];
-        }
+        let dd = k.det_hessian * w.d_e[l] + Matrix9::identity() * (cd * p.extent_sq[l]);
+        h.fixed_view_mut::<9, 9>(9 + 9 * l, 9 + 9 * l)
+            .copy_from(&dd);
     }
-    // Chain terms through g: dgᵀ W_gg dg + W_Fg dg + dgᵀ W_gF.
+    // Chain terms through g and e: dgᵀ W_gg dg + W_Fg dg + dgᵀ W_gF + W_Fe de + deᵀ W_eF.
     let mut wgg = SMatrix::<f64, 3, 3>::zeros();
     for l in 0..3 {
         wgg[(l, l)] = w.d_gg[l];
@@ -501,7 +538,9 @@ pub fn hessian(
     h += dg.transpose() * wgg * dg;
     let mut wfg36 = SMatrix::<f64, 36, 3>::zeros();
     wfg36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w.d_fg);
-    let cross = wfg36 * dg;
+    let mut wfe36 = SMatrix::<f64, 36, 3>::zeros();
+    wfe36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w.d_fe);
+    let cross = wfg36 * dg + wfe36 * de;
     h += cross + cross.transpose();
     h
 }
@@ -619,9 +658,50 @@ mod tests {
         let h = hessian(MaterialModel::NeoHookean, &p, &Matrix3::identity(), &zero);
         // A pure stretch e along x: energy ½ (2μ + λ) V e², so H_xx,xx = (2μ + λ) V.
         assert!((h[(0, 0)] - (2.0 * p.mu + p.lambda) * p.volume).abs() < 1e-6 * h[(0, 0)]);
-        // Gradient of a stretch along x in direction y: μV/12 h_y² + λV/12 h_y².
-        let want = (p.mu + p.lambda) * p.volume / 12.0 * p.extent_sq[1];
+        // Gradient of a stretch along x in direction y: (2μ + λ) V/12 h_y², as for the exact
+        // integral of linear elasticity over the cuboid.
+        let want = (2.0 * p.mu + p.lambda) * p.volume / 12.0 * p.extent_sq[1];
         assert!((h[(18, 18)] - want).abs() < 1e-9 * want);
+        // The whole second-moment block: V/12 Σ_l h_l² [μ ‖sym D_l‖² + λ/2 (tr D_l)²] for any D.
+        let v = Vector36::from_fn(|i, _| {
+            if i < 9 {
+                0.0
+            } else {
+                ((i * 7 + 2) % 11) as f64 - 5.0
+            }
+        });
+        let (_, d) = unpack(v.as_slice());
+        let exact: f64 = (0..3)
+            .map(|l| {
+                let sym = (d[l] + d[l].transpose()) * 0.5;
+                p.volume / 12.0
+                    * p.extent_sq[l]
+                    * (p.mu * sym.norm_squared() + 0.5 * p.lambda * d[l].trace().powi(2))
+            })
+            .sum();
+        let quad = 0.5 * v.dot(&(h * v));
+        assert!((quad - exact).abs() < 1e-12 * exact, "{quad} vs {exact}");
+    }
+
+    #[test]
+    fn a_varying_rotation_costs_no_energy_to_second_order() {
+        // Bending at rest: F = I, every D_l skew. The exact integral of Ψ(I + Σ X_l D_l) over
+        // the cuboid vanishes to second order; the seed's expansion would charge μV/24 h² ‖D‖².
+        let p = point();
+        let skew = |a: f64, b: f64, c: f64| Matrix3::new(0.0, -c, b, c, 0.0, -a, -b, a, 0.0);
+        let d = [
+            skew(0.3, -0.2, 0.5),
+            skew(-0.1, 0.4, 0.2),
+            skew(0.25, 0.1, -0.3),
+        ];
+        for eps in [1e-3, 1e-4] {
+            let de = d.map(|m| m * eps);
+            let e = energy(MaterialModel::NeoHookean, &p, &Matrix3::identity(), &de);
+            let seed_term: f64 = (0..3)
+                .map(|l| p.mu * p.volume / 24.0 * p.extent_sq[l] * de[l].norm_squared())
+                .sum();
+            assert!(e.abs() < 1e-6 * seed_term, "eps {eps}: {e} vs {seed_term}");
+        }
     }
 
     #[test]

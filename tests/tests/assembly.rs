@@ -138,27 +138,172 @@ fn static_cantilever_matches_timoshenko_within_3_percent() {
     assert!(err < 0.03, "tip deflection error {:.2}%", 100.0 * err);
 }
 
-/// Locking study (seed Fig. 2): quadratic vs linear basis on thin cantilevers with the same
-/// DOF count (linear gets 2.5× the kernels). Printed for docs/BENCHMARKS.md; run with
-/// `cargo test --release -p pienerf-tests --test assembly locking_study -- --ignored --nocapture`.
+/// Free beam `length` × h × h along x in three-point bending by self-equilibrated loads: −P
+/// spread over the IPs of the two mid-span layers, +P/2 over each end layer. No pins, so no
+/// clamp: the beam bends exactly like a simply supported one, and the mid-span deflection
+/// relative to the ends, `PL³/48EI + PL/(4κGA)` over the span L between the end layers, measures
+/// the discretisation alone. Returns (computed, Timoshenko) deflections.
+fn free_beam_deflection(
+    spacing: f64,
+    n_kernels: usize,
+    basis: Basis,
+    length: f64,
+    h: f64,
+) -> (f64, f64) {
+    let ips = box_ips([0.0; 3], [length, h, h], spacing, STEEL, |_| false);
+    let (kernels, sf) = discretise(&ips, n_kernels, basis);
+    let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
+    let m = assembly::assemble(Operator::Mass, &ips, &kernels, &sf);
+    let dx = ips.extent[0][0];
+    let layer = |keep: &dyn Fn(f64) -> bool| -> Vec<usize> {
+        (0..ips.len())
+            .filter(|&i| keep(ips.position[i][0]))
+            .collect()
+    };
+    let centre = layer(&|x| (x - 0.5 * length).abs() < dx);
+    let ends = [layer(&|x| x < dx), layer(&|x| x > length - dx)];
+    let p = 1000.0;
+    let mut loads: Vec<(usize, [f64; 3])> = centre
+        .iter()
+        .map(|&i| (i, [0.0, 0.0, -p / centre.len() as f64]))
+        .collect();
+    for end in &ends {
+        loads.extend(
+            end.iter()
+                .map(|&i| (i, [0.0, 0.0, 0.5 * p / end.len() as f64])),
+        );
+    }
+    let f = statics::ip_load_vector(&sf, k.nrows, &loads);
+    // K is singular (free body) but f is self-equilibrated: K + εM has no rigid component in
+    // its solution (Rᵀ(K + εM)u = εRᵀMu = Rᵀf = 0) and differs from K's by O(ε/λ₁) elsewhere.
+    let u = statics::solve_shifted(&k, &m, -1e-2, &f).unwrap();
+    let mean_z = |set: &[usize]| {
+        set.iter()
+            .map(|&i| qgmls::interpolate(&sf, i, &u).0[2])
+            .sum::<f64>()
+            / set.len() as f64
+    };
+    let mean_x =
+        |set: &[usize]| set.iter().map(|&i| ips.position[i][0]).sum::<f64>() / set.len() as f64;
+    let deflection = 0.5 * (mean_z(&ends[0]) + mean_z(&ends[1])) - mean_z(&centre);
+    let span = mean_x(&ends[1]) - mean_x(&ends[0]);
+    let (mu, _) = STEEL.lame();
+    let inertia = h.powi(4) / 12.0;
+    let timoshenko = p * span.powi(3) / (48.0 * STEEL.young * inertia)
+        + p * span / (4.0 * 5.0 / 6.0 * mu * h * h);
+    (deflection, timoshenko)
+}
+
+/// Relative errors (quadratic, linear) of the free-beam deflection at equal DOFs: linear gets
+/// 2.5× the kernels (30 vs 12 DOFs per kernel).
+fn locking_errors(h: f64, spacing: f64, quadratic_kernels: usize) -> (f64, f64) {
+    let (quad, reference) =
+        free_beam_deflection(spacing, quadratic_kernels, Basis::Quadratic, 1.0, h);
+    let (lin, _) = free_beam_deflection(spacing, quadratic_kernels * 5 / 2, Basis::Linear, 1.0, h);
+    (
+        (quad - reference) / reference,
+        (lin - reference) / reference,
+    )
+}
+
+#[test]
+fn thin_beams_lock_with_the_linear_basis_and_not_with_the_quadratic_one() {
+    // Seed Fig. 2: L/h = 25 and 100, the same DOF count for both bases.
+    for (h, spacing, kernels) in [(0.04, 0.01, 40), (0.01, 0.005, 30)] {
+        let (quad, lin) = locking_errors(h, spacing, kernels);
+        eprintln!(
+            "L/h {:.0}, {} DOFs: quadratic {:+.3}%, linear {:+.3}%",
+            1.0 / h,
+            30 * kernels,
+            100.0 * quad,
+            100.0 * lin
+        );
+        assert!(quad.abs() < 0.005, "quadratic error {:.3}%", 100.0 * quad);
+        assert!(
+            lin < 0.0,
+            "linear MLS should be stiff (locking), got {:+.3}%",
+            100.0 * lin
+        );
+        assert!(
+            quad.abs() <= 0.2 * lin.abs(),
+            "quadratic {:.3}% vs linear {:.3}%",
+            100.0 * quad,
+            100.0 * lin
+        );
+    }
+}
+
+#[test]
+fn pure_bending_energy_is_exact_with_two_ips_across_the_beam() {
+    // u_x = −κxz, u_y = νκyz, u_z = κ/2 (x² + ν(z² − y²)) is quadratic, so Q-GMLS reproduces
+    // it and the cuboid rule must integrate its energy ½ EI κ² L exactly, however few IPs span
+    // the thickness (the seed's expansion gives 1 + 0.385/n² with n IPs across).
+    for (h, spacing) in [(0.04, 0.02), (0.04, 0.01)] {
+        let ips = box_ips([0.0; 3], [1.0, h, h], spacing, STEEL, |_| false);
+        let (kernels, sf) = discretise(&ips, 40, Basis::Quadratic);
+        let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
+        let (nu, kappa, c) = (STEEL.poisson, 0.01, 0.5 * h);
+        let q = qgmls::dofs_from_field(&kernels, Basis::Quadratic, |p| {
+            let (x, y, z) = (p[0], p[1] - c, p[2] - c);
+            let u = [
+                -kappa * x * z,
+                nu * kappa * y * z,
+                0.5 * kappa * (x * x + nu * (z * z - y * y)),
+            ];
+            let grad = [
+                [-kappa * z, 0.0, -kappa * x],
+                [0.0, nu * kappa * z, nu * kappa * y],
+                [kappa * x, -nu * kappa * y, nu * kappa * z],
+            ];
+            let mut hess = [[[0.0; 3]; 3]; 3];
+            (hess[0][0][2], hess[0][2][0]) = (-kappa, -kappa);
+            (hess[1][1][2], hess[1][2][1]) = (nu * kappa, nu * kappa);
+            (hess[2][0][0], hess[2][1][1], hess[2][2][2]) = (kappa, -nu * kappa, nu * kappa);
+            (u, grad, hess)
+        });
+        let energy = 0.5 * q.iter().zip(k.mul_vec(&q)).map(|(a, b)| a * b).sum::<f64>();
+        let exact = 0.5 * STEEL.young * h.powi(4) / 12.0 * kappa * kappa;
+        let ratio = energy / exact;
+        assert!(
+            (ratio - 1.0).abs() < 1e-8,
+            "h/spacing {}: ratio {ratio}",
+            h / spacing
+        );
+    }
+}
+
+/// Locking study (seed Fig. 2) for docs/BENCHMARKS.md §3: quadratic vs linear basis on thin
+/// free beams (three-point bending) and on clamped cantilevers with the same DOF count; run
+/// with `cargo test --release -p pienerf-tests --test assembly locking_study -- --ignored
+/// --nocapture`.
 #[test]
 #[ignore]
 fn locking_study() {
-    for (h, spacing, quadratic_kernels) in [
+    let cases = [
         (0.04, 0.01, 20),
         (0.04, 0.01, 40),
-        (0.04, 0.005, 200),
+        (0.04, 0.01, 80),
+        (0.04, 0.005, 40),
         (0.01, 0.005, 30),
         (0.01, 0.005, 60),
-    ] {
-        let (quad, reference) =
-            cantilever_tip(spacing, quadratic_kernels, Basis::Quadratic, 1.0, h);
-        let linear_kernels = quadratic_kernels * 5 / 2;
-        let (lin, _) = cantilever_tip(spacing, linear_kernels, Basis::Linear, 1.0, h);
+    ];
+    for (h, spacing, kernels) in cases {
+        let (quad, lin) = locking_errors(h, spacing, kernels);
         eprintln!(
-            "L/h {:.0} IP spacing {spacing} DOFs {}: quadratic {:+.2}%, linear {:+.2}% (Timoshenko {reference:.4e} m)",
+            "free, L/h {:.0}, IP spacing {spacing}, {} DOFs: quadratic {:+.3}%, linear {:+.3}%",
             1.0 / h,
-            30 * quadratic_kernels,
+            30 * kernels,
+            100.0 * quad,
+            100.0 * lin
+        );
+    }
+    for (h, spacing, kernels) in cases {
+        let (quad, reference) = cantilever_tip(spacing, kernels, Basis::Quadratic, 1.0, h);
+        let (lin, _) = cantilever_tip(spacing, kernels * 5 / 2, Basis::Linear, 1.0, h);
+        eprintln!(
+            "cantilever, L/h {:.0}, IP spacing {spacing}, {} DOFs: quadratic {:+.2}%, linear {:+.2}%",
+            1.0 / h,
+            30 * kernels,
             100.0 * (quad - reference) / reference,
             100.0 * (lin - reference) / reference
         );
