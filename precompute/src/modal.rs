@@ -87,6 +87,8 @@ const STALL_IMPROVEMENT: f64 = 0.5;
 /// Modes whose true residual stalled are accepted (and their residuals reported) when below
 /// this; otherwise the solve fails.
 const STALLED_RESIDUAL_LIMIT: f64 = 1e-6;
+/// Most block inverse-iteration steps that polish stalled modes (see `Lanczos::polish`).
+const POLISH_STEPS: usize = 4;
 /// Each time the Ritz estimates pass but true residuals do not, the inner tolerance shrinks so.
 const INNER_TOLERANCE_REDUCTION: f64 = 1e-2;
 /// Between restarts the basis grows by `EXPANSION_FACTOR × ⌈nev/b⌉` blocks (ARPACK's `ncv ≈ 2 nev`
@@ -1215,7 +1217,12 @@ impl<'a> Lanczos<'a> {
                 worst = residuals.iter().cloned().fold(0.0, f64::max);
                 let stalled =
                     worst > STALL_IMPROVEMENT * previous_worst && worst <= STALLED_RESIDUAL_LIMIT;
-                if worst <= self.tolerance || stalled {
+                if worst <= self.tolerance {
+                    return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
+                }
+                if stalled {
+                    let (phi, lambdas, residuals) =
+                        self.polish(factor, phi, mphi, lambdas, residuals)?;
                     return Ok(self.finish(phi, lambdas, residuals, seconds_factor));
                 }
                 previous_worst = worst;
@@ -1229,6 +1236,54 @@ impl<'a> Lanczos<'a> {
              (tolerance {:.1e})",
             self.iterations, self.restarts, self.tolerance
         )))
+    }
+
+    /// Block inverse iteration from the Ritz vectors `phi` (`mphi = M phi`), each step followed
+    /// by Rayleigh–Ritz on the pencil (K, M) itself, for as long as the worst true residual
+    /// improves (at most [`POLISH_STEPS`] steps). The Ritz estimates of the shift-invert space
+    /// cannot see error components along high modes (T scales them by `1/(λ − σ)`), yet those
+    /// dominate `‖Kφ − λMφ‖` when K is stiff (pins): one application of T damps them by
+    /// `(λ − σ)/(λ_high − σ)`. Returns the best (vectors, eigenvalues, residuals).
+    fn polish(
+        &self,
+        factor: &ShiftedFactor<'_>,
+        mut phi: Mat<f64>,
+        mut mphi: Mat<f64>,
+        mut lambdas: Vec<f64>,
+        mut residuals: Vec<f64>,
+    ) -> Result<(Mat<f64>, Vec<f64>, Vec<f64>)> {
+        let nev = phi.ncols();
+        let worst_of = |r: &[f64]| r.iter().cloned().fold(0.0, f64::max);
+        for _ in 0..POLISH_STEPS {
+            let mut w = mphi.clone();
+            factor.solve_in_place(w.as_mut());
+            for _pass in 0..2 {
+                self.ortho.deflation.project(w.as_mut(), None);
+            }
+            let mut mw = csr_mul_mat(self.ortho.m, w.as_ref());
+            let reference = max_norm2(w.as_ref(), mw.as_ref());
+            let (_, rank) = svqb(&mut w, &mut mw, DROP_TOLERANCE * DROP_TOLERANCE * reference)?;
+            if rank < nev {
+                break;
+            }
+            let kw = csr_mul_mat(self.k, w.as_ref());
+            let a = w.transpose() * &kw;
+            let a = Mat::from_fn(nev, nev, |i, j| 0.5 * (a[(i, j)] + a[(j, i)]));
+            let eig = a
+                .self_adjoint_eigen(Side::Lower)
+                .map_err(|e| Error::Numerical(format!("modal: polishing eigen: {e:?}")))?;
+            let (new_phi, new_mphi) = (&w * eig.U(), &mw * eig.U());
+            let (new_lambdas, new_residuals) =
+                self.true_residuals(new_phi.as_ref(), new_mphi.as_ref());
+            if worst_of(&new_residuals) >= worst_of(&residuals) {
+                break;
+            }
+            (phi, mphi, lambdas, residuals) = (new_phi, new_mphi, new_lambdas, new_residuals);
+            if worst_of(&residuals) <= self.tolerance {
+                break;
+            }
+        }
+        Ok((phi, lambdas, residuals))
     }
 
     fn finish(
