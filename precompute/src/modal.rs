@@ -82,7 +82,7 @@ const INNER_TOLERANCE_INITIAL: f64 = 0.1;
 /// The inner tolerance is never tightened below this (Ritz estimates at rounding level).
 const INNER_TOLERANCE_FLOOR: f64 = 1e-14;
 /// The true residual has stalled when a tighter inner tolerance improved it by less than this
-/// factor: its floor is about ε·‖K‖/λ for a stiff (pinned) K, which iterating cannot lower.
+/// factor (a stiff, pinned K: see `Lanczos::polish`, which then takes over).
 const STALL_IMPROVEMENT: f64 = 0.5;
 /// Modes whose true residual stalled are accepted (and their residuals reported) when below
 /// this; otherwise the solve fails.
