@@ -70,6 +70,19 @@ pub fn write_atomically(path: &Path, write: impl FnOnce(&hdf5::File) -> Result<(
     result
 }
 
+/// How [`write_array_stored`] lays out a large dataset (small ones are always contiguous).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Storage {
+    /// Chunked, deflate level [`DEFLATE_LEVEL`]: data with redundancy (zeros, repeated values).
+    Deflate,
+    /// Chunked, byte shuffle then deflate: slowly varying integers such as CSR indices
+    /// (Spot's K indices: 472 MB → 3.4 MB in 0.7 s).
+    ShuffleDeflate,
+    /// Contiguous, uncompressed: dense floating-point values, which deflate shrinks by 3% at
+    /// about 30× the write time (Spot's K values: 472 → 460 MB, 0.5 s → 14.7 s).
+    Raw,
+}
+
 /// Writes a dataset of shape `shape` from row-major `data`, with `unit` and `description`
 /// attributes. Large arrays are chunked along the first axis and deflate-compressed.
 pub fn write_array<T: H5Type>(
@@ -80,18 +93,44 @@ pub fn write_array<T: H5Type>(
     unit: &str,
     description: &str,
 ) -> hdf5::Result<()> {
+    write_array_stored(
+        group,
+        name,
+        data,
+        shape,
+        unit,
+        description,
+        Storage::Deflate,
+    )
+}
+
+/// [`write_array`] with an explicit [`Storage`] for large arrays.
+pub fn write_array_stored<T: H5Type>(
+    group: &Group,
+    name: &str,
+    data: &[T],
+    shape: &[usize],
+    unit: &str,
+    description: &str,
+    storage: Storage,
+) -> hdf5::Result<()> {
     assert_eq!(
         shape.iter().product::<usize>(),
         data.len(),
         "shape of {name}"
     );
     let mut builder = group.new_dataset::<T>().shape(shape);
-    if data.len() >= COMPRESS_MIN_ELEMENTS && shape.iter().all(|&d| d > 0) {
+    let large = data.len() >= COMPRESS_MIN_ELEMENTS && shape.iter().all(|&d| d > 0);
+    if large && storage != Storage::Raw {
         let row: usize = shape[1..].iter().product();
         let rows = (CHUNK_TARGET_ELEMENTS / row.max(1)).clamp(1, shape[0]);
         let mut chunk = shape.to_vec();
         chunk[0] = rows;
-        builder = builder.chunk(chunk).deflate(DEFLATE_LEVEL);
+        builder = builder.chunk(chunk);
+        if storage == Storage::ShuffleDeflate {
+            builder = builder.shuffle();
+        }
+        builder = builder.deflate(DEFLATE_LEVEL);
     }
     let ds = builder.create(name)?;
     ds.write_raw(data)?;

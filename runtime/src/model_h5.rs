@@ -9,8 +9,8 @@ use hdf5::Group;
 
 use crate::error::{Error, Result};
 use crate::h5util::{
-    self, h5err, read_array, read_scalar_attr, read_str_attr, read_vec_attr, write_array,
-    write_scalar_attr, write_str_attr, write_vec_attr,
+    self, Storage, h5err, read_array, read_scalar_attr, read_str_attr, read_vec_attr, write_array,
+    write_array_stored, write_scalar_attr, write_str_attr, write_vec_attr,
 };
 use crate::model::{
     Cubature, FORMAT_VERSION, IntegrationPointData, ModeData, Provenance, ReducedModel,
@@ -273,29 +273,49 @@ fn write_full(file: &hdf5::File, full: &FullSpace, scale: f64) -> hdf5::Result<(
     )?;
     write_scalar_attr(&k, "scale", scale)?;
     let m = file.create_group("matrices")?;
-    write_csr(&m.create_group("stiffness")?, &full.stiffness, "N/m")?;
-    write_csr(&m.create_group("mass")?, &full.mass, "kg")
+    let k = m.create_group("stiffness")?;
+    write_csr(&k, &full.stiffness, "N/m", Storage::Raw, None)?;
+    // M keeps K's block pattern (its off-diagonal component entries are structural zeros, which
+    // deflate removes); when the patterns agree, M's indices and indptr are hard links to K's.
+    let shared = (full.mass.indptr == full.stiffness.indptr
+        && full.mass.indices == full.stiffness.indices)
+        .then_some("/matrices/stiffness");
+    write_csr(
+        &m.create_group("mass")?,
+        &full.mass,
+        "kg",
+        Storage::Deflate,
+        shared,
+    )
 }
 
-fn write_csr(g: &Group, a: &CsrMatrix, unit: &str) -> hdf5::Result<()> {
-    let to_i64 = |v: &[usize]| v.iter().map(|&x| x as i64).collect::<Vec<_>>();
-    write_array(g, "data", &a.data, &[a.nnz()], unit, "CSR values")?;
-    write_array(
-        g,
-        "indices",
-        &to_i64(&a.indices),
-        &[a.nnz()],
-        "1",
-        "CSR column indices",
-    )?;
-    write_array(
-        g,
-        "indptr",
-        &to_i64(&a.indptr),
-        &[a.nrows + 1],
-        "1",
-        "CSR row pointers",
-    )?;
+/// Writes `a` as a SciPy-style CSR group: `data` stored as `values`, `indices` as i32 when
+/// they fit (else i64), `indptr` as i64. With `pattern_of`, the group holding an identical
+/// pattern, `indices` and `indptr` become hard links to its datasets.
+fn write_csr(
+    g: &Group,
+    a: &CsrMatrix,
+    unit: &str,
+    values: Storage,
+    pattern_of: Option<&str>,
+) -> hdf5::Result<()> {
+    write_array_stored(g, "data", &a.data, &[a.nnz()], unit, "CSR values", values)?;
+    if let Some(src) = pattern_of {
+        g.link_hard(&format!("{src}/indices"), "indices")?;
+        g.link_hard(&format!("{src}/indptr"), "indptr")?;
+    } else {
+        write_indices(g, "indices", &a.indices, a.ncols, "CSR column indices")?;
+        let indptr: Vec<i64> = a.indptr.iter().map(|&x| x as i64).collect();
+        write_array_stored(
+            g,
+            "indptr",
+            &indptr,
+            &[a.nrows + 1],
+            "1",
+            "CSR row pointers",
+            Storage::ShuffleDeflate,
+        )?;
+    }
     write_vec_attr(g, "shape", &[a.nrows as i64, a.ncols as i64])?;
     write_str_attr(g, "unit", unit)?;
     write_str_attr(
@@ -303,6 +323,40 @@ fn write_csr(g: &Group, a: &CsrMatrix, unit: &str) -> hdf5::Result<()> {
         "layout",
         "scipy.sparse.csr_matrix((data, indices, indptr), shape)",
     )
+}
+
+/// Writes index values below `bound` as i32 when `bound` fits, else as i64 (shuffled, deflated).
+fn write_indices(
+    g: &Group,
+    name: &str,
+    values: &[usize],
+    bound: usize,
+    description: &str,
+) -> hdf5::Result<()> {
+    let shape = [values.len()];
+    if i32::try_from(bound).is_ok() {
+        let v: Vec<i32> = values.iter().map(|&x| x as i32).collect();
+        write_array_stored(
+            g,
+            name,
+            &v,
+            &shape,
+            "1",
+            description,
+            Storage::ShuffleDeflate,
+        )
+    } else {
+        let v: Vec<i64> = values.iter().map(|&x| x as i64).collect();
+        write_array_stored(
+            g,
+            name,
+            &v,
+            &shape,
+            "1",
+            description,
+            Storage::ShuffleDeflate,
+        )
+    }
 }
 
 /// Reads the reduced model from `path`, checking the format identity, version and shapes.
@@ -555,6 +609,28 @@ mod tests {
             1,
             "no temporary left"
         );
+        // K and M share their pattern here: M's indices are K's dataset, stored once.
+        let file = hdf5::File::open(&p).unwrap();
+        let (ki, mi) = (
+            file.dataset("matrices/stiffness/indices").unwrap(),
+            file.dataset("matrices/mass/indices").unwrap(),
+        );
+        let (ka, ma) = (ki.loc_info().unwrap(), mi.loc_info().unwrap());
+        assert_eq!((ka.num_links, ma.num_links), (2, 2));
+        assert_eq!(ka.token, ma.token);
+        drop(file);
+        // A mass with its own (diagonal) pattern is written in full.
+        let mut lumped = full.clone();
+        let n = lumped.stiffness.nrows;
+        lumped.mass = CsrMatrix {
+            nrows: n,
+            ncols: n,
+            indptr: (0..=n).collect(),
+            indices: (0..n).collect(),
+            data: vec![0.5; n],
+        };
+        write_model(&p, &m, Some(&lumped)).unwrap();
+        assert_eq!(read_full_space(&p).unwrap().unwrap(), lumped);
     }
 
     #[test]
