@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use hdf5::Group;
+use hdf5::{Group, H5Type};
 
 use crate::error::{Error, Result};
 use crate::h5util::{
@@ -333,30 +333,33 @@ fn write_indices(
     bound: usize,
     description: &str,
 ) -> hdf5::Result<()> {
-    let shape = [values.len()];
     if i32::try_from(bound).is_ok() {
-        let v: Vec<i32> = values.iter().map(|&x| x as i32).collect();
-        write_array_stored(
-            g,
-            name,
-            &v,
-            &shape,
-            "1",
-            description,
-            Storage::ShuffleDeflate,
-        )
+        write_index_array::<i32>(g, name, values, description)
     } else {
-        let v: Vec<i64> = values.iter().map(|&x| x as i64).collect();
-        write_array_stored(
-            g,
-            name,
-            &v,
-            &shape,
-            "1",
-            description,
-            Storage::ShuffleDeflate,
-        )
+        write_index_array::<i64>(g, name, values, description)
     }
+}
+
+fn write_index_array<T: H5Type + TryFrom<usize>>(
+    g: &Group,
+    name: &str,
+    values: &[usize],
+    description: &str,
+) -> hdf5::Result<()> {
+    let v: Vec<T> = values
+        .iter()
+        .map(|&x| T::try_from(x).unwrap_or_else(|_| unreachable!("index below its bound")))
+        .collect();
+    let shape = [values.len()];
+    write_array_stored(
+        g,
+        name,
+        &v,
+        &shape,
+        "1",
+        description,
+        Storage::ShuffleDeflate,
+    )
 }
 
 /// Reads the reduced model from `path`, checking the format identity, version and shapes.
