@@ -299,6 +299,13 @@ impl Lattice {
     }
 
     /// The `n³` stratified points of `cell`, x fastest.
+    /// Lower and upper corners of `cell`.
+    fn bounds(&self, cell: usize) -> ([f64; 3], [f64; 3]) {
+        let ijk = self.coords(cell);
+        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
+        (lo, lo.map(|v| v + self.h))
+    }
+
     fn points(&self, cell: usize, n: usize, out: &mut Vec<Point3<f64>>) {
         let ijk = self.coords(cell);
         let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
@@ -373,6 +380,20 @@ fn sample_cell(
     sigma_min: f64,
     s: &mut Scratch,
 ) -> CellOutcome {
+    let (lo, hi) = lat.bounds(cell);
+    if let Some(sigma) = field.uniform_density(lo, hi) {
+        // Wholly inside or outside: the sub-samples would all agree, and their centroid is the
+        // cell centre.
+        return CellOutcome {
+            sample: (sigma > sigma_min).then(|| CellSample {
+                cell,
+                fraction: 1.0,
+                centroid: std::array::from_fn(|a| 0.5 * (lo[a] + hi[a])),
+            }),
+            boundary: false,
+            max_density: sigma,
+        };
+    }
     let n = opts.subsamples;
     let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, n, sigma_min, s);
     let mut total = n.pow(3);

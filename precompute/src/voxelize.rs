@@ -21,6 +21,10 @@ use crate::winding::{INSIDE_THRESHOLD, TriangleBvh};
 /// than a unit should be rescaled; Spot is ~1 unit = 1 m.)
 pub const INSIDE_DENSITY: f64 = 1000.0;
 
+/// A box counts as clear of the surface when its centre's squared distance to it exceeds the
+/// squared half-diagonal by this factor (a margin against rounding in the distance).
+const UNIFORM_MARGIN: f64 = 1.0 + 1e-6;
+
 /// Empty cells added on every side of the mesh bbox by [`voxelize`].
 pub const MARGIN_CELLS: usize = 2;
 
@@ -46,6 +50,8 @@ pub struct MeshField {
     mesh: TriangleMesh,
     bvh: TriangleBvh,
     bbox: Aabb,
+    /// [`TriangleMesh::is_closed`]: the inside is then constant away from the surface.
+    closed: bool,
 }
 
 impl MeshField {
@@ -54,7 +60,13 @@ impl MeshField {
         mesh.validate()?;
         let bvh = TriangleBvh::new(&mesh);
         let bbox = mesh.bbox();
-        Ok(Self { mesh, bvh, bbox })
+        let closed = mesh.is_closed();
+        Ok(Self {
+            mesh,
+            bvh,
+            bbox,
+            closed,
+        })
     }
 
     pub fn mesh(&self) -> &TriangleMesh {
@@ -94,6 +106,23 @@ impl RadianceField for MeshField {
 
     fn bbox(&self) -> Aabb {
         self.bbox
+    }
+
+    /// Zero on boxes outside the mesh bbox. For a closed mesh, a box whose centre is farther
+    /// from the surface than its half-diagonal does not meet the surface, so it is wholly inside
+    /// or wholly outside: one closest-point and one winding-number query instead of a grid of
+    /// them. Open meshes (whose generalised winding number varies smoothly) answer `None`.
+    fn uniform_density(&self, lo: [f64; 3], hi: [f64; 3]) -> Option<f64> {
+        if (0..3).any(|a| hi[a] < self.bbox.min[a] || lo[a] > self.bbox.max[a]) {
+            return Some(0.0);
+        }
+        if !self.closed {
+            return None;
+        }
+        let centre: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
+        let half_diagonal2: f64 = (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum();
+        let d2 = self.bvh.closest_point(centre)?.distance_squared;
+        (d2 > half_diagonal2 * UNIFORM_MARGIN).then(|| self.density(&centre.into()))
     }
 
     fn density_batch(&self, xs: &[Point3<f64>], out: &mut [f64]) {
@@ -417,6 +446,67 @@ mod tests {
         let e = grid.bbox.extent();
         let cell = e[0] * e[1] * e[2] / (grid.dims.iter().product::<usize>() as f64);
         grid.density.iter().map(|&d| f64::from(d)).sum::<f64>() * cell / INSIDE_DENSITY
+    }
+
+    #[test]
+    fn uniform_density_only_for_boxes_clear_of_a_closed_surface() {
+        let field = MeshField::new(box_mesh([0.0; 3], [1.0, 0.8, 0.6])).unwrap();
+        let inside = field.uniform_density([0.4, 0.3, 0.2], [0.5, 0.4, 0.3]);
+        assert_eq!(inside, Some(INSIDE_DENSITY));
+        assert_eq!(
+            field.uniform_density([1.2, 0.3, 0.2], [1.3, 0.4, 0.3]),
+            Some(0.0)
+        );
+        // Clear of the surface: centre 0.1 from the face x = 1, half-diagonal 0.087.
+        let near = field.uniform_density([0.85, 0.3, 0.2], [0.95, 0.4, 0.3]);
+        assert_eq!(near, Some(INSIDE_DENSITY));
+        // Centre 0.07 from it: the sphere test cannot rule out contact, so unknown.
+        assert_eq!(
+            field.uniform_density([0.88, 0.3, 0.2], [0.98, 0.4, 0.3]),
+            None
+        );
+        assert_eq!(
+            field.uniform_density([0.95, 0.3, 0.2], [1.05, 0.4, 0.3]),
+            None
+        );
+        // An open mesh (one triangle missing) never claims uniformity inside its bbox.
+        let mut open = box_mesh([0.0; 3], [1.0, 0.8, 0.6]);
+        open.triangles.pop();
+        let open = MeshField::new(open).unwrap();
+        assert_eq!(open.uniform_density([0.4, 0.3, 0.2], [0.5, 0.4, 0.3]), None);
+    }
+
+    /// The mesh field seen only through `density`, without the uniform-box shortcut.
+    struct Plain<'a>(&'a MeshField);
+
+    impl RadianceField for Plain<'_> {
+        fn density(&self, x: &Point3<f64>) -> f64 {
+            self.0.density(x)
+        }
+        fn rgb(&self, x: &Point3<f64>) -> [f64; 3] {
+            self.0.rgb(x)
+        }
+        fn bbox(&self) -> Aabb {
+            self.0.bbox()
+        }
+    }
+
+    #[test]
+    fn sampling_with_the_uniform_shortcut_matches_full_sub_sampling() {
+        let field = MeshField::new(read_obj(&spot_path()).unwrap()).unwrap();
+        let opts = crate::sampling::SamplingOptions {
+            spacing: Some(0.08),
+            ..Default::default()
+        };
+        let (fast, _) = crate::sampling::sample_field(&field, &opts).unwrap();
+        let (slow, _) = crate::sampling::sample_field(&Plain(&field), &opts).unwrap();
+        assert_eq!(fast.len(), slow.len());
+        for k in 0..fast.len() {
+            assert_eq!(fast.volume[k], slow.volume[k], "IP {k} volume");
+            for a in 0..3 {
+                assert!((fast.position[k][a] - slow.position[k][a]).abs() < 1e-12);
+            }
+        }
     }
 
     #[test]

@@ -59,6 +59,14 @@ pub trait RadianceField: Send + Sync {
     /// Bounding box of the region where the density may be non-zero.
     fn bbox(&self) -> Aabb;
 
+    /// `Some(σ)` when the field can tell cheaply that the density equals σ everywhere in the
+    /// axis-aligned box `[lo, hi]` (scene units); `None` (the default) when it cannot. Samplers
+    /// use it to skip sub-sampling cells that lie wholly inside or wholly outside the object.
+    fn uniform_density(&self, lo: [f64; 3], hi: [f64; 3]) -> Option<f64> {
+        let _ = (lo, hi);
+        None
+    }
+
     /// Densities at many points; `out.len() == xs.len()`.
     fn density_batch(&self, xs: &[Point3<f64>], out: &mut [f64]) {
         for (x, o) in xs.iter().zip(out.iter_mut()) {
