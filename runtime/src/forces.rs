@@ -24,12 +24,12 @@
 //! Cubature (a weighted subset of IPs) scales each selected IP's `W` by its weight; the
 //! quadratic `K_D` part is always exact.
 
-use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, SVector};
+use nalgebra::{Const, DMatrix, DVector, Dyn, Matrix3, OMatrix, SMatrix};
 use rayon::prelude::*;
 
 use crate::material::{
-    CuboidPoint, LocalKinematics, MaterialModel, cofactor, cofactor_derivative, flatten,
-    local_response, quadratic_gradient_coefficient, triple_product_matrix,
+    CuboidPoint, LocalKinematics, MaterialModel, cofactor_derivative, flatten, local_response,
+    quadratic_gradient_coefficient, triple_product_matrix, unflatten,
 };
 use crate::model::ReducedModel;
 
@@ -287,18 +287,19 @@ impl<'m> ReducedForces<'m> {
         let (h, d) = self.kinematics(i, z);
         let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
         let resp = local_response(self.material, &self.cuboids[k], &kin, false);
-        let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
-        let mut p = resp.d_f + flatten(&cofactor_derivative(&kin.f, &d_hat));
+        // P = ∂W/∂F + Σ_l (c_l Y_l + d_l cof D_l), Q_l = c_l cof F + d_l Y_l.
+        let mut p = unflatten(resp.d_f.as_slice());
         let mut q = [Matrix3::zeros(); 3];
         for l in 0..3 {
-            p += flatten(&cofactor(&d[l])) * resp.d_e[l];
-            q[l] = kin.cof * resp.d_g[l] + cofactor_derivative(&kin.f, &d[l]) * resp.d_e[l];
+            let y = cofactor_derivative(&kin.f, &d[l]);
+            p += y * resp.d_g[l] + kin.cof_d[l] * resp.d_e[l];
+            q[l] = kin.cof * resp.d_g[l] + y * resp.d_e[l];
         }
         // The force per mode is one dot product with (P, Q), Q laid out as the packed D data.
         let mut dual = [0.0f64; PACKED];
         for c in 0..3 {
             for j in 0..3 {
-                dual[3 * c + j] = p[3 * c + j];
+                dual[3 * c + j] = p[(c, j)];
                 for (l, ql) in q.iter().enumerate() {
                     dual[9 + 9 * c + 3 * j + l] = ql[(c, j)];
                 }
@@ -370,31 +371,35 @@ impl<'m> ReducedForces<'m> {
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
         let t = local_hessian(&kin, &resp, &d, &d_hat);
         let y = [0, 1, 2].map(|l| flatten(&cofactor_derivative(&f, &d[l])));
-        let cof_d = [0, 1, 2].map(|l| flatten(&cofactor(&d[l])));
+        let cof_d = kin.cof_d.each_ref().map(flatten);
         let cof = flatten(&kin.cof);
-        let mut b = SVector::<f64, LOCAL_VARS>::zeros();
+        // B: one column of local variables per mode; T·B as one small matrix product.
+        let mut b = OMatrix::<f64, Const<LOCAL_VARS>, Dyn>::zeros(self.r);
         for (mode, gh) in self.packed_of(i).chunks_exact(PACKED).enumerate() {
             let (g, h) = gh.split_at(9);
+            let mut bm = b.column_mut(mode);
             for cj in 0..9 {
-                b[cj] = g[cj] as f64;
+                bm[cj] = g[cj] as f64;
                 for l in 0..3 {
-                    b[15 + 9 * l + cj] = h[3 * cj + l] as f64;
+                    bm[15 + 9 * l + cj] = h[3 * cj + l] as f64;
                 }
             }
             for l in 0..3 {
                 let (mut gamma, mut eps) = (0.0, 0.0);
                 for cj in 0..9 {
-                    let hl = b[15 + 9 * l + cj];
-                    gamma += y[l][cj] * b[cj] + cof[cj] * hl;
-                    eps += cof_d[l][cj] * b[cj] + y[l][cj] * hl;
+                    let hl = bm[15 + 9 * l + cj];
+                    gamma += y[l][cj] * bm[cj] + cof[cj] * hl;
+                    eps += cof_d[l][cj] * bm[cj] + y[l][cj] * hl;
                 }
-                b[9 + l] = gamma;
-                b[12 + l] = eps;
+                bm[9 + l] = gamma;
+                bm[12 + l] = eps;
             }
-            let tbm = t * b * w;
+        }
+        let tbm = t * &b * w;
+        for mode in 0..self.r {
             for v in 0..LOCAL_VARS {
-                bt[(mode, col + v)] = b[v];
-                tb[(col + v, mode)] = tbm[v];
+                bt[(mode, col + v)] = b[(v, mode)];
+                tb[(col + v, mode)] = tbm[(v, mode)];
             }
         }
     }

@@ -228,6 +228,8 @@ pub struct LocalKinematics {
     pub g: [f64; 3],
     /// `e_l = F : cof D_l` (`½ ∂_l² J` along the cuboid).
     pub e: [f64; 3],
+    /// `cof D_l` (`∂e_l/∂F`).
+    pub cof_d: [Matrix3<f64>; 3],
 }
 
 impl LocalKinematics {
@@ -251,7 +253,8 @@ impl LocalKinematics {
         let f = h + Matrix3::identity();
         let cof = cofactor(&f);
         let g = [cof.dot(&d[0]), cof.dot(&d[1]), cof.dot(&d[2])];
-        let e = d.each_ref().map(|dl| f.dot(&cofactor(dl)));
+        let cof_d = d.each_ref().map(cofactor);
+        let e = cof_d.each_ref().map(|c| f.dot(c));
         LocalKinematics {
             f,
             h: *h,
@@ -264,6 +267,7 @@ impl LocalKinematics {
             },
             g,
             e,
+            cof_d,
         }
     }
 }
@@ -474,7 +478,7 @@ pub fn gradient(
     for (l, dl) in d.iter().enumerate() {
         // ∂g_l/∂F = ∂e_l/∂D_l = Y_l; ∂g_l/∂D_l = cof F; ∂e_l/∂F = cof D_l.
         let y = flatten(&k.det_hessian_apply(dl));
-        pf += y * w.d_g[l] + flatten(&cofactor(dl)) * w.d_e[l];
+        pf += y * w.d_g[l] + flatten(&k.cof_d[l]) * w.d_e[l];
         let dl = flatten(&k.cof) * w.d_g[l] + y * w.d_e[l] + flatten(dl) * (cd * p.extent_sq[l]);
         out.fixed_rows_mut::<9>(9 + 9 * l).copy_from(&dl);
     }
@@ -511,7 +515,7 @@ pub fn hessian(
         dg.fixed_view_mut::<1, 9>(l, 9 + 9 * l)
             .copy_from(&cof.transpose());
         de.fixed_view_mut::<1, 9>(l, 0)
-            .copy_from(&flatten(&cofactor(dl)).transpose());
+            .copy_from(&flatten(&k.cof_d[l]).transpose());
         de.fixed_view_mut::<1, 9>(l, 9 + 9 * l)
             .copy_from(&y.transpose());
         d_hat += dl * w.d_g[l];
