@@ -207,9 +207,12 @@ pub fn solve(
     let elastic = if nev == 0 {
         ElasticModes::empty(n)
     } else {
+        // The products with M stream it once per block: its stored zeros (2/3 of the entries
+        // of an assembled Q-GMLS mass, which keeps K's 3×3 block pattern) are dropped for them.
+        let m_products = without_zeros(m);
         let mut run = Lanczos::new(
             k,
-            m,
+            m_products.as_ref().unwrap_or(m),
             &deflation,
             LanczosSizes::new(n - q, nev, b)?,
             k_norm,
@@ -284,6 +287,33 @@ pub fn csr_mul_mat(a: &CsrMatrix, x: MatRef<'_, f64>) -> Mat<f64> {
         }
     }
     out
+}
+
+/// `a` without its stored zeros, when at least a quarter of its entries are zeros (else `None`:
+/// not worth a copy). The result is the same matrix with a sparser pattern.
+fn without_zeros(a: &CsrMatrix) -> Option<CsrMatrix> {
+    let zeros = a.data.iter().filter(|&&v| v == 0.0).count();
+    if 4 * zeros < a.nnz() {
+        return None;
+    }
+    let mut out = CsrMatrix {
+        nrows: a.nrows,
+        ncols: a.ncols,
+        indptr: Vec::with_capacity(a.nrows + 1),
+        indices: Vec::with_capacity(a.nnz() - zeros),
+        data: Vec::with_capacity(a.nnz() - zeros),
+    };
+    out.indptr.push(0);
+    for row in 0..a.nrows {
+        for p in a.indptr[row]..a.indptr[row + 1] {
+            if a.data[p] != 0.0 {
+                out.indices.push(a.indices[p]);
+                out.data.push(a.data[p]);
+            }
+        }
+        out.indptr.push(out.indices.len());
+    }
+    Some(out)
 }
 
 /// Largest entry of `|VᵀMV − I|` for `V` n × r: 0 for exactly M-orthonormal columns.
