@@ -184,7 +184,6 @@ fn assemble_row_block(
     let width = nbrs.len() * 3 * s;
     let mut block = vec![0.0; 3 * s * width];
     let mut columns = Vec::new();
-    let mut scratch: [Vec<f64>; 9] = Default::default();
     for &(k, local) in covered {
         // Entries are sorted by kernel, so those with kernel ≥ i start at i's own entry: only
         // the upper blocks (j ≥ i) are computed; `stitch_rows` mirrors the lower ones.
@@ -202,12 +201,8 @@ fn assemble_row_block(
             let alpha = a;
             let rows = &mut block[(3 * a) * width..(3 * a + 3) * width];
             match op {
-                Operator::Stiffness => {
-                    add_stiffness_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch)
-                }
-                Operator::Mass => {
-                    add_mass_row(rows, width, &shapes, &f, alpha, &columns, &mut scratch)
-                }
+                Operator::Stiffness => add_stiffness_row(rows, width, &shapes, &f, alpha, &columns),
+                Operator::Mass => add_mass_row(rows, width, &shapes, &f, alpha, &columns),
             }
         }
     }
@@ -217,9 +212,11 @@ fn assemble_row_block(
 
 /// Adds `K_αβ` for all β of one IP into the three rows of α (`rows` is `[3][width]`).
 ///
-/// Each of the nine entries `(c, d)` of the block is a linear combination, with coefficients
-/// from α, of the IP's 13 per-β vectors (∂_j N, ∂_l∂_j N, N); the combination runs as
-/// contiguous axpys over β (vectorised), then one scatter into the row block.
+/// With `X_0 = ∇N_β` and `X_{1+l} = ∂_l ∇N_β`, entry (c, d) of the block is
+/// `Σ_t A_t[c] X_t[d] + Σ_t B_t[d] X_t[c] + δ_cd iso`, where `A_0 = Vλ g_α`,
+/// `A_{1+l} = λVh_l²/12 G^l_α`, `B_0 = Vμ g_α`, `B_{1+l} = μVh_l²/12 G^l_α` and
+/// `iso = Vμ g_α·g_β + Σ_l μVh_l²/12 G^l_α·G^l_β + κ N_α N_β` (module docs); the nine entries
+/// are formed in registers per β and added straight into the row block.
 fn add_stiffness_row(
     rows: &mut [f64],
     width: usize,
@@ -227,42 +224,38 @@ fn add_stiffness_row(
     f: &IpFactors,
     alpha: usize,
     columns: &[usize],
-    scratch: &mut [Vec<f64>; 9],
 ) {
     let ga: [f64; 3] = std::array::from_fn(|j| sh.grad[j][alpha]);
     let gla: [[f64; 3]; 3] = std::array::from_fn(|l| std::array::from_fn(|j| sh.hess[l][j][alpha]));
-    let na = sh.value[alpha];
-    for (cd, out) in scratch.iter_mut().enumerate() {
-        let (c, d) = (cd / 3, cd % 3);
-        out.clear();
-        out.resize(columns.len(), 0.0);
-        // μ g_β,c g_α,d + λ g_α,c g_β,d
-        axpy(out, f.v_mu * ga[d], &sh.grad[c]);
-        axpy(out, f.v_lambda * ga[c], &sh.grad[d]);
-        for ((w, gl), hess) in f.w_lambda.iter().zip(&gla).zip(&sh.hess) {
-            axpy(out, w * gl[c], &hess[d]);
+    let a: [[f64; 3]; 4] = std::array::from_fn(|t| match t {
+        0 => ga.map(|g| f.v_lambda * g),
+        _ => gla[t - 1].map(|g| f.w_lambda[t - 1] * g),
+    });
+    let b: [[f64; 3]; 4] = std::array::from_fn(|t| match t {
+        0 => ga.map(|g| f.v_mu * g),
+        _ => gla[t - 1].map(|g| f.w_mu[t - 1] * g),
+    });
+    let pin = f.pin * sh.value[alpha];
+    for (p, &col) in columns.iter().enumerate() {
+        let x: [[f64; 3]; 4] = std::array::from_fn(|t| match t {
+            0 => std::array::from_fn(|d| sh.grad[d][p]),
+            _ => std::array::from_fn(|d| sh.hess[t - 1][d][p]),
+        });
+        let mut iso = pin * sh.value[p];
+        for t in 0..4 {
+            for d in 0..3 {
+                iso += b[t][d] * x[t][d];
+            }
         }
-        // μ ∂_l H : ∂_l Hᵀ, the second-order term of −μ log J (module docs).
-        for ((w, gl), hess) in f.w_mu.iter().zip(&gla).zip(&sh.hess) {
-            axpy(out, w * gl[d], &hess[c]);
-        }
-        if c == d {
-            for j in 0..3 {
-                axpy(out, f.v_mu * ga[j], &sh.grad[j]);
-                for ((w, gl), hess) in f.w_mu.iter().zip(&gla).zip(&sh.hess) {
-                    axpy(out, w * gl[j], &hess[j]);
+        for c in 0..3 {
+            let row = &mut rows[c * width + col..c * width + col + 3];
+            for (d, out) in row.iter_mut().enumerate() {
+                let mut v = if c == d { iso } else { 0.0 };
+                for t in 0..4 {
+                    v += a[t][c] * x[t][d] + b[t][d] * x[t][c];
                 }
+                *out += v;
             }
-            if f.pin != 0.0 {
-                axpy(out, f.pin * na, &sh.value);
-            }
-        }
-    }
-    for (cd, out) in scratch.iter().enumerate() {
-        let (c, d) = (cd / 3, cd % 3);
-        let row = &mut rows[c * width..(c + 1) * width];
-        for (&col, &v) in columns.iter().zip(out.iter()) {
-            row[col + d] += v;
         }
     }
 }
@@ -275,27 +268,17 @@ fn add_mass_row(
     f: &IpFactors,
     alpha: usize,
     columns: &[usize],
-    scratch: &mut [Vec<f64>; 9],
 ) {
-    let out = &mut scratch[0];
-    out.clear();
-    out.resize(columns.len(), 0.0);
-    axpy(out, f.rho_v * sh.value[alpha], &sh.value);
-    for l in 0..3 {
-        axpy(out, f.rho_w[l] * sh.grad[l][alpha], &sh.grad[l]);
-    }
-    for c in 0..3 {
-        let row = &mut rows[c * width..(c + 1) * width];
-        for (&col, &v) in columns.iter().zip(out.iter()) {
-            row[col + c] += v;
+    let na = f.rho_v * sh.value[alpha];
+    let ga: [f64; 3] = std::array::from_fn(|l| f.rho_w[l] * sh.grad[l][alpha]);
+    for (p, &col) in columns.iter().enumerate() {
+        let v = na * sh.value[p]
+            + ga[0] * sh.grad[0][p]
+            + ga[1] * sh.grad[1][p]
+            + ga[2] * sh.grad[2][p];
+        for c in 0..3 {
+            rows[c * width + col + c] += v;
         }
-    }
-}
-
-/// `y += a x`.
-fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
-    for (y, x) in y.iter_mut().zip(x) {
-        *y += a * x;
     }
 }
 
