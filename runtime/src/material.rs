@@ -52,8 +52,9 @@ pub type Matrix9 = SMatrix<f64, 9, 9>;
 /// The constitutive model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum MaterialModel {
-    /// Compressible Neo-Hookean with the cuboid terms of seed eq. 12–14 (the default; its
-    /// tangent at rest is the model's stiffness matrix K).
+    /// Compressible Neo-Hookean with the cuboid terms of seed eq. 12–14 plus the second-order
+    /// term of `log J` (module docs; the default, and its tangent at rest is the model's
+    /// stiffness matrix K).
     #[default]
     NeoHookean,
     /// As-rigid-as-possible, seed eq. 7–8.
