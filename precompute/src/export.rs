@@ -3,16 +3,16 @@
 
 use std::path::Path;
 
+use pienerf_runtime::io::model_h5::{self, FullSpace};
+use pienerf_runtime::io::pack;
 use pienerf_runtime::model::{
     Cubature, FORMAT_VERSION, IntegrationPointData, ModeData, Provenance, ReducedModel,
     RigidProperties,
 };
-use pienerf_runtime::model_h5::{self, FullSpace};
-use pienerf_runtime::pack;
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::qgmls::ShapeFunctions;
+use crate::meshless::qgmls::ShapeFunctions;
 use crate::sampling::IntegrationPoints;
 
 /// Modes in kernel-DOF space: `vectors[m·dofs + d]` (column-major `dofs × r`).

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use pienerf_runtime::ReducedModel;
-use pienerf_runtime::model_h5::{self, FullSpace};
+use pienerf_runtime::io::model_h5::{self, FullSpace};
 use serde_json::{Value, json};
 
 use crate::error::Result;

@@ -1,29 +1,21 @@
 //! pienerf precompute: turns a captured scene into a reduced-order elastodynamic model.
 //!
-//! Data flow (DESIGN §3): [`scene`] import → [`sampling`] of integration points → [`kernels`]
-//! placement → [`qgmls`] shape functions → [`assembly`] of K and M → [`modal`] analysis →
-//! [`export`] to `model.h5` and `model.pien`.
+//! Modules follow the data flow (DESIGN §3, `docs/ARCHITECTURE.md`): [`import`] of the scene →
+//! [`sampling`] of integration points → [`meshless`] kernels, supports and Q-GMLS shape
+//! functions → [`mechanics`] (assembly of K and M, the full-space nonlinear reference, statics)
+//! → [`reduction`] (modal analysis, modal derivatives, cubature) → [`export`] to `model.h5`
+//! and `model.pien`. [`pipeline`] runs the stages in order; [`inspect`] summarises a model;
+//! [`bench`] holds the measurement tools behind `deform-bench`.
 
-pub mod assembly;
-pub mod cubature;
-pub mod deform_bench;
+pub mod bench;
 pub mod error;
 pub mod export;
-pub mod fullspace;
+pub mod import;
 pub mod inspect;
-pub mod kernels;
-pub mod mesh;
-pub mod mesh_ply;
-pub mod modal;
-pub mod modal_derivatives;
+pub mod mechanics;
+pub mod meshless;
 pub mod pipeline;
-pub mod pointcloud;
-pub mod qgmls;
+pub mod reduction;
 pub mod sampling;
-pub mod scene;
-pub mod statics;
-pub mod supports;
-pub mod voxelize;
-pub mod winding;
 
 pub use error::{Error, Result};

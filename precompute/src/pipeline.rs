@@ -4,25 +4,25 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use faer::Mat;
+use pienerf_runtime::io::model_h5::FullSpace;
 use pienerf_runtime::model::{Cubature, Provenance};
-use pienerf_runtime::model_h5::FullSpace;
 use serde_json::json;
 
-use crate::assembly::{self, Operator};
-use crate::cubature::{self, CubatureOptions};
 use crate::error::{Error, Result};
 use crate::export;
-use crate::fullspace::NonlinearModel;
-use crate::kernels::{self, KernelOptions};
-use crate::modal::{self, ModalOptions};
-use crate::modal_derivatives::{
+use crate::import::scene::{self, SampleSettings};
+use crate::mechanics::assembly::{self, Operator};
+use crate::mechanics::fullspace::NonlinearModel;
+use crate::meshless::kernels::{self, KernelOptions};
+use crate::meshless::qgmls::{self, Basis};
+use crate::meshless::supports;
+use crate::reduction::cubature::{self, CubatureOptions};
+use crate::reduction::modal::{self, ModalOptions};
+use crate::reduction::modal_derivatives::{
     self, BASIS_KIND_LINEAR_MODES, BASIS_KIND_MODAL_DERIVATIVES, DerivativeBasis,
 };
-use crate::qgmls::{self, Basis};
 use crate::sampling::{IntegrationPoints, Material, PinBox};
-use crate::scene::{self, SampleSettings};
-use crate::supports;
-use pienerf_runtime::material::MaterialModel;
+use pienerf_runtime::sim::material::MaterialModel;
 
 /// Default number of modes, rigid ones included (6 rigid + 14 elastic for a free body).
 pub const DEFAULT_MODES: usize = 20;
@@ -71,7 +71,7 @@ pub struct BuildOptions {
     pub progress: bool,
     /// Replace the linear elastic modes by the mass-PCA basis of the modes and their modal
     /// derivatives (`--modal-derivatives`): the derivatives of all elastic modes computed, PCA
-    /// to the same number of elastic vectors (see [`crate::modal_derivatives`]).
+    /// to the same number of elastic vectors (see [`crate::reduction::modal_derivatives`]).
     pub modal_derivatives: bool,
     /// Fit a cubature (`--cubature N`, `--cubature-error E`) and store it in the model.
     pub cubature: Option<CubatureSettings>,
@@ -384,8 +384,8 @@ fn check_output_path(path: &Path) -> Result<()> {
 }
 
 fn solve_modes(
-    k: &pienerf_runtime::sparse::CsrMatrix,
-    m: &pienerf_runtime::sparse::CsrMatrix,
+    k: &pienerf_runtime::math::sparse::CsrMatrix,
+    m: &pienerf_runtime::math::sparse::CsrMatrix,
     kernels: &kernels::Kernels,
     ips: &IntegrationPoints,
     opts: &BuildOptions,
@@ -430,8 +430,8 @@ fn derivative_basis(
     ips: &IntegrationPoints,
     kernels: &kernels::Kernels,
     sf: &qgmls::ShapeFunctions,
-    k: &pienerf_runtime::sparse::CsrMatrix,
-    m: &pienerf_runtime::sparse::CsrMatrix,
+    k: &pienerf_runtime::math::sparse::CsrMatrix,
+    m: &pienerf_runtime::math::sparse::CsrMatrix,
     modal: &modal::ModalResult,
     progress: bool,
 ) -> Result<DerivativeBasis> {
@@ -481,8 +481,8 @@ fn fit_cubature(
 fn replace_basis(
     modal: &mut modal::ModalResult,
     basis: DerivativeBasis,
-    k: &pienerf_runtime::sparse::CsrMatrix,
-    m: &pienerf_runtime::sparse::CsrMatrix,
+    k: &pienerf_runtime::math::sparse::CsrMatrix,
+    m: &pienerf_runtime::math::sparse::CsrMatrix,
 ) {
     let q = basis.rigid_modes;
     let residuals = modal::relative_residuals(k, m, &basis.eigenvalues, basis.vectors.as_ref());
@@ -518,8 +518,8 @@ fn column_major(v: &Mat<f64>) -> Vec<f64> {
 fn full_space(
     kernels: &kernels::Kernels,
     opts: &BuildOptions,
-    stiffness: pienerf_runtime::sparse::CsrMatrix,
-    mass: pienerf_runtime::sparse::CsrMatrix,
+    stiffness: pienerf_runtime::math::sparse::CsrMatrix,
+    mass: pienerf_runtime::math::sparse::CsrMatrix,
     modal: &modal::ModalResult,
     dofs: usize,
 ) -> FullSpace {

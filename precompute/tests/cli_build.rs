@@ -4,8 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use pienerf_precompute::mesh::TriangleMesh;
-use pienerf_runtime::ply::{Element, PlyFormat, ScalarType, write_ply};
+use pienerf_precompute::import::mesh::TriangleMesh;
+use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType, write_ply};
 
 fn precompute(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-precompute"))
@@ -170,7 +170,7 @@ fn build_with_modal_derivatives_exports_an_m_orthonormal_pca_basis() {
         .map(|x| x.as_f64().unwrap())
         .collect();
     assert!(f[6..].windows(2).all(|w| w[0] <= w[1]) && f[6] > 0.0);
-    let full = pienerf_runtime::model_h5::read_full_space(&out)
+    let full = pienerf_runtime::io::model_h5::read_full_space(&out)
         .unwrap()
         .expect("full-space data");
     assert_eq!(full.basis_kind, "modal-derivatives-pca");

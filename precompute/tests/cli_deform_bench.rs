@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use pienerf_precompute::mesh::TriangleMesh;
+use pienerf_precompute::import::mesh::TriangleMesh;
 
 fn precompute(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-precompute"))
@@ -84,8 +84,8 @@ fn deform_bench_scores_warps_and_rejects_bad_input() {
     assert_eq!(&png[..4], b"\x89PNG");
 
     let bare = dir.path().join("bare.h5");
-    let m = pienerf_runtime::model_h5::read_model(Path::new(&model)).unwrap();
-    pienerf_runtime::model_h5::write_model(&bare, &m, None).unwrap();
+    let m = pienerf_runtime::io::model_h5::read_model(Path::new(&model)).unwrap();
+    pienerf_runtime::io::model_h5::write_model(&bare, &m, None).unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["--deformation", "wobble"], "wobble"),
         (vec!["--deformation", "squash:1.5"], "squash"),

@@ -3,8 +3,8 @@
 use std::path::Path;
 use std::process::Command;
 
+use pienerf_runtime::io::model_h5;
 use pienerf_runtime::model::testing::synthetic;
-use pienerf_runtime::model_h5;
 
 /// HDF5 opens files without close-on-exec: a file another test thread is writing can stay
 /// locked inside a spawned child. The tests of this binary therefore run one at a time.

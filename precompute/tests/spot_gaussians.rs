@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use pienerf_runtime::field::RadianceField;
 use pienerf_runtime::field::gaussians::{GaussianField, SH_C0};
-use pienerf_runtime::ply::{Element, PlyFormat, ScalarType, write_ply};
+use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType, write_ply};
 
 /// Number of splats.
 const SPLATS: usize = 40_000;
@@ -37,8 +37,9 @@ impl Lcg {
 #[ignore]
 fn write_spot_gaussians() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mesh = pienerf_precompute::mesh::read_obj(&root.join("data/spot/spot_triangulated.obj"))
-        .expect("read Spot");
+    let mesh =
+        pienerf_precompute::import::mesh::read_obj(&root.join("data/spot/spot_triangulated.obj"))
+            .expect("read Spot");
     let out = std::env::var_os("SPOT_3DGS")
         .map(PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join("spot_3dgs.ply"));

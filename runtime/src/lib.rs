@@ -1,29 +1,22 @@
 //! pienerf runtime: the reduced-order model, its dynamics, ray warping and a reference renderer.
 //!
-//! Built with `default-features = false` it is an embeddable core with no HDF5, command-line or
-//! image dependencies; it then loads models from the compact `.pien` pack ([`pack`]).
+//! Modules follow the runtime's data flow (see `docs/ARCHITECTURE.md`):
+//! [`model`] (the reduced model and its state) → [`sim`] (material, reduced forces, time
+//! stepping) → [`warp`] (deformed space → rest space) → [`field`] (radiance fields) →
+//! [`render`] (cameras and the volume renderer); [`io`] reads and writes every file form and
+//! [`math`] holds the small numerical building blocks shared by all of them.
+//!
+//! Built with `default-features = false` it is an embeddable core with no HDF5 dependency;
+//! it then loads models from the compact `.pien` pack ([`io::pack`]).
 
-pub mod atomic;
-pub mod camera;
-pub mod dynamics;
 pub mod error;
-pub mod fd;
 pub mod field;
-pub mod forces;
-pub mod material;
+pub mod io;
+pub mod math;
 pub mod model;
-pub mod pack;
-pub mod ply;
 pub mod render;
-pub mod sparse;
-pub mod state;
-pub mod trajectory;
+pub mod sim;
 pub mod warp;
-
-#[cfg(feature = "hdf5")]
-pub mod h5util;
-#[cfg(feature = "hdf5")]
-pub mod model_h5;
 
 pub use error::{Error, Result};
 pub use model::ReducedModel;

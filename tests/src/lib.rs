@@ -44,7 +44,7 @@ pub fn box_ips(
 
 /// Writes an axis-aligned box `[min, max]` as an OBJ triangle mesh (outward normals).
 pub fn write_box_obj(path: &std::path::Path, min: [f64; 3], max: [f64; 3]) {
-    pienerf_precompute::mesh::TriangleMesh::cuboid(min, max)
+    pienerf_precompute::import::mesh::TriangleMesh::cuboid(min, max)
         .write_obj(path)
         .expect("write box OBJ");
 }
@@ -62,10 +62,10 @@ pub fn max_relative_error(computed: &[f64], reference: &[f64]) -> f64 {
 /// model of its lowest modes (what `build` would write, without files).
 pub struct BoxModel {
     pub ips: IntegrationPoints,
-    pub kernels: pienerf_precompute::kernels::Kernels,
-    pub shapes: pienerf_precompute::qgmls::ShapeFunctions,
-    pub stiffness: pienerf_runtime::sparse::CsrMatrix,
-    pub mass: pienerf_runtime::sparse::CsrMatrix,
+    pub kernels: pienerf_precompute::meshless::kernels::Kernels,
+    pub shapes: pienerf_precompute::meshless::qgmls::ShapeFunctions,
+    pub stiffness: pienerf_runtime::math::sparse::CsrMatrix,
+    pub mass: pienerf_runtime::math::sparse::CsrMatrix,
     pub model: pienerf_runtime::ReducedModel,
 }
 
@@ -80,7 +80,10 @@ pub fn box_model(
     kernels: usize,
     modes: usize,
 ) -> BoxModel {
-    use pienerf_precompute::{assembly, export, kernels as kern, modal, qgmls};
+    use pienerf_precompute::export;
+    use pienerf_precompute::mechanics::assembly;
+    use pienerf_precompute::meshless::{kernels as kern, qgmls};
+    use pienerf_precompute::reduction::modal;
     let ips = box_ips(min, max, spacing, material, pinned);
     let opts = kern::KernelOptions {
         target_count: kernels,

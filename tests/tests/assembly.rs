@@ -2,12 +2,12 @@
 //! static cantilever against Timoshenko beam theory; the locking study (quadratic vs linear).
 
 use nalgebra::{DMatrix, SymmetricEigen};
-use pienerf_precompute::assembly::{self, Operator};
-use pienerf_precompute::kernels::{self, KernelOptions, Kernels};
-use pienerf_precompute::qgmls::{self, Basis, ShapeFunctions};
+use pienerf_precompute::mechanics::assembly::{self, Operator};
+use pienerf_precompute::mechanics::statics;
+use pienerf_precompute::meshless::kernels::{self, KernelOptions, Kernels};
+use pienerf_precompute::meshless::qgmls::{self, Basis, ShapeFunctions};
 use pienerf_precompute::sampling::IntegrationPoints;
-use pienerf_precompute::statics;
-use pienerf_runtime::sparse::CsrMatrix;
+use pienerf_runtime::math::sparse::CsrMatrix;
 use pienerf_tests::{STEEL, box_ips};
 
 fn discretise(

@@ -4,16 +4,19 @@
 
 use std::time::Instant;
 
-use pienerf_precompute::cubature::{self, CubatureOptions};
-use pienerf_precompute::fullspace::{self, NonlinearModel};
+use pienerf_precompute::export;
+use pienerf_precompute::mechanics::fullspace::{self, NonlinearModel};
+use pienerf_precompute::mechanics::statics;
+use pienerf_precompute::meshless::qgmls;
+use pienerf_precompute::reduction::cubature::{self, CubatureOptions};
+use pienerf_precompute::reduction::{modal, modal_derivatives};
 use pienerf_precompute::sampling::Material;
-use pienerf_precompute::{export, modal, modal_derivatives, qgmls, statics};
 use pienerf_runtime::ReducedModel;
-use pienerf_runtime::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
-use pienerf_runtime::forces::{Quadrature, ReducedForces};
-use pienerf_runtime::material::MaterialModel;
 use pienerf_runtime::model::Cubature;
-use pienerf_runtime::state::State;
+use pienerf_runtime::model::state::State;
+use pienerf_runtime::sim::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
+use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
+use pienerf_runtime::sim::material::MaterialModel;
 use pienerf_tests::{BoxModel, box_model};
 
 /// Soft rubber, as `build` defaults to.
@@ -486,7 +489,7 @@ fn bench_spot_steps_per_second() {
         Ok(p) => std::path::PathBuf::from(p),
         Err(_) => build_spot(dir.path()),
     };
-    let model = pienerf_runtime::model_h5::read_model(&path).unwrap();
+    let model = pienerf_runtime::io::model_h5::read_model(&path).unwrap();
     eprintln!(
         "Spot: {} IPs, {} modes, RAYON_NUM_THREADS={:?}",
         model.ips.len(),
@@ -646,9 +649,9 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
     assert!(json["seconds"]["cubature"].as_f64().unwrap() >= 0.0);
     for path in [out.clone(), out.with_extension("pien")] {
         let model = if path.extension().unwrap() == "h5" {
-            pienerf_runtime::model_h5::read_model(&path).unwrap()
+            pienerf_runtime::io::model_h5::read_model(&path).unwrap()
         } else {
-            pienerf_runtime::pack::read(&path).unwrap()
+            pienerf_runtime::io::pack::read(&path).unwrap()
         };
         assert_eq!(model.cubature.ip_index.len(), points);
         assert_eq!(model.cubature.training_error, Some(training));

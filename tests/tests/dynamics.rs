@@ -1,10 +1,12 @@
 //! The runtime's reduced nonlinear dynamics on real Q-GMLS models: statics against the
 //! full-space linear solve, energy conservation of undamped Newmark, and stress runs.
 
-use pienerf_precompute::{qgmls, sampling::Material, statics};
-use pienerf_runtime::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
-use pienerf_runtime::forces::{Quadrature, ReducedForces};
-use pienerf_runtime::material::MaterialModel;
+use pienerf_precompute::mechanics::statics;
+use pienerf_precompute::meshless::qgmls;
+use pienerf_precompute::sampling::Material;
+use pienerf_runtime::sim::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
+use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
+use pienerf_runtime::sim::material::MaterialModel;
 use pienerf_tests::{STEEL, box_model};
 
 /// Soft rubber, as `build` defaults to.

@@ -1,9 +1,9 @@
 //! `build` at default settings against the CalculiX quadratic-FEM references of REFERENCE §3
 //! (steel: E = 210 GPa, ν = 0.3, ρ = 7850 kg/m³).
 
-use pienerf_precompute::kernels::KernelOptions;
+use pienerf_precompute::meshless::kernels::KernelOptions;
+use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::pipeline::{self, BuildOptions, BuildReport};
-use pienerf_precompute::qgmls::Basis;
 use pienerf_precompute::sampling::PinBox;
 use pienerf_tests::{STEEL, max_relative_error, write_box_obj};
 

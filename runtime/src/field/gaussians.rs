@@ -26,7 +26,7 @@ use nalgebra::Point3;
 
 use super::{Aabb, RadianceField};
 use crate::error::{Error, Result};
-use crate::ply::read_ply_filtered;
+use crate::io::ply::read_ply_filtered;
 
 /// Degree-0 real spherical-harmonic constant, 1/(2√π).
 pub const SH_C0: f64 = 0.282_094_791_773_878_14;
@@ -410,7 +410,7 @@ pub fn read_splats(path: &Path) -> Result<Vec<Splat>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ply::{Element, PlyFormat, ScalarType, write_ply};
+    use crate::io::ply::{Element, PlyFormat, ScalarType, write_ply};
 
     fn splat(
         position: [f64; 3],

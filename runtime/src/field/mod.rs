@@ -8,8 +8,6 @@
 use nalgebra::Point3;
 pub mod gaussians;
 pub mod grid;
-#[cfg(feature = "hdf5")]
-pub mod grid_h5;
 pub use grid::RadianceGrid;
 
 /// Axis-aligned box in scene units.

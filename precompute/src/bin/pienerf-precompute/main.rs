@@ -1,0 +1,261 @@
+//! `pienerf-precompute`: scene → reduced model, and model inspection.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use pienerf_precompute::meshless::kernels::KernelOptions;
+use pienerf_precompute::meshless::qgmls::Basis;
+use pienerf_precompute::pipeline::{self, BuildOptions};
+use pienerf_precompute::sampling::{Material, PinBox};
+use pienerf_precompute::{Error, inspect};
+
+#[derive(Parser)]
+#[command(
+    name = "pienerf-precompute",
+    version,
+    about = "Build reduced-order elastodynamic models of captured objects"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build a reduced model from a scene (radiance grid .h5, 3DGS .ply, PIE-NeRF point .ply,
+    /// or a mesh .obj/.ply/.off): writes MODEL.h5 and MODEL.pien.
+    Build(BuildArgs),
+    /// Voxelize a mesh (with its texture) into a radiance grid .h5.
+    Voxelize {
+        /// The mesh (.obj with .mtl/texture, .ply, .off).
+        mesh: PathBuf,
+        /// Output radiance grid (.h5).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Cells along the longest bounding-box edge.
+        #[arg(long, default_value_t = 128)]
+        resolution: usize,
+    },
+    /// Summarise a model file: counts, memory, frequency table, provenance.
+    Inspect {
+        /// The model (.h5) to inspect.
+        model: PathBuf,
+        /// Print a machine-readable JSON summary instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Warp-fidelity benchmark: an analytic deformation projected onto the model's Q-GMLS
+    /// space, rendered with a warp, scored against the analytic inverse map.
+    DeformBench(pienerf_precompute::bench::deform_bench::DeformBenchArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BasisArg {
+    Quadratic,
+    Linear,
+}
+
+#[derive(Args)]
+struct BuildArgs {
+    /// The scene file.
+    scene: PathBuf,
+    /// Output model (.h5); the .pien pack is written beside it.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Modes to compute, rigid ones included (a free body has 6).
+    #[arg(long, default_value_t = pipeline::DEFAULT_MODES)]
+    modes: usize,
+    /// Number of Q-GMLS kernels [default: 800, or IPs/16 when fewer].
+    #[arg(long)]
+    kernels: Option<usize>,
+    /// Integration-point grid spacing in scene units [default: about 12,000 IPs].
+    #[arg(long)]
+    ip_spacing: Option<f64>,
+    /// Young's modulus, Pa.
+    #[arg(long, default_value_t = Material::default().young)]
+    young: f64,
+    /// Poisson's ratio.
+    #[arg(long, default_value_t = Material::default().poisson)]
+    poisson: f64,
+    /// Mass density, kg/m³.
+    #[arg(long, default_value_t = Material::default().density)]
+    density: f64,
+    /// Pin the IPs inside a box X0 Y0 Z0 X1 Y1 Z1 (scene units); repeatable.
+    #[arg(long, num_args = 6, value_names = ["X0", "Y0", "Z0", "X1", "Y1", "Z1"], action = clap::ArgAction::Append, allow_negative_numbers = true)]
+    pin_box: Vec<f64>,
+    /// Export the mass-PCA basis of the elastic modes and their modal derivatives (Barbič &
+    /// James 2005) instead of the linear modes; same number of modes.
+    #[arg(long)]
+    modal_derivatives: bool,
+    /// Fit a cubature of at most N integration points (An et al. 2008) and store it in the
+    /// model; the runtime then evaluates the nonlinear forces at those points only.
+    #[arg(long, value_name = "N")]
+    cubature: Option<usize>,
+    /// Relative training error at which the cubature fit stops.
+    #[arg(long, value_name = "E", default_value_t = pienerf_precompute::reduction::cubature::DEFAULT_ERROR_TARGET, requires = "cubature")]
+    cubature_error: f64,
+    /// Polynomial basis of the GMLS fit.
+    #[arg(long, value_enum, default_value = "quadratic")]
+    basis: BasisArg,
+    /// Metres per scene unit.
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// Print a machine-readable JSON summary on standard output.
+    #[arg(long)]
+    json: bool,
+}
+
+impl BuildArgs {
+    fn options(&self) -> BuildOptions {
+        let pins = self
+            .pin_box
+            .chunks_exact(6)
+            .map(|b| PinBox {
+                min: [b[0].min(b[3]), b[1].min(b[4]), b[2].min(b[5])],
+                max: [b[0].max(b[3]), b[1].max(b[4]), b[2].max(b[5])],
+            })
+            .collect();
+        BuildOptions {
+            scene: self.scene.clone(),
+            output: self.output.clone(),
+            modes: self.modes,
+            kernels: KernelOptions::default(),
+            kernel_count: self.kernels,
+            ip_spacing: self.ip_spacing,
+            material: Material {
+                young: self.young,
+                poisson: self.poisson,
+                density: self.density,
+            },
+            pins,
+            basis: match self.basis {
+                BasisArg::Quadratic => Basis::Quadratic,
+                BasisArg::Linear => Basis::Linear,
+            },
+            scale: self.scale,
+            command_line: std::env::args().collect::<Vec<_>>().join(" "),
+            progress: !self.json,
+            modal_derivatives: self.modal_derivatives,
+            cubature: self.cubature.map(|max_points| pipeline::CubatureSettings {
+                max_points,
+                error_target: self.cubature_error,
+            }),
+        }
+    }
+}
+
+/// Exit status for bad input or usage.
+const EXIT_BAD_INPUT: u8 = 2;
+/// Exit status for internal failures.
+const EXIT_INTERNAL: u8 = 1;
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let code = exit_code(&e);
+            let msg = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {msg}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn exit_code(e: &anyhow::Error) -> u8 {
+    match e.downcast_ref::<Error>() {
+        Some(Error::Numerical(_)) => EXIT_INTERNAL,
+        Some(_) => EXIT_BAD_INPUT,
+        None => EXIT_INTERNAL,
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Build(args) => {
+            let report = pipeline::build(&args.options())?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+            } else {
+                print_build(&args, &report);
+            }
+        }
+        Command::Voxelize {
+            mesh,
+            output,
+            resolution,
+        } => {
+            let mesh = pienerf_precompute::import::scene::load_mesh(&mesh)?;
+            let bar = pipeline::progress_bar(1, "voxelize");
+            let progress = |done: usize, total: usize| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            };
+            let grid = pienerf_precompute::import::voxelize::voxelize_with_progress(
+                &mesh,
+                resolution,
+                Some(&progress),
+            )?;
+            bar.finish_and_clear();
+            pienerf_runtime::io::grid_h5::write_grid(&output, &grid)?;
+            let [x, y, z] = grid.dims;
+            println!("wrote {} ({x}×{y}×{z} cells)", output.display());
+        }
+        Command::DeformBench(args) => pienerf_precompute::bench::deform_bench::cli(&args)?,
+        Command::Inspect { model, json } => {
+            let summary = inspect::load(&model)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&summary.to_json())?);
+            } else {
+                print!("{}", summary.to_text());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
+    println!(
+        "{}: {} IPs ({} pinned, {:.6} m³), {} kernels, {} DOFs, K nnz {}",
+        args.output.display(),
+        r.ips,
+        r.pinned_ips,
+        r.total_volume,
+        r.kernels,
+        r.dofs,
+        r.stiffness_nnz
+    );
+    println!(
+        "coverage min/median/max {}/{}/{}, worst condition {:.2e}",
+        r.coverage.min, r.coverage.median, r.coverage.max, r.coverage.worst_condition
+    );
+    println!("   #  frequency (Hz)   residual");
+    for (i, (f, res)) in r.frequencies_hz().iter().zip(&r.residuals).enumerate() {
+        let kind = if i < r.rigid_modes { "  rigid" } else { "" };
+        println!("{i:4}  {f:14.4}   {res:.1e}{kind}");
+    }
+    if let Some(c) = &r.cubature {
+        println!(
+            "cubature: {} points, training error {:.2}%, held-back poses {:.2}% (worst {:.2}%)",
+            c.points,
+            100.0 * c.training_error,
+            100.0 * c.validation_error,
+            100.0 * c.validation_max
+        );
+    }
+    let stages: Vec<String> = r
+        .seconds
+        .0
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.2}"))
+        .collect();
+    println!("seconds: {}", stages.join(", "));
+}

@@ -1,0 +1,134 @@
+//! Scene import: recognises the input format and turns it into integration points.
+//!
+//! | input | recognised by | becomes |
+//! |---|---|---|
+//! | radiance grid `.h5` | extension `.h5`/`.hdf5` | trilinear [`RadianceGrid`] field, sampled |
+//! | 3DGS `.ply` | PLY header with `opacity`, `scale_0`, `rot_0` | Gaussian field, sampled with δ = 1 |
+//! | PIE-NeRF points `.ply` | PLY vertices with `vp` or `mass`, no faces | IPs as they are |
+//! | mesh `.ply` | PLY with a face element | mesh field (winding number), sampled |
+//! | mesh `.obj`, `.off` | extension | mesh field (winding number), sampled |
+
+use std::path::Path;
+
+use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP};
+
+use crate::error::{Error, Result};
+use crate::import::mesh::TriangleMesh;
+use crate::sampling::{IntegrationPoints, Material, PinBox, SamplingOptions};
+
+/// A loaded scene.
+pub enum Scene {
+    /// A radiance grid to sample.
+    Field(Box<dyn RadianceField>),
+    /// 3D Gaussian splats to sample (with the α step suited to splat densities).
+    Gaussians(Box<GaussianField>),
+    /// A triangle mesh (sampled through its winding-number field).
+    Mesh(Box<TriangleMesh>),
+    /// A PIE-NeRF point cloud: integration points taken as they are.
+    Points(PointCloudPath),
+}
+
+/// Point clouds are read together with the material and pins, so the path is kept.
+pub struct PointCloudPath(pub std::path::PathBuf);
+
+/// Sampling settings shared by every scene kind.
+#[derive(Clone, Debug)]
+pub struct SampleSettings {
+    /// IP spacing, scene units (`None`: the sampler's default).
+    pub spacing: Option<f64>,
+    /// Metres per scene unit.
+    pub scale: f64,
+    pub material: Material,
+    pub pins: Vec<PinBox>,
+    pub progress: bool,
+}
+
+fn extension(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+/// Loads a scene file of any supported kind.
+pub fn load(path: &Path) -> Result<Scene> {
+    if path.is_dir() {
+        return Err(Error::input(path, "is a directory, expected a scene file"));
+    }
+    if !path.exists() {
+        return Err(Error::input(path, "no such file"));
+    }
+    match extension(path).as_str() {
+        "h5" | "hdf5" => Ok(Scene::Field(Box::new(
+            pienerf_runtime::io::grid_h5::read_grid(path)?,
+        ))),
+        "obj" => Ok(Scene::Mesh(Box::new(crate::import::mesh::read_obj(path)?))),
+        "off" => Ok(Scene::Mesh(Box::new(crate::import::mesh::read_off(path)?))),
+        "ply" => load_ply(path),
+        other => Err(Error::input(
+            path,
+            format!("unsupported scene extension '.{other}' (expected .h5, .ply, .obj or .off)"),
+        )),
+    }
+}
+
+fn load_ply(path: &Path) -> Result<Scene> {
+    use crate::import::pointcloud::PlyKind;
+    match crate::import::pointcloud::classify_ply(path)? {
+        PlyKind::Gaussians => Ok(Scene::Gaussians(Box::new(GaussianField::from_ply(path)?))),
+        PlyKind::PointCloud => Ok(Scene::Points(PointCloudPath(path.to_path_buf()))),
+        PlyKind::Mesh => Ok(Scene::Mesh(Box::new(
+            crate::import::mesh::ply::read_ply_mesh(path)?,
+        ))),
+    }
+}
+
+/// Integration points of a loaded scene.
+pub fn integration_points(
+    scene: Scene,
+    path: &Path,
+    settings: &SampleSettings,
+) -> Result<IntegrationPoints> {
+    let mut options = SamplingOptions {
+        spacing: settings.spacing,
+        scale: settings.scale,
+        material: settings.material,
+        pins: settings.pins.clone(),
+        ..SamplingOptions::default()
+    };
+    let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {
+        if options.spacing.is_none() {
+            options.spacing = Some(crate::sampling::default_spacing(field, options)?);
+        }
+        crate::sampling::sample_field(field, options).map(|(ips, _)| ips)
+    };
+    let ips = match scene {
+        Scene::Field(field) => sample(field.as_ref(), &mut options)?,
+        Scene::Gaussians(field) => {
+            options.delta = SUGGESTED_ALPHA_STEP;
+            sample(field.as_ref(), &mut options)?
+        }
+        Scene::Mesh(mesh) => {
+            let field = crate::import::voxelize::MeshField::new(*mesh)?;
+            sample(&field, &mut options)?
+        }
+        Scene::Points(p) => crate::import::pointcloud::read_point_cloud(
+            &p.0,
+            settings.scale,
+            settings.material,
+            &settings.pins,
+        )?,
+    };
+    if ips.is_empty() {
+        return Err(Error::input(path, "the scene has no occupied volume"));
+    }
+    Ok(ips)
+}
+
+/// Loads a mesh file (`.obj`, `.off`, or a PLY with faces) for voxelization.
+pub fn load_mesh(path: &Path) -> Result<TriangleMesh> {
+    match load(path)? {
+        Scene::Mesh(m) => Ok(*m),
+        _ => Err(Error::input(path, "not a triangle mesh")),
+    }
+}

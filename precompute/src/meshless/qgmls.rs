@@ -1,0 +1,1264 @@
+//! Q-GMLS shape functions (seed §A) evaluated at integration points.
+//!
+//! # DOF layout (fixed; the assembly, export and tests rely on it)
+//! Each kernel i carries S "slots" (S = 10 for [`Basis::Quadratic`], 4 for [`Basis::Linear`]),
+//! each slot a 3-vector (x, y, z components), so 3S DOFs per kernel. Global DOF index:
+//! `(i·S + a)·3 + c`. Slot meaning, with r_i the kernel's support radius (so every DOF has
+//! units of length):
+//! - a = 0: displacement u(x_i)
+//! - a = 1, 2, 3: r_i ∂u/∂x, r_i ∂u/∂y, r_i ∂u/∂z at x_i
+//! - a = 4..9 (quadratic only): r_i² ∂²u/∂x², ∂²u/∂x∂y, ∂²u/∂x∂z, ∂²u/∂y², ∂²u/∂y∂z, ∂²u/∂z²
+//!
+//! The interpolated field is `u(x) = Σ_i Σ_a N_i^a(x) q_{i,a}`.
+//!
+//! # The fit
+//! Kernel i has weight `w_i(x) = W((x − x_i)/r_i)`, `W(d) = (1 − |d|²)³` for |d| < 1, else 0
+//! (C² at the support boundary). Its S×S *functional matrix* `P_i` has as rows the slot
+//! functionals applied to the monomials `p`: row 0 = `p(x_i)`, rows 1–3 = `r_i ∂_j p(x_i)`, rows
+//! 4–9 = `r_i² ∂_j∂_k p(x_i)` in the slot order above. The GMLS fit at x minimises
+//! `Σ_i w_i(x) |P_i a − q_i|²`, so with `G(x) = Σ_i w_i P_iᵀP_i` and `b(x) = G⁻¹p(x)`:
+//! `N_i^a(x) = w_i(x) (P_i b(x))_a`. Derivatives follow from
+//! `b_,j = G⁻¹(p_,j − G_,j b)` and `b_,jk = G⁻¹(p_,jk − G_,jk b − G_,j b_,k − G_,k b_,j)`.
+//!
+//! The monomials are taken in a local frame centred at the evaluation point X and scaled by
+//! the mean radius s of the covering kernels, `p̂(y) = p((y − X)/s)`. The MLS result does not
+//! depend on that choice (it changes the basis by an invertible linear map), but it keeps G
+//! well conditioned and makes the shape functions invariant to translating or scaling the
+//! scene. All derivatives are taken in the scaled coordinates ξ = (x − X)/s and converted.
+
+use crate::meshless::kernels::Kernels;
+use crate::{Error, Result};
+use nalgebra::{Cholesky, SMatrix, SVector};
+use rayon::prelude::*;
+
+/// Polynomial basis of the GMLS fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Basis {
+    /// 10 monomials up to degree 2, 30 DOFs per kernel.
+    #[default]
+    Quadratic,
+    /// 4 monomials up to degree 1, 12 DOFs per kernel (for the locking comparison).
+    Linear,
+}
+
+impl Basis {
+    /// Slots (scalar shape functions) per kernel: 10 or 4.
+    pub fn slots(self) -> usize {
+        match self {
+            Basis::Quadratic => 10,
+            Basis::Linear => 4,
+        }
+    }
+    /// DOFs per kernel: 3 × slots.
+    pub fn dofs_per_kernel(self) -> usize {
+        3 * self.slots()
+    }
+}
+
+/// Shape functions at every IP, stored sparsely: IP k is covered by kernels
+/// `kernel_index[offset[k]..offset[k+1]]`; each such (IP, kernel) pair is an *entry* e.
+///
+/// - `value[e·S + a]` = N_i^a(X_k) (dimensionless)
+/// - `gradient[(e·S + a)·3 + j]` = ∂N_i^a/∂x_j (1/m)
+/// - `hessian[(e·S + a)·9 + 3j + l]` = ∂²N_i^a/∂x_j∂x_l (1/m², full symmetric 3×3)
+#[derive(Clone, Debug, Default)]
+pub struct ShapeFunctions {
+    pub basis: Basis,
+    pub offset: Vec<usize>,
+    pub kernel_index: Vec<u32>,
+    pub value: Vec<f64>,
+    pub gradient: Vec<f64>,
+    pub hessian: Vec<f64>,
+}
+
+impl ShapeFunctions {
+    /// Number of IPs.
+    pub fn ip_count(&self) -> usize {
+        self.offset.len().saturating_sub(1)
+    }
+    /// Entry range of IP k.
+    pub fn entries(&self, k: usize) -> std::ops::Range<usize> {
+        self.offset[k]..self.offset[k + 1]
+    }
+}
+
+/// Largest accepted condition number (2-norm, λ_max/λ_min) of the scaled moment matrix G; an IP
+/// whose G is worse is rejected, because its shape functions would lose more than ~12 of the 16
+/// significant digits.
+pub const MAX_CONDITION: f64 = 1e12;
+
+/// Index pairs (j, k), j ≤ k, of the second-derivative slots and monomials, in slot order
+/// (xx, xy, xz, yy, yz, zz).
+const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+
+/// IPs per parallel task in [`shape_functions`] (large enough to amortise scheduling).
+const POINTS_PER_TASK: usize = 64;
+
+/// Index cells per kernel: the cell edge of [`KernelIndex`] is at least the median kernel
+/// radius, and the grid has at most this many cells per kernel (bounds memory for tiny radii).
+const INDEX_CELLS_PER_KERNEL: f64 = 8.0;
+
+/// Jacobi sweeps of the eigenvalue solver behind the condition number (it converges
+/// quadratically; 10×10 SPD matrices need 5–7).
+const JACOBI_MAX_SWEEPS: usize = 30;
+
+/// Jacobi stops when the off-diagonal Frobenius norm is below this fraction of the diagonal's.
+const JACOBI_TOLERANCE: f64 = 1e-15;
+
+/// Spatial grid over kernel supports for "which kernels cover x" queries.
+///
+/// Each kernel is listed in every cell its support's bounding box overlaps, so a query reads one
+/// cell. Holds its own copy of the kernel positions and radii (metres).
+#[derive(Clone, Debug)]
+pub struct KernelIndex {
+    origin: [f64; 3],
+    cell: f64,
+    dims: [usize; 3],
+    /// CSR over cells: kernels of cell c are `items[start[c]..start[c + 1]]`, ascending.
+    start: Vec<u32>,
+    items: Vec<u32>,
+    position: Vec<[f64; 3]>,
+    radius: Vec<f64>,
+}
+
+impl KernelIndex {
+    /// Builds the index. Fails on an empty kernel set, non-finite positions or radii that are
+    /// not positive and finite.
+    pub fn new(kernels: &Kernels) -> Result<Self> {
+        validate_kernels(kernels)?;
+        let n = kernels.len();
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for (p, &r) in kernels.position.iter().zip(&kernels.radius) {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a] - r);
+                hi[a] = hi[a].max(p[a] + r);
+            }
+        }
+        let mut sorted = kernels.radius.clone();
+        sorted.sort_by(f64::total_cmp);
+        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        let volume_cell =
+            (extent[0] * extent[1] * extent[2] / (INDEX_CELLS_PER_KERNEL * n as f64)).cbrt();
+        let cell = sorted[n / 2].max(volume_cell);
+        let dims = extent.map(|e| ((e / cell).ceil() as usize).max(1));
+        let cell_range = |p: [f64; 3], r: f64, a: usize| {
+            let c = |v: f64| (((v - lo[a]) / cell).floor().max(0.0) as usize).min(dims[a] - 1);
+            c(p[a] - r)..=c(p[a] + r)
+        };
+        let flat = |i: usize, j: usize, k: usize| (k * dims[1] + j) * dims[0] + i;
+        let mut count = vec![0u32; dims[0] * dims[1] * dims[2] + 1];
+        let visit = |p: [f64; 3], r: f64, f: &mut dyn FnMut(usize)| {
+            for k in cell_range(p, r, 2) {
+                for j in cell_range(p, r, 1) {
+                    for i in cell_range(p, r, 0) {
+                        f(flat(i, j, k));
+                    }
+                }
+            }
+        };
+        for (p, &r) in kernels.position.iter().zip(&kernels.radius) {
+            visit(*p, r, &mut |c| count[c + 1] += 1);
+        }
+        for c in 1..count.len() {
+            count[c] += count[c - 1];
+        }
+        let start = count.clone();
+        let mut fill = count;
+        let mut items = vec![0u32; start[start.len() - 1] as usize];
+        for (i, (p, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
+            visit(*p, r, &mut |c| {
+                items[fill[c] as usize] = i as u32;
+                fill[c] += 1;
+            });
+        }
+        Ok(Self {
+            origin: lo,
+            cell,
+            dims,
+            start,
+            items,
+            position: kernels.position.clone(),
+            radius: kernels.radius.clone(),
+        })
+    }
+
+    /// Number of kernels indexed.
+    pub fn len(&self) -> usize {
+        self.position.len()
+    }
+
+    /// Whether no kernels are indexed (never true for an index built by [`KernelIndex::new`]).
+    pub fn is_empty(&self) -> bool {
+        self.position.is_empty()
+    }
+
+    /// Kernels whose open support ball `|x − x_i| < r_i` contains x, ascending, written to `out`
+    /// (cleared first).
+    pub fn covering(&self, x: [f64; 3], out: &mut Vec<u32>) {
+        out.clear();
+        self.for_each_covering(x, |i| out.push(i));
+    }
+
+    /// Number of kernels covering x.
+    pub fn coverage(&self, x: [f64; 3]) -> usize {
+        let mut n = 0;
+        self.for_each_covering(x, |_| n += 1);
+        n
+    }
+
+    fn for_each_covering(&self, x: [f64; 3], mut f: impl FnMut(u32)) {
+        let mut flat = 0;
+        for a in (0..3).rev() {
+            let c = ((x[a] - self.origin[a]) / self.cell).floor();
+            if !(c >= 0.0 && c < self.dims[a] as f64) {
+                return;
+            }
+            flat = flat * self.dims[a] + c as usize;
+        }
+        let cell = &self.items[self.start[flat] as usize..self.start[flat + 1] as usize];
+        for &i in cell {
+            let p = self.position[i as usize];
+            let r = self.radius[i as usize];
+            if distance_squared(p, x) < r * r {
+                f(i);
+            }
+        }
+    }
+}
+
+/// Statistics of an evaluation of the shape functions over a point set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CoverageReport {
+    /// Fewest kernels covering any point.
+    pub min: usize,
+    /// Median number of covering kernels.
+    pub median: usize,
+    /// Most kernels covering any point.
+    pub max: usize,
+    /// Mean number of covering kernels (= entries per point).
+    pub mean: f64,
+    /// Largest condition number (λ_max/λ_min) of the scaled moment matrix G over all points.
+    pub worst_condition: f64,
+    /// Index of the point with the worst condition number.
+    pub worst_point: usize,
+}
+
+/// Shape functions of the kernels covering one point, in the layout of [`ShapeFunctions`] with
+/// local entries e = 0..kernels.len().
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PointShape {
+    /// Covering kernels, ascending.
+    pub kernels: Vec<u32>,
+    /// `value[e·S + a]` = N^a of kernel `kernels[e]`.
+    pub value: Vec<f64>,
+    /// `gradient[(e·S + a)·3 + j]` = ∂N^a/∂x_j (1/m).
+    pub gradient: Vec<f64>,
+    /// `hessian[(e·S + a)·9 + 3j + l]` = ∂²N^a/∂x_j∂x_l (1/m²).
+    pub hessian: Vec<f64>,
+    /// Condition number of the scaled moment matrix G.
+    pub condition: f64,
+}
+
+/// Q-GMLS shape functions of `kernels` at every point (metres), in parallel.
+///
+/// Fails with [`Error::Invalid`] on bad kernels, a non-finite point, a point covered by no
+/// kernel, or one whose moment matrix is singular or has a condition number above
+/// [`MAX_CONDITION`]; the message names the first such point, its position and its coverage.
+pub fn shape_functions(
+    kernels: &Kernels,
+    points: &[[f64; 3]],
+    basis: Basis,
+) -> Result<(ShapeFunctions, CoverageReport)> {
+    shape_functions_restricted(kernels, points, basis, None)
+}
+
+/// [`shape_functions`] where point k may only use the kernels in `allowed[k]` (ascending; e.g.
+/// the connected supports of [`crate::meshless::supports`]), unless fewer than
+/// [`MIN_RESTRICTED_COVERAGE`] of its covering kernels are allowed.
+pub fn shape_functions_restricted(
+    kernels: &Kernels,
+    points: &[[f64; 3]],
+    basis: Basis,
+    allowed: Option<&[Vec<u32>]>,
+) -> Result<(ShapeFunctions, CoverageReport)> {
+    if let Some(a) = allowed
+        && a.len() != points.len()
+    {
+        return Err(Error::Invalid(format!(
+            "shape functions: {} allowed-kernel lists for {} points",
+            a.len(),
+            points.len()
+        )));
+    }
+    if points.is_empty() {
+        return Err(Error::Invalid("shape functions: no points".into()));
+    }
+    if let Some(k) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(Error::Invalid(format!(
+            "shape functions: point {k} has a non-finite position {:?}",
+            points[k]
+        )));
+    }
+    let index = KernelIndex::new(kernels)?;
+    match basis {
+        Basis::Quadratic => fill::<10>(&index, points, allowed, basis),
+        Basis::Linear => fill::<4>(&index, points, allowed, basis),
+    }
+}
+
+/// Fewest connected kernels an IP must keep for the restriction of
+/// [`shape_functions_restricted`] to apply; below it the IP keeps all Euclidean kernels.
+pub const MIN_RESTRICTED_COVERAGE: usize = 4;
+
+/// The kernels covering x (ascending), restricted to `allowed` (ascending) when given and when
+/// at least [`MIN_RESTRICTED_COVERAGE`] of them remain.
+fn covering_allowed(index: &KernelIndex, x: [f64; 3], allowed: Option<&[u32]>, out: &mut Vec<u32>) {
+    index.covering(x, out);
+    if let Some(allowed) = allowed {
+        let kept = out
+            .iter()
+            .filter(|i| allowed.binary_search(i).is_ok())
+            .count();
+        if kept >= MIN_RESTRICTED_COVERAGE {
+            out.retain(|i| allowed.binary_search(i).is_ok());
+        }
+    }
+}
+
+/// Shape functions at one arbitrary point x (metres); `None` where x is covered by no kernel or
+/// the fit is singular or too ill-conditioned (see [`MAX_CONDITION`]).
+pub fn evaluate_at(index: &KernelIndex, basis: Basis, x: [f64; 3]) -> Option<PointShape> {
+    match basis {
+        Basis::Quadratic => evaluate_point::<10>(index, x),
+        Basis::Linear => evaluate_point::<4>(index, x),
+    }
+}
+
+/// Interpolates a displacement field at IP k from the global DOF vector `q` (layout
+/// `(i·S + a)·3 + c`, length ≥ kernels × 3S): returns `u[c]`, `∂u_c/∂x_j` as `grad[c][j]` and
+/// `∂²u_c/∂x_j∂x_l` as `hess[c][j][l]`. Panics if k or `q` is out of range (internal data).
+#[allow(clippy::type_complexity)]
+pub fn interpolate(
+    sf: &ShapeFunctions,
+    k: usize,
+    q: &[f64],
+) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]) {
+    let s = sf.basis.slots();
+    let mut u = [0.0; 3];
+    let mut grad = [[0.0; 3]; 3];
+    let mut hess = [[[0.0; 3]; 3]; 3];
+    for e in sf.entries(k) {
+        let i = sf.kernel_index[e] as usize;
+        for a in 0..s {
+            let n = e * s + a;
+            let dof = &q[(i * s + a) * 3..(i * s + a) * 3 + 3];
+            let g = &sf.gradient[n * 3..n * 3 + 3];
+            let h = &sf.hessian[n * 9..n * 9 + 9];
+            for c in 0..3 {
+                u[c] += sf.value[n] * dof[c];
+                for (j, row) in hess[c].iter_mut().enumerate() {
+                    grad[c][j] += g[j] * dof[c];
+                    for (l, v) in row.iter_mut().enumerate() {
+                        *v += h[3 * j + l] * dof[c];
+                    }
+                }
+            }
+        }
+    }
+    (u, grad, hess)
+}
+
+/// Global DOF vector (layout `(i·S + a)·3 + c`) that sets each kernel's slots from a field:
+/// `f(x)` returns the value `u[c]`, gradient `grad[c][j] = ∂u_c/∂x_j` and Hessian
+/// `hess[c][j][l] = ∂²u_c/∂x_j∂x_l`, scaled by r_i and r_i² as in the slot definition.
+#[allow(clippy::type_complexity)]
+pub fn dofs_from_field(
+    kernels: &Kernels,
+    basis: Basis,
+    f: impl Fn([f64; 3]) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]),
+) -> Vec<f64> {
+    let s = basis.slots();
+    let mut q = vec![0.0; kernels.len() * s * 3];
+    for (i, (&x, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
+        let (u, grad, hess) = f(x);
+        let slot = |a: usize, c: usize| (i * s + a) * 3 + c;
+        for c in 0..3 {
+            q[slot(0, c)] = u[c];
+            for j in 0..3 {
+                q[slot(1 + j, c)] = r * grad[c][j];
+            }
+            if s > 4 {
+                for (m, &(j, l)) in PAIRS.iter().enumerate() {
+                    q[slot(4 + m, c)] = r * r * hess[c][j][l];
+                }
+            }
+        }
+    }
+    q
+}
+
+fn validate_kernels(kernels: &Kernels) -> Result<()> {
+    if kernels.is_empty() {
+        return Err(Error::Invalid("Q-GMLS: no kernels".into()));
+    }
+    if kernels.position.len() != kernels.radius.len() {
+        return Err(Error::Invalid(format!(
+            "Q-GMLS: {} kernel positions but {} radii",
+            kernels.position.len(),
+            kernels.radius.len()
+        )));
+    }
+    for (i, (p, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
+        if !(p.iter().all(|v| v.is_finite()) && r.is_finite() && r > 0.0) {
+            return Err(Error::Invalid(format!(
+                "Q-GMLS: kernel {i} at {p:?} has radius {r} (need finite position, radius > 0)"
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn distance_squared(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|j| (a[j] - b[j]) * (a[j] - b[j])).sum()
+}
+
+/// Why the fit failed at a point.
+#[derive(Clone, Copy, Debug)]
+enum Failure {
+    Uncovered,
+    Singular { coverage: usize },
+    IllConditioned { coverage: usize, condition: f64 },
+}
+
+impl Failure {
+    fn into_error(self, k: usize, x: [f64; 3]) -> Error {
+        let what = match self {
+            Failure::Uncovered => "is covered by no kernel".to_string(),
+            Failure::Singular { coverage } => {
+                format!("has a singular moment matrix ({coverage} covering kernels)")
+            }
+            Failure::IllConditioned {
+                coverage,
+                condition,
+            } => format!(
+                "has an ill-conditioned moment matrix (condition {condition:.3e} > {MAX_CONDITION:.0e}, {coverage} covering kernels)"
+            ),
+        };
+        Error::Invalid(format!(
+            "Q-GMLS: point {k} at ({:.6}, {:.6}, {:.6}) {what}",
+            x[0], x[1], x[2]
+        ))
+    }
+}
+
+/// Per-kernel quantities of one fit, in the scaled coordinates ξ.
+#[derive(Clone, Copy)]
+struct Term<const S: usize> {
+    /// Functional matrix P_i.
+    p: SMatrix<f64, S, S>,
+    /// w_i, ∂w_i/∂ξ_j, ∂²w_i/∂ξ_j∂ξ_k (PAIRS order).
+    w: f64,
+    dw: [f64; 3],
+    ddw: [f64; 6],
+    /// P_i b, P_i b_,j, P_i b_,jk.
+    c: SVector<f64, S>,
+    cd: [SVector<f64, S>; 3],
+    cdd: [SVector<f64, S>; 6],
+}
+
+/// Reusable per-thread buffers, so the per-point work allocates nothing once warm.
+struct Scratch<const S: usize> {
+    covering: Vec<u32>,
+    terms: Vec<Term<S>>,
+}
+
+impl<const S: usize> Scratch<S> {
+    fn new() -> Self {
+        Self {
+            covering: Vec::new(),
+            terms: Vec::new(),
+        }
+    }
+}
+
+/// Result of a fit: the length scale s of the local frame and the condition number of G.
+#[derive(Clone, Copy)]
+struct Fit {
+    scale: f64,
+    condition: f64,
+}
+
+/// `W(d) = (1 − |d|²)³`, `∂W/∂d_j` and `∂²W/∂d_j∂d_k` (PAIRS order); zero outside |d| < 1.
+fn weight_jet(d: [f64; 3]) -> (f64, [f64; 3], [f64; 6]) {
+    let q = (1.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])).max(0.0);
+    let q2 = q * q;
+    let dw = d.map(|v| -6.0 * v * q2);
+    let ddw = PAIRS.map(|(j, k)| 24.0 * d[j] * d[k] * q - if j == k { 6.0 * q2 } else { 0.0 });
+    (q2 * q, dw, ddw)
+}
+
+/// Second-derivative factor of the monomial of pair m: ∂_j∂_k(ξ_j ξ_k) = 2 if j = k, else 1.
+fn pair_factor(m: usize) -> f64 {
+    let (j, k) = PAIRS[m];
+    if j == k { 2.0 } else { 1.0 }
+}
+
+/// Functional matrix of a kernel at ξ (scaled coordinates) with scaled radius ρ: row 0 =
+/// p(ξ), rows 1–3 = ρ ∂_j p(ξ), rows 4–9 = ρ² ∂_j∂_k p(ξ); columns are the first S monomials
+/// of [1, ξx, ξy, ξz, ξx², ξxξy, ξxξz, ξy², ξyξz, ξz²].
+fn functional_matrix<const S: usize>(xi: [f64; 3], rho: f64) -> SMatrix<f64, S, S> {
+    let mut p = SMatrix::<f64, S, S>::zeros();
+    p[(0, 0)] = 1.0;
+    for j in 0..3 {
+        p[(0, 1 + j)] = xi[j];
+        p[(1 + j, 1 + j)] = rho;
+    }
+    if S > 4 {
+        for (m, &(j, k)) in PAIRS.iter().enumerate() {
+            let col = 4 + m;
+            p[(0, col)] = xi[j] * xi[k];
+            // ∂_a(ξ_j ξ_k) = δ_aj ξ_k + δ_ak ξ_j
+            p[(1 + j, col)] += rho * xi[k];
+            p[(1 + k, col)] += rho * xi[j];
+            p[(col, col)] = rho * rho * pair_factor(m);
+        }
+    }
+    p
+}
+
+/// Fits the GMLS at x: fills `scratch.terms` (in `scratch.covering` order) with weights and
+/// the vectors P_i b, P_i b_,j, P_i b_,jk.
+fn fit<const S: usize>(
+    index: &KernelIndex,
+    x: [f64; 3],
+    allowed: Option<&[u32]>,
+    scratch: &mut Scratch<S>,
+) -> Result<Fit, Failure> {
+    covering_allowed(index, x, allowed, &mut scratch.covering);
+    let coverage = scratch.covering.len();
+    if coverage == 0 {
+        return Err(Failure::Uncovered);
+    }
+    let scale = scratch
+        .covering
+        .iter()
+        .map(|&i| index.radius[i as usize])
+        .sum::<f64>()
+        / coverage as f64;
+    scratch.terms.clear();
+    let mut g = SMatrix::<f64, S, S>::zeros();
+    for &i in &scratch.covering {
+        let (xk, r) = (index.position[i as usize], index.radius[i as usize]);
+        let xi = [0, 1, 2].map(|j| (xk[j] - x[j]) / scale);
+        let rho = r / scale;
+        let (w, dw, ddw) = weight_jet([0, 1, 2].map(|j| (x[j] - xk[j]) / r));
+        let p = functional_matrix::<S>(xi, rho);
+        g += p.tr_mul(&p) * w;
+        scratch.terms.push(Term {
+            p,
+            w,
+            dw: dw.map(|v| v / rho),
+            ddw: ddw.map(|v| v / (rho * rho)),
+            c: SVector::zeros(),
+            cd: [SVector::zeros(); 3],
+            cdd: [SVector::zeros(); 6],
+        });
+    }
+    let condition = condition_number(&g);
+    if !condition.is_finite() {
+        return Err(Failure::Singular { coverage });
+    }
+    if condition > MAX_CONDITION {
+        return Err(Failure::IllConditioned {
+            coverage,
+            condition,
+        });
+    }
+    let chol = Cholesky::new(g).ok_or(Failure::Singular { coverage })?;
+    solve_derivatives(&chol, &mut scratch.terms);
+    Ok(Fit { scale, condition })
+}
+
+/// Given the Cholesky factor of G, computes b and its first and second derivatives in ξ (at
+/// ξ = 0, where p = e_0, p_,j = e_{1+j}, p_,jk = pair_factor·e_{4+m}) and stores P_i times each.
+fn solve_derivatives<const S: usize>(
+    chol: &Cholesky<f64, nalgebra::Const<S>>,
+    terms: &mut [Term<S>],
+) {
+    let unit = |k: usize, v: f64| {
+        let mut e = SVector::<f64, S>::zeros();
+        if k < S {
+            e[k] = v;
+        }
+        e
+    };
+    let b = chol.solve(&unit(0, 1.0));
+    let mut gb = [SVector::<f64, S>::zeros(); 3];
+    for t in terms.iter_mut() {
+        t.c = t.p * b;
+        let ptc = t.p.tr_mul(&t.c);
+        for (g, &dw) in gb.iter_mut().zip(&t.dw) {
+            *g += ptc * dw;
+        }
+    }
+    let bd = [0, 1, 2].map(|j| chol.solve(&(unit(1 + j, 1.0) - gb[j])));
+    let mut h = [SVector::<f64, S>::zeros(); 6];
+    for t in terms.iter_mut() {
+        t.cd = bd.map(|v| t.p * v);
+        for (m, &(j, k)) in PAIRS.iter().enumerate() {
+            let v = t.c * t.ddw[m] + t.cd[k] * t.dw[j] + t.cd[j] * t.dw[k];
+            h[m] += t.p.tr_mul(&v);
+        }
+    }
+    let bdd = [0, 1, 2, 3, 4, 5].map(|m| chol.solve(&(unit(4 + m, pair_factor(m)) - h[m])));
+    for t in terms.iter_mut() {
+        t.cdd = bdd.map(|v| t.p * v);
+    }
+}
+
+/// Writes the shape functions of a successful fit into the entry slices of one point (lengths
+/// m·S, m·S·3, m·S·9 for m covering kernels), converting ξ-derivatives to x-derivatives.
+fn write_entries<const S: usize>(
+    terms: &[Term<S>],
+    scale: f64,
+    value: &mut [f64],
+    gradient: &mut [f64],
+    hessian: &mut [f64],
+) {
+    let (inv, inv2) = (1.0 / scale, 1.0 / (scale * scale));
+    for (e, t) in terms.iter().enumerate() {
+        for a in 0..S {
+            let n = e * S + a;
+            value[n] = t.w * t.c[a];
+            for j in 0..3 {
+                gradient[n * 3 + j] = (t.dw[j] * t.c[a] + t.w * t.cd[j][a]) * inv;
+            }
+            for (m, &(j, k)) in PAIRS.iter().enumerate() {
+                let d2 = t.ddw[m] * t.c[a]
+                    + t.dw[j] * t.cd[k][a]
+                    + t.dw[k] * t.cd[j][a]
+                    + t.w * t.cdd[m][a];
+                hessian[n * 9 + 3 * j + k] = d2 * inv2;
+                hessian[n * 9 + 3 * k + j] = d2 * inv2;
+            }
+        }
+    }
+}
+
+fn evaluate_point<const S: usize>(index: &KernelIndex, x: [f64; 3]) -> Option<PointShape> {
+    if !x.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let mut scratch = Scratch::<S>::new();
+    let fit = fit(index, x, None, &mut scratch).ok()?;
+    let m = scratch.covering.len();
+    let mut shape = PointShape {
+        kernels: scratch.covering.clone(),
+        value: vec![0.0; m * S],
+        gradient: vec![0.0; m * S * 3],
+        hessian: vec![0.0; m * S * 9],
+        condition: fit.condition,
+    };
+    write_entries(
+        &scratch.terms,
+        fit.scale,
+        &mut shape.value,
+        &mut shape.gradient,
+        &mut shape.hessian,
+    );
+    Some(shape)
+}
+
+/// The output slices of one parallel task: points `first..first + count`.
+struct Chunk<'a> {
+    first: usize,
+    count: usize,
+    kernel_index: &'a mut [u32],
+    value: &'a mut [f64],
+    gradient: &'a mut [f64],
+    hessian: &'a mut [f64],
+}
+
+/// Splits the output arrays into per-task chunks of [`POINTS_PER_TASK`] points.
+fn split_chunks<'a, const S: usize>(
+    offset: &[usize],
+    mut kernel_index: &'a mut [u32],
+    mut value: &'a mut [f64],
+    mut gradient: &'a mut [f64],
+    mut hessian: &'a mut [f64],
+) -> Vec<Chunk<'a>> {
+    let n = offset.len() - 1;
+    let mut chunks = Vec::with_capacity(n.div_ceil(POINTS_PER_TASK));
+    for first in (0..n).step_by(POINTS_PER_TASK) {
+        let count = POINTS_PER_TASK.min(n - first);
+        let m = offset[first + count] - offset[first];
+        let (ki, rest) = std::mem::take(&mut kernel_index).split_at_mut(m);
+        kernel_index = rest;
+        let (v, rest) = std::mem::take(&mut value).split_at_mut(m * S);
+        value = rest;
+        let (g, rest) = std::mem::take(&mut gradient).split_at_mut(m * S * 3);
+        gradient = rest;
+        let (h, rest) = std::mem::take(&mut hessian).split_at_mut(m * S * 9);
+        hessian = rest;
+        chunks.push(Chunk {
+            first,
+            count,
+            kernel_index: ki,
+            value: v,
+            gradient: g,
+            hessian: h,
+        });
+    }
+    chunks
+}
+
+/// Fits every point of a chunk; returns the worst (condition, point) or the first failure.
+fn fill_chunk<const S: usize>(
+    index: &KernelIndex,
+    points: &[[f64; 3]],
+    allowed: Option<&[Vec<u32>]>,
+    offset: &[usize],
+    scratch: &mut Scratch<S>,
+    chunk: Chunk<'_>,
+) -> Result<(f64, usize), (usize, Failure)> {
+    let mut worst = (0.0f64, chunk.first);
+    let base = offset[chunk.first];
+    for k in chunk.first..chunk.first + chunk.count {
+        let mask = allowed.map(|a| a[k].as_slice());
+        let fit = fit(index, points[k], mask, scratch).map_err(|f| (k, f))?;
+        if fit.condition > worst.0 {
+            worst = (fit.condition, k);
+        }
+        let e = offset[k] - base..offset[k + 1] - base;
+        chunk.kernel_index[e.clone()].copy_from_slice(&scratch.covering);
+        write_entries(
+            &scratch.terms,
+            fit.scale,
+            &mut chunk.value[e.start * S..e.end * S],
+            &mut chunk.gradient[e.start * S * 3..e.end * S * 3],
+            &mut chunk.hessian[e.start * S * 9..e.end * S * 9],
+        );
+    }
+    Ok(worst)
+}
+
+fn fill<const S: usize>(
+    index: &KernelIndex,
+    points: &[[f64; 3]],
+    allowed: Option<&[Vec<u32>]>,
+    basis: Basis,
+) -> Result<(ShapeFunctions, CoverageReport)> {
+    let counts: Vec<usize> = points
+        .par_iter()
+        .enumerate()
+        .map_init(Vec::new, |buf, (k, &x)| {
+            covering_allowed(index, x, allowed.map(|a| a[k].as_slice()), buf);
+            buf.len()
+        })
+        .collect();
+    if let Some(k) = counts.iter().position(|&c| c == 0) {
+        return Err(Failure::Uncovered.into_error(k, points[k]));
+    }
+    let mut offset = Vec::with_capacity(points.len() + 1);
+    offset.push(0);
+    for &c in &counts {
+        offset.push(offset[offset.len() - 1] + c);
+    }
+    let total = offset[points.len()];
+    let mut sf = ShapeFunctions {
+        basis,
+        offset,
+        kernel_index: vec![0; total],
+        value: vec![0.0; total * S],
+        gradient: vec![0.0; total * S * 3],
+        hessian: vec![0.0; total * S * 9],
+    };
+    let chunks = split_chunks::<S>(
+        &sf.offset,
+        &mut sf.kernel_index,
+        &mut sf.value,
+        &mut sf.gradient,
+        &mut sf.hessian,
+    );
+    let offset = &sf.offset;
+    let results: Vec<_> = chunks
+        .into_par_iter()
+        .map_init(Scratch::<S>::new, |scratch, chunk| {
+            fill_chunk(index, points, allowed, offset, scratch, chunk)
+        })
+        .collect();
+    let mut worst = (0.0f64, 0usize);
+    for r in results {
+        let (cond, k) = r.map_err(|(k, f)| f.into_error(k, points[k]))?;
+        if cond > worst.0 {
+            worst = (cond, k);
+        }
+    }
+    let report = coverage_report(&counts, worst);
+    Ok((sf, report))
+}
+
+fn coverage_report(counts: &[usize], worst: (f64, usize)) -> CoverageReport {
+    let mut sorted = counts.to_vec();
+    sorted.sort_unstable();
+    CoverageReport {
+        min: sorted[0],
+        median: sorted[sorted.len() / 2],
+        max: sorted[sorted.len() - 1],
+        mean: counts.iter().sum::<usize>() as f64 / counts.len() as f64,
+        worst_condition: worst.0,
+        worst_point: worst.1,
+    }
+}
+
+/// Condition number λ_max/λ_min of a symmetric matrix by cyclic Jacobi rotations (accurate for
+/// SPD matrices); infinite when the matrix is not positive definite.
+fn condition_number<const S: usize>(g: &SMatrix<f64, S, S>) -> f64 {
+    let mut a = *g;
+    for _ in 0..JACOBI_MAX_SWEEPS {
+        let diag: f64 = (0..S).map(|i| a[(i, i)] * a[(i, i)]).sum();
+        let off: f64 = (0..S)
+            .flat_map(|i| (0..i).map(move |j| (i, j)))
+            .map(|(i, j)| a[(i, j)] * a[(i, j)])
+            .sum();
+        if off <= JACOBI_TOLERANCE * JACOBI_TOLERANCE * diag {
+            break;
+        }
+        for p in 0..S {
+            for q in p + 1..S {
+                jacobi_rotate(&mut a, p, q);
+            }
+        }
+    }
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for i in 0..S {
+        lo = lo.min(a[(i, i)]);
+        hi = hi.max(a[(i, i)]);
+    }
+    if lo > 0.0 && hi.is_finite() {
+        hi / lo
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// One Jacobi rotation A ← JᵀAJ that zeroes A[p, q] (Numerical Recipes' stable form).
+fn jacobi_rotate<const S: usize>(a: &mut SMatrix<f64, S, S>, p: usize, q: usize) {
+    let apq = a[(p, q)];
+    if apq == 0.0 {
+        return;
+    }
+    let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
+    let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+    let c = 1.0 / (t * t + 1.0).sqrt();
+    let s = t * c;
+    for k in 0..S {
+        let (akp, akq) = (a[(k, p)], a[(k, q)]);
+        a[(k, p)] = c * akp - s * akq;
+        a[(k, q)] = s * akp + c * akq;
+    }
+    for k in 0..S {
+        let (apk, aqk) = (a[(p, k)], a[(q, k)]);
+        a[(p, k)] = c * apk - s * aqk;
+        a[(q, k)] = s * apk + c * aqk;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::meshless::kernels::test_shapes::grid_in_boxes;
+    use crate::meshless::kernels::{KernelOptions, place_kernels};
+    use pienerf_runtime::math::fd::{approximate_jacobian, relative_error};
+
+    type Jet = ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]);
+
+    /// Deterministic uniform numbers in [-1, 1) (xorshift).
+    fn rng(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+    }
+
+    /// A box of 3000 IPs (spacing 2 cm) with 60 placed kernels.
+    fn fixture() -> (Vec<[f64; 3]>, Kernels) {
+        let (points, volumes) = grid_in_boxes(&[([0.0; 3], [0.4, 0.3, 0.2])], 0.02);
+        let opts = KernelOptions {
+            target_count: 60,
+            ..KernelOptions::default()
+        };
+        let kernels = place_kernels(&points, &volumes, &opts).unwrap();
+        (points, kernels)
+    }
+
+    /// A random field u_c = α_c + β_c·x + ½ xᵀΓ_c x (Γ = 0 unless `quadratic`).
+    fn random_field(seed: u64, quadratic: bool) -> impl Fn([f64; 3]) -> Jet {
+        let mut r = rng(seed);
+        let alpha = [r(), r(), r()];
+        let beta = [[r(), r(), r()], [r(), r(), r()], [r(), r(), r()]];
+        let mut gamma = [[[0.0; 3]; 3]; 3];
+        if quadratic {
+            for g in &mut gamma {
+                for (j, l) in PAIRS {
+                    g[j][l] = 10.0 * r();
+                    g[l][j] = g[j][l];
+                }
+            }
+        }
+        move |x| {
+            let mut u = alpha;
+            let mut grad = beta;
+            for c in 0..3 {
+                for j in 0..3 {
+                    u[c] += beta[c][j] * x[j];
+                    for l in 0..3 {
+                        u[c] += 0.5 * gamma[c][j][l] * x[j] * x[l];
+                        grad[c][j] += gamma[c][j][l] * x[l];
+                    }
+                }
+            }
+            (u, grad, gamma)
+        }
+    }
+
+    fn flatten(jet: &Jet) -> [Vec<f64>; 3] {
+        [
+            jet.0.to_vec(),
+            jet.1.iter().flatten().copied().collect(),
+            jet.2.iter().flatten().flatten().copied().collect(),
+        ]
+    }
+
+    /// Largest relative errors (value, gradient, Hessian) of the interpolated field at IPs.
+    fn reproduction_error(
+        sf: &ShapeFunctions,
+        points: &[[f64; 3]],
+        kernels: &Kernels,
+        field: &impl Fn([f64; 3]) -> Jet,
+    ) -> [f64; 3] {
+        let q = dofs_from_field(kernels, sf.basis, field);
+        let mut err = [0.0f64; 3];
+        for k in (0..points.len()).step_by(7) {
+            let got = flatten(&interpolate(sf, k, &q));
+            let want = flatten(&field(points[k]));
+            for d in 0..3 {
+                err[d] = err[d].max(relative_error(&got[d], &want[d], 1.0));
+            }
+        }
+        err
+    }
+
+    #[test]
+    fn quadratic_fields_are_reproduced_with_derivatives() {
+        let (points, kernels) = fixture();
+        let (sf, report) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
+        assert!(report.min >= 8, "{report:?}");
+        for seed in 1..4 {
+            let err = reproduction_error(&sf, &points, &kernels, &random_field(seed, true));
+            assert!(
+                err.iter().all(|&e| e < 1e-10),
+                "quadratic seed {seed}: {err:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn linear_basis_reproduces_linear_but_not_quadratic_fields() {
+        let (points, kernels) = fixture();
+        let (sf, _) = shape_functions(&kernels, &points, Basis::Linear).unwrap();
+        let err = reproduction_error(&sf, &points, &kernels, &random_field(5, false));
+        assert!(err[0] < 1e-10 && err[1] < 1e-10, "linear: {err:?}");
+        assert!(err[2] == 0.0 || err[2] < 1e-10, "linear Hessian: {err:?}");
+        let err = reproduction_error(&sf, &points, &kernels, &random_field(6, true));
+        assert!(
+            err[0] > 1e-3 && err[1] > 1e-2,
+            "linear basis fits a quadratic: {err:?}"
+        );
+    }
+
+    #[test]
+    fn shape_functions_sum_to_one() {
+        let (points, kernels) = fixture();
+        for basis in [Basis::Quadratic, Basis::Linear] {
+            let (sf, _) = shape_functions(&kernels, &points, basis).unwrap();
+            let s = basis.slots();
+            for k in 0..points.len() {
+                let sum: f64 = sf.entries(k).map(|e| sf.value[e * s]).sum();
+                assert!((sum - 1.0).abs() < 1e-12, "{basis:?} IP {k}: Σ N⁰ = {sum}");
+            }
+        }
+    }
+
+    /// All shape functions of the listed kernels at x, zero where a kernel does not cover x,
+    /// as (values, gradients, Hessians) in kernel-major, slot, derivative order.
+    fn dense_shape(index: &KernelIndex, basis: Basis, x: [f64; 3]) -> [Vec<f64>; 3] {
+        let s = basis.slots();
+        let n = index.len();
+        let mut out = [vec![0.0; n * s], vec![0.0; n * s * 3], vec![0.0; n * s * 9]];
+        let shape = evaluate_at(index, basis, x).unwrap();
+        for (e, &i) in shape.kernels.iter().enumerate() {
+            let i = i as usize;
+            out[0][i * s..(i + 1) * s].copy_from_slice(&shape.value[e * s..(e + 1) * s]);
+            out[1][i * s * 3..(i + 1) * s * 3]
+                .copy_from_slice(&shape.gradient[e * s * 3..(e + 1) * s * 3]);
+            out[2][i * s * 9..(i + 1) * s * 9]
+                .copy_from_slice(&shape.hessian[e * s * 9..(e + 1) * s * 9]);
+        }
+        out
+    }
+
+    fn check_against_fd(index: &KernelIndex, basis: Basis, x: [f64; 3]) {
+        let exact = dense_shape(index, basis, x);
+        let at = |y: &[f64]| [y[0], y[1], y[2]];
+        let grad_fd =
+            approximate_jacobian(|y| dense_shape(index, basis, at(y))[0].clone(), &x, 1e-6);
+        let hess_fd =
+            approximate_jacobian(|y| dense_shape(index, basis, at(y))[1].clone(), &x, 1e-6);
+        // Floors of 1 /m and 1 /m² (shape-function derivatives here are ~1/r, 1/r² with r < 1 m),
+        // so an exactly zero Hessian (one kernel, linear basis) is compared with FD noise sanely.
+        let eg = relative_error(&exact[1], &grad_fd, 1.0);
+        let eh = relative_error(&exact[2], &hess_fd, 1.0);
+        assert!(
+            eg < 1e-6 && eh < 1e-6,
+            "{basis:?} at {x:?}: gradient {eg:.2e}, Hessian {eh:.2e}"
+        );
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let (points, kernels) = fixture();
+        let index = KernelIndex::new(&kernels).unwrap();
+        let mut r = rng(11);
+        for _ in 0..4 {
+            let x = points[((r() + 1.0) * 0.5 * points.len() as f64) as usize];
+            let x = x.map(|v| v + 0.003 * r());
+            for basis in [Basis::Quadratic, Basis::Linear] {
+                check_against_fd(&index, basis, x);
+            }
+        }
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences_with_few_kernels() {
+        let kernels = Kernels {
+            position: vec![[0.0, 0.0, 0.0], [0.5, 0.1, 0.0], [0.2, 0.35, 0.1]],
+            radius: vec![0.4, 0.45, 0.3],
+        };
+        let index = KernelIndex::new(&kernels).unwrap();
+        let cases = [
+            ([-0.2, 0.05, 0.1], 1),
+            ([0.3, 0.0, 0.05], 2),
+            ([0.25, 0.15, 0.05], 3),
+        ];
+        for (x, coverage) in cases {
+            assert_eq!(index.coverage(x), coverage, "at {x:?}");
+            for basis in [Basis::Quadratic, Basis::Linear] {
+                check_against_fd(&index, basis, x);
+            }
+        }
+    }
+
+    #[test]
+    fn translation_and_scaling_invariance() {
+        let (points, kernels) = fixture();
+        let points: Vec<_> = points.into_iter().step_by(13).collect();
+        let (base, _) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
+        let (t, s) = ([3.7, -12.1, 55.0], 0.013);
+        let map = |p: [f64; 3]| [0, 1, 2].map(|a| s * p[a] + t[a]);
+        let moved = Kernels {
+            position: kernels.position.iter().map(|&p| map(p)).collect(),
+            radius: kernels.radius.iter().map(|&r| s * r).collect(),
+        };
+        let points: Vec<_> = points.iter().map(|&p| map(p)).collect();
+        let (sf, _) = shape_functions(&moved, &points, Basis::Quadratic).unwrap();
+        assert_eq!(sf.kernel_index, base.kernel_index);
+        let scaled = |v: &[f64], f: f64| v.iter().map(|x| x * f).collect::<Vec<_>>();
+        assert!(relative_error(&sf.value, &base.value, 1e-12) < 1e-9);
+        assert!(relative_error(&scaled(&sf.gradient, s), &base.gradient, 1e-12) < 1e-9);
+        assert!(relative_error(&scaled(&sf.hessian, s * s), &base.hessian, 1e-12) < 1e-9);
+    }
+
+    #[test]
+    fn uncovered_point_is_an_error() {
+        let (mut points, kernels) = fixture();
+        points.push([2.0, 0.1, 0.1]);
+        let err = shape_functions(&kernels, &points, Basis::Quadratic).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, Error::Invalid(_)), "{msg}");
+        assert!(
+            msg.contains("2.000000") && msg.contains("no kernel"),
+            "{msg}"
+        );
+        let index = KernelIndex::new(&kernels).unwrap();
+        assert!(evaluate_at(&index, Basis::Quadratic, [2.0, 0.1, 0.1]).is_none());
+    }
+
+    #[test]
+    fn ill_conditioned_fit_is_an_error() {
+        // A tiny kernel at x plus a huge one whose support barely reaches x: G ≈ P_AᵀP_A with
+        // singular values 1, ρ, ρ² for ρ ≈ 2e-4, i.e. a condition number near 1e15.
+        let kernels = Kernels {
+            position: vec![[0.0; 3], [1.0, 0.0, 0.0]],
+            radius: vec![1e-4, 1.0 + 1e-6],
+        };
+        let err = shape_functions(&kernels, &[[0.0; 3]], Basis::Quadratic).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("ill-conditioned") && msg.contains("2 covering"),
+            "{msg}"
+        );
+        let index = KernelIndex::new(&kernels).unwrap();
+        assert!(evaluate_at(&index, Basis::Quadratic, [0.0; 3]).is_none());
+    }
+
+    #[test]
+    fn evaluate_at_agrees_with_shape_functions() {
+        let (points, kernels) = fixture();
+        let (sf, _) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
+        let index = KernelIndex::new(&kernels).unwrap();
+        for k in [0, 17, 1234, points.len() - 1] {
+            let shape = evaluate_at(&index, Basis::Quadratic, points[k]).unwrap();
+            let e = sf.entries(k);
+            assert_eq!(shape.kernels, sf.kernel_index[e.clone()]);
+            assert_eq!(shape.value, sf.value[e.start * 10..e.end * 10]);
+            assert_eq!(shape.hessian, sf.hessian[e.start * 90..e.end * 90]);
+        }
+    }
+
+    #[test]
+    fn bad_kernels_are_errors() {
+        let bad = Kernels {
+            position: vec![[0.0; 3]],
+            radius: vec![-1.0],
+        };
+        assert!(matches!(KernelIndex::new(&bad), Err(Error::Invalid(_))));
+        assert!(matches!(
+            KernelIndex::new(&Kernels::default()),
+            Err(Error::Invalid(_))
+        ));
+        let good = Kernels {
+            position: vec![[0.0; 3]],
+            radius: vec![1.0],
+        };
+        let nan = [[f64::NAN, 0.0, 0.0]];
+        assert!(matches!(
+            shape_functions(&good, &nan, Basis::Quadratic),
+            Err(Error::Invalid(_))
+        ));
+    }
+
+    #[test]
+    fn index_matches_brute_force() {
+        let (points, kernels) = fixture();
+        let index = KernelIndex::new(&kernels).unwrap();
+        let mut got = Vec::new();
+        for x in points.iter().step_by(5) {
+            index.covering(*x, &mut got);
+            let want: Vec<u32> = (0..kernels.len() as u32)
+                .filter(|&i| {
+                    let r = kernels.radius[i as usize];
+                    distance_squared(kernels.position[i as usize], *x) < r * r
+                })
+                .collect();
+            assert_eq!(got, want);
+        }
+    }
+
+    #[test]
+    fn jacobi_condition_matches_nalgebra() {
+        let mut r = rng(3);
+        let a = SMatrix::<f64, 10, 10>::from_fn(|_, _| r());
+        let g = a.tr_mul(&a) + SMatrix::<f64, 10, 10>::identity() * 1e-3;
+        let eig = g.symmetric_eigenvalues();
+        let want = eig.max() / eig.min();
+        let got = condition_number(&g);
+        assert!((got - want).abs() < 1e-8 * want, "{got} vs {want}");
+        let singular = SMatrix::<f64, 4, 4>::from_fn(|i, j| (i + j) as f64);
+        assert!(condition_number(&singular).is_infinite());
+    }
+
+    /// Cell centres (lattice of edge h) inside a closed triangle mesh: parity of the crossings
+    /// of a +z ray per (x, y) column.
+    fn voxelize(path: &str, h: f64) -> Vec<[f64; 3]> {
+        let (models, _) = tobj::load_obj(path, &tobj::GPU_LOAD_OPTIONS).unwrap();
+        let mut tris = Vec::new();
+        for m in &models {
+            let v = |i: u32| [0, 1, 2].map(|a| m.mesh.positions[3 * i as usize + a] as f64);
+            for f in m.mesh.indices.chunks(3) {
+                tris.push([v(f[0]), v(f[1]), v(f[2])]);
+            }
+        }
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for p in tris.iter().flatten() {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let cells = |a: usize| (lo[a] / h).floor() as i64..(hi[a] / h).ceil() as i64;
+        let mut points = Vec::new();
+        for j in cells(1) {
+            for i in cells(0) {
+                let (x, y) = ((i as f64 + 0.5) * h, (j as f64 + 0.5) * h);
+                let mut hits: Vec<f64> = tris
+                    .iter()
+                    .filter_map(|[a, b, c]| {
+                        let det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]);
+                        let u = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det;
+                        let v = ((b[0] - a[0]) * (y - a[1]) - (x - a[0]) * (b[1] - a[1])) / det;
+                        (u >= 0.0 && v >= 0.0 && u + v <= 1.0)
+                            .then(|| a[2] + u * (b[2] - a[2]) + v * (c[2] - a[2]))
+                    })
+                    .collect();
+                hits.sort_by(f64::total_cmp);
+                for k in cells(2) {
+                    let z = (k as f64 + 0.5) * h;
+                    if hits.iter().filter(|&&t| t < z).count() % 2 == 1 {
+                        points.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        points
+    }
+
+    /// Timing on the Spot mesh voxelised to ~30k IPs with 400 kernels (run with --ignored).
+    #[test]
+    #[ignore]
+    fn spot_timing() {
+        let h = 0.0288;
+        let mesh = std::env::var("PIENERF_SPOT_OBJ")
+            .unwrap_or_else(|_| "/work/shared/data/spot/spot_triangulated.obj".into());
+        let points = voxelize(&mesh, h);
+        let volumes = vec![h * h * h; points.len()];
+        let t0 = std::time::Instant::now();
+        let (kernels, placement) = crate::meshless::kernels::place_kernels_with_report(
+            &points,
+            &volumes,
+            &KernelOptions::default(),
+        )
+        .unwrap();
+        let t1 = std::time::Instant::now();
+        let (sf, report) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
+        let t2 = std::time::Instant::now();
+        eprintln!("{} IPs, {} kernels", points.len(), kernels.len());
+        eprintln!("placement {:.3} s: {placement:?}", (t1 - t0).as_secs_f64());
+        eprintln!(
+            "shape functions {:.3} s: {report:?}",
+            (t2 - t1).as_secs_f64()
+        );
+        eprintln!(
+            "entries {}, memory {:.0} MB",
+            sf.kernel_index.len(),
+            (sf.value.len() + sf.gradient.len() + sf.hessian.len()) as f64 * 8e-6
+        );
+        let err = reproduction_error(&sf, &points, &kernels, &random_field(9, true));
+        eprintln!("quadratic reproduction error {err:?}");
+        assert!(err.iter().all(|&e| e < 1e-9));
+    }
+}

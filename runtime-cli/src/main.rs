@@ -1,0 +1,123 @@
+//! `pienerf-runtime`: load reduced models the way an embedding application does.
+//!
+//! `info` reads a model from either file form (`.h5` or the `.pien` pack) and summarises it;
+//! `pack` converts a `model.h5` into the compact `.pien` pack read by builds without HDF5.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod simulate;
+use pienerf_runtime::io::{model_h5, pack};
+use pienerf_runtime::{Error, ReducedModel};
+
+mod render;
+
+#[derive(Parser)]
+#[command(
+    name = "pienerf-runtime",
+    version,
+    about = "Load and run pienerf reduced models"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Summarise a model (.h5 or .pien): IPs, modes, frequencies, memory.
+    Info {
+        model: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Step the reduced dynamics and write a trajectory (TRAJ.h5).
+    Simulate(simulate::SimulateArgs),
+    /// Write the compact .pien pack of a model.h5.
+    Pack {
+        model: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Render a model's radiance field at rest or along a trajectory (PNGs or a GIF).
+    Render(render::RenderArgs),
+}
+
+fn load(path: &Path) -> Result<ReducedModel, Error> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("pien") => pack::read(path),
+        _ => model_h5::read_model(path),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+            let bad_input = e.downcast_ref::<Error>().is_some();
+            ExitCode::from(if bad_input { 2 } else { 1 })
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Info { model, json } => {
+            let m = load(&model)?;
+            let bytes =
+                4 * (m.modes.displacement.len() + m.modes.gradient.len() + m.modes.hessian.len());
+            if json {
+                let v = serde_json::json!({
+                    "ips": m.ips.len(),
+                    "modes": m.modes.count(),
+                    "rigid_modes": m.modes.rigid_modes,
+                    "frequencies_hz": m.modes.frequencies_hz(),
+                    "cubature_points": m.cubature.ip_index.len(),
+                    "mass_kg": m.rigid.mass,
+                    "mode_data_bytes": bytes,
+                    "tool": m.provenance.tool,
+                });
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                println!(
+                    "{}: {} IPs, {} modes ({} rigid), mass {:.6} kg, mode data {:.1} MB",
+                    model.display(),
+                    m.ips.len(),
+                    m.modes.count(),
+                    m.modes.rigid_modes,
+                    m.rigid.mass,
+                    bytes as f64 / 1e6
+                );
+                let f: Vec<String> = m
+                    .modes
+                    .frequencies_hz()
+                    .iter()
+                    .map(|f| format!("{f:.3}"))
+                    .collect();
+                println!("frequencies (Hz): {}", f.join(", "));
+            }
+        }
+        Command::Simulate(args) => {
+            let m = load(&args.model)?;
+            simulate::run(args, &m)?;
+        }
+        Command::Pack { model, output } => {
+            let m = model_h5::read_model(&model)?;
+            pack::write(&output, &m)?;
+            println!("wrote {}", output.display());
+        }
+        Command::Render(args) => render::run(&args, &load(&args.model)?)?,
+    }
+    Ok(())
+}

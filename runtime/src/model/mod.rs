@@ -1,0 +1,284 @@
+//! The reduced-order model: everything the runtime needs to step the dynamics and warp rays,
+//! and nothing about how it was computed (no Q-GMLS kernels, no eigen-solver).
+//!
+//! # Units and conventions
+//! - Rest IP positions are in **scene units**; [`ReducedModel::scale`] gives metres per scene
+//!   unit. Every other quantity is SI: volumes in m³, extents in m, μ and λ in Pa, ρ in kg/m³,
+//!   eigenvalues in (rad/s)², mode data per unit modal coordinate with displacements in m and
+//!   derivatives taken with respect to metres.
+//! - Mode data is stored **IP-major** (all modes of one IP are contiguous), as `f32`, because
+//!   the runtime's per-frame deformer streams it once per IP:
+//!   - displacement `[ip][mode][c]`, index `(k·r + m)·3 + c`;
+//!   - gradient `G[ip][mode][c][j] = ∂u_c/∂X_j`, index `(k·r + m)·9 + 3c + j`;
+//!   - Hessian `H[ip][mode][c][j][l] = ∂²u_c/∂X_j∂X_l`, index `(k·r + m)·27 + 9c + 3j + l`.
+//!
+//!   With reduced coordinates z: `F = I + Σ_m z_m G_m` and `∇F[c][j][l] = Σ_m z_m H_m[c][j][l]`
+//!   (the last index is the direction of the spatial derivative of `F[c][j]`).
+
+pub mod state;
+
+use serde::{Deserialize, Serialize};
+
+/// The version of the model layout (HDF5 schema and `.pien` pack) that this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Where a model came from.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// Name and version of the tool that wrote the model, e.g. `pienerf-precompute 0.1.0`.
+    pub tool: String,
+    /// The full command line that produced the model.
+    pub command_line: String,
+    /// The scene file the model was built from.
+    pub input_file: String,
+    /// Creation time, RFC 3339 in UTC.
+    pub created_utc: String,
+    /// Wall-clock seconds per precompute stage, in pipeline order (`import`, `sample`, …).
+    pub stage_seconds: Vec<(String, f64)>,
+}
+
+/// Integration points (IPs): small cuboids of material that carry the energy and the mass.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IntegrationPointData {
+    /// Rest positions, scene units. `[N][3]`.
+    pub position: Vec<[f64; 3]>,
+    /// Volume, m³. `[N]`.
+    pub volume: Vec<f64>,
+    /// Cuboid edge lengths along x, y, z, m. `[N][3]`.
+    pub extent: Vec<[f64; 3]>,
+    /// Lamé shear modulus μ, Pa. `[N]`.
+    pub mu: Vec<f64>,
+    /// Lamé first parameter λ, Pa. `[N]`.
+    pub lambda: Vec<f64>,
+    /// Mass density ρ, kg/m³. `[N]`.
+    pub density: Vec<f64>,
+    /// Pinned IPs (held at their rest position). `[N]`.
+    pub pinned: Vec<bool>,
+}
+
+impl IntegrationPointData {
+    pub fn len(&self) -> usize {
+        self.position.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.position.is_empty()
+    }
+}
+
+/// The modal basis, evaluated at every IP.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ModeData {
+    /// Generalised eigenvalues λ = ω² in (rad/s)², ascending, rigid modes (λ = 0) first. `[r]`.
+    pub eigenvalues: Vec<f64>,
+    /// How many leading modes are rigid-body modes (6 for a free body, 0 when pinned).
+    pub rigid_modes: usize,
+    /// Per-IP displacement, m per unit modal coordinate. `[N][r][3]`, see module docs.
+    pub displacement: Vec<f32>,
+    /// Per-IP displacement gradient, 1 per unit modal coordinate. `[N][r][3][3]`.
+    pub gradient: Vec<f32>,
+    /// Per-IP displacement Hessian, 1/m per unit modal coordinate. `[N][r][3][3][3]`.
+    pub hessian: Vec<f32>,
+}
+
+impl ModeData {
+    /// Number of modes r.
+    pub fn count(&self) -> usize {
+        self.eigenvalues.len()
+    }
+
+    /// Natural frequencies f = √λ / 2π in Hz (negative round-off clamped to 0).
+    pub fn frequencies_hz(&self) -> Vec<f64> {
+        self.eigenvalues
+            .iter()
+            .map(|&l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
+            .collect()
+    }
+}
+
+/// Cubature: a subset of IPs with non-negative weights that reproduces the reduced forces.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Cubature {
+    /// Indices into the IP arrays. `[c]`.
+    pub ip_index: Vec<u32>,
+    /// Weights (dimensionless multipliers of each IP's energy). `[c]`.
+    pub weight: Vec<f64>,
+    /// Relative training error of the fit, if a fit was made.
+    pub training_error: Option<f64>,
+}
+
+/// Rigid-body properties of the rest shape.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RigidProperties {
+    /// Total mass, kg.
+    pub mass: f64,
+    /// Centre of mass, scene units.
+    pub center_of_mass: [f64; 3],
+    /// Inertia tensor about the centre of mass, kg·m², row-major 3×3.
+    pub inertia: [[f64; 3]; 3],
+}
+
+/// A reduced elastodynamic model of one object.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ReducedModel {
+    /// Layout version, [`FORMAT_VERSION`] when written by this build.
+    pub format_version: u32,
+    pub provenance: Provenance,
+    /// Metres per scene unit.
+    pub scale: f64,
+    pub ips: IntegrationPointData,
+    pub modes: ModeData,
+    pub cubature: Cubature,
+    pub rigid: RigidProperties,
+}
+
+impl ReducedModel {
+    /// Checks that every array has the length its counts imply and that values are finite.
+    pub fn validate(&self) -> Result<(), String> {
+        let n = self.ips.len();
+        let r = self.modes.count();
+        let ips = &self.ips;
+        let checks = [
+            ("ips/volume", ips.volume.len(), n),
+            ("ips/extent", ips.extent.len(), n),
+            ("ips/mu", ips.mu.len(), n),
+            ("ips/lambda", ips.lambda.len(), n),
+            ("ips/density", ips.density.len(), n),
+            ("ips/pinned", ips.pinned.len(), n),
+            (
+                "modes/ip_displacement",
+                self.modes.displacement.len(),
+                n * r * 3,
+            ),
+            ("modes/ip_gradient", self.modes.gradient.len(), n * r * 9),
+            ("modes/ip_hessian", self.modes.hessian.len(), n * r * 27),
+            (
+                "cubature/weight",
+                self.cubature.weight.len(),
+                self.cubature.ip_index.len(),
+            ),
+        ];
+        for (name, got, want) in checks {
+            if got != want {
+                return Err(format!("{name} has {got} values, expected {want}"));
+            }
+        }
+        if self.modes.rigid_modes > r {
+            return Err(format!("{} rigid modes of {r}", self.modes.rigid_modes));
+        }
+        if let Some(&bad) = self.cubature.ip_index.iter().find(|&&i| i as usize >= n) {
+            return Err(format!("cubature index {bad} out of range ({n} IPs)"));
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return Err(format!("scale {} is not a positive number", self.scale));
+        }
+        let finite64 = ips
+            .position
+            .iter()
+            .flatten()
+            .chain(ips.extent.iter().flatten())
+            .chain(&ips.volume)
+            .chain(&ips.mu)
+            .chain(&ips.lambda)
+            .chain(&ips.density)
+            .chain(&self.modes.eigenvalues)
+            .chain(&self.cubature.weight)
+            .all(|v| v.is_finite());
+        let finite32 = self
+            .modes
+            .displacement
+            .iter()
+            .chain(&self.modes.gradient)
+            .chain(&self.modes.hessian)
+            .all(|v| v.is_finite());
+        if !(finite64 && finite32) {
+            return Err("non-finite value in model data".into());
+        }
+        Ok(())
+    }
+}
+
+/// Deterministic synthetic models for tests and examples (no physics: arbitrary but valid
+/// values, so that I/O round trips and tools can be exercised without running a precompute).
+pub mod testing {
+    use super::*;
+
+    /// A tiny linear congruential generator, so fixtures need no `rand` dependency.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// A valid model with `n` IPs and `r` modes (6 of them rigid when `r ≥ 6`).
+    pub fn synthetic(n: usize, r: usize, seed: u64) -> ReducedModel {
+        let mut g = Lcg(seed ^ 0x9E37_79B9_7F4A_7C15);
+        let mut v3 = |s: f64| [g.next() * s, g.next() * s, g.next() * s];
+        let position: Vec<[f64; 3]> = (0..n).map(|_| v3(1.0)).collect();
+        let extent: Vec<[f64; 3]> = (0..n).map(|_| v3(0.1)).collect();
+        let mut g = Lcg(seed);
+        let mut f = |len: usize, s: f64| -> Vec<f64> { (0..len).map(|_| g.next() * s).collect() };
+        let rigid_modes = if r >= 6 { 6 } else { 0 };
+        let mut eigenvalues = f(r, 1e6);
+        eigenvalues.sort_by(f64::total_cmp);
+        eigenvalues[..rigid_modes].iter_mut().for_each(|e| *e = 0.0);
+        let to32 = |v: Vec<f64>| v.into_iter().map(|x| x as f32 - 0.5).collect::<Vec<f32>>();
+        ReducedModel {
+            format_version: FORMAT_VERSION,
+            provenance: Provenance {
+                tool: format!("pienerf-runtime {} (synthetic)", env!("CARGO_PKG_VERSION")),
+                command_line: "synthetic".into(),
+                input_file: "none".into(),
+                created_utc: "2026-01-01T00:00:00Z".into(),
+                stage_seconds: vec![("import".into(), 0.25), ("modal".into(), 1.5)],
+            },
+            scale: 1.0,
+            ips: IntegrationPointData {
+                position,
+                volume: f(n, 1e-3),
+                extent,
+                mu: f(n, 1e6),
+                lambda: f(n, 1e6),
+                density: f(n, 1e3),
+                pinned: (0..n).map(|k| k % 7 == 0).collect(),
+            },
+            modes: ModeData {
+                eigenvalues,
+                rigid_modes,
+                displacement: to32(f(n * r * 3, 1.0)),
+                gradient: to32(f(n * r * 9, 1.0)),
+                hessian: to32(f(n * r * 27, 1.0)),
+            },
+            cubature: Cubature {
+                ip_index: (0..n as u32).step_by(3).collect(),
+                weight: f(n.div_ceil(3), 10.0),
+                training_error: Some(0.01),
+            },
+            rigid: RigidProperties {
+                mass: 12.5,
+                center_of_mass: [0.5, 0.5, 0.5],
+                inertia: [[1.0, 0.1, 0.0], [0.1, 2.0, 0.0], [0.0, 0.0, 3.0]],
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn synthetic_model_is_valid_and_validation_catches_bad_lengths() {
+        let mut m = testing::synthetic(20, 8, 1);
+        m.validate().unwrap();
+        m.ips.volume.pop();
+        assert!(m.validate().unwrap_err().contains("ips/volume"));
+        let mut m = testing::synthetic(20, 8, 1);
+        m.modes.gradient[3] = f32::NAN;
+        assert!(m.validate().is_err());
+    }
+}
