@@ -5,7 +5,8 @@
 //! functions → [`mechanics`] (assembly of K and M, the full-space nonlinear reference, statics)
 //! → [`reduction`] (modal analysis, modal derivatives, cubature) → [`export`] to `model.h5`
 //! and `model.pien`. [`pipeline`] runs the stages in order; [`inspect`] summarises a model;
-//! [`bench`] holds the measurement tools behind `deform-bench`.
+//! [`bench`] holds the measurement tools behind `deform-bench`; long work reports through
+//! [`progress`] callbacks, so the library never prints.
 
 pub mod bench;
 pub mod error;
@@ -15,6 +16,7 @@ pub mod inspect;
 pub mod mechanics;
 pub mod meshless;
 pub mod pipeline;
+pub mod progress;
 pub mod reduction;
 pub mod sampling;
 

@@ -16,6 +16,7 @@ use crate::mechanics::fullspace::NonlinearModel;
 use crate::meshless::kernels::{self, KernelOptions};
 use crate::meshless::qgmls::{self, Basis};
 use crate::meshless::supports;
+use crate::progress::{Progress, Reporter};
 use crate::reduction::cubature::{self, CubatureOptions};
 use crate::reduction::modal::{self, ModalOptions};
 use crate::reduction::modal_derivatives::{
@@ -67,8 +68,8 @@ pub struct BuildOptions {
     pub scale: f64,
     /// The command line, for provenance.
     pub command_line: String,
-    /// Show progress bars on standard error.
-    pub progress: bool,
+    /// Where stage starts, ends and step counts are reported (the library never prints).
+    pub progress: Reporter,
     /// Replace the linear elastic modes by the mass-PCA basis of the modes and their modal
     /// derivatives (`--modal-derivatives`): the derivatives of all elastic modes computed, PCA
     /// to the same number of elastic vectors (see [`crate::reduction::modal_derivatives`]).
@@ -105,23 +106,22 @@ pub struct CubatureReport {
 pub struct StageTimes(pub Vec<(String, f64)>);
 
 impl StageTimes {
-    /// Runs one stage, recording its wall-clock time. With `show`, a spinner on standard error
-    /// names the stage while it runs and leaves a line with its duration.
-    fn time<T>(&mut self, name: &str, show: bool, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    /// Runs one stage, recording its wall-clock time and reporting its start and end.
+    fn time<T>(
+        &mut self,
+        name: &str,
+        progress: &Reporter,
+        f: impl FnOnce() -> Result<T>,
+    ) -> Result<T> {
         let t = Instant::now();
-        let spinner = show.then(|| {
-            let s = indicatif::ProgressBar::new_spinner();
-            s.set_message(format!("{name}…"));
-            s.enable_steady_tick(std::time::Duration::from_millis(120));
-            s
+        progress.report(Progress::Started { stage: name });
+        let out = f()?;
+        let seconds = t.elapsed().as_secs_f64();
+        progress.report(Progress::Finished {
+            stage: name,
+            seconds,
         });
-        let out = f();
-        let secs = t.elapsed().as_secs_f64();
-        if let Some(s) = spinner {
-            s.finish_with_message(format!("{name} {secs:.2} s"));
-        }
-        let out = out?;
-        self.0.push((name.to_string(), secs));
+        self.0.push((name.to_string(), seconds));
         Ok(out)
     }
 }
@@ -213,10 +213,9 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         scale: opts.scale,
         material: opts.material,
         pins: opts.pins.clone(),
-        progress: opts.progress,
     };
-    let loaded = times.time("import", opts.progress, || scene::load(&opts.scene))?;
-    let ips = times.time("sample", opts.progress, || {
+    let loaded = times.time("import", &opts.progress, || scene::load(&opts.scene))?;
+    let ips = times.time("sample", &opts.progress, || {
         scene::integration_points(loaded, &opts.scene, &settings)
     })?;
     let ips = &ips;
@@ -228,31 +227,29 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         ..opts.kernels.clone()
     };
     check_integration_density(ips.len(), kernel_opts.target_count)?;
-    let kernels = times.time("kernels", opts.progress, || {
+    let kernels = times.time("kernels", &opts.progress, || {
         kernels::place_kernels(positions, &ips.volume, &kernel_opts)
     })?;
-    let (sf, coverage, cut) = times.time("shape", opts.progress, || {
+    let (sf, coverage, cut) = times.time("shape", &opts.progress, || {
         let (allowed, cut) = supports::connected_supports(positions, &ips.volume, &kernels);
         let (sf, coverage) =
             qgmls::shape_functions_restricted(&kernels, positions, opts.basis, Some(&allowed))?;
         Ok((sf, coverage, cut))
     })?;
-    let (k, m) = times.time("assembly", opts.progress, || {
+    let (k, m) = times.time("assembly", &opts.progress, || {
         let k = assembly::assemble(Operator::Stiffness, ips, &kernels, &sf);
         let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
         Ok((k, m))
     })?;
     let free = !ips.pinned.iter().any(|&p| p);
-    // The modal stage draws its own bar (modes converged).
-    let modal = times.time("modal", false, || {
+    let modal = times.time("modal", &opts.progress, || {
         solve_modes(&k, &m, &kernels, ips, opts, free)
     })?;
     let mut modal = modal;
     let mut derivatives = None;
     if opts.modal_derivatives {
-        // The stage draws its own bar (right-hand sides assembled).
-        let basis = times.time("modal_derivatives", false, || {
-            derivative_basis(ips, &kernels, &sf, &k, &m, &modal, opts.progress)
+        let basis = times.time("modal_derivatives", &opts.progress, || {
+            derivative_basis(ips, &kernels, &sf, &k, &m, &modal, &opts.progress)
         })?;
         derivatives = Some((
             basis.linear_modes,
@@ -268,7 +265,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     };
     let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
     let vectors = column_major(&modal.vectors);
-    let mut model = times.time("mode_data", opts.progress, || {
+    let mut model = times.time("mode_data", &opts.progress, || {
         let modes = export::Modes {
             eigenvalues: &modal.eigenvalues,
             rigid_modes: modal.rigid_modes,
@@ -287,9 +284,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     drop(vectors);
     let mut cubature_report = None;
     if let Some(settings) = opts.cubature {
-        // The stage draws its own bar (points chosen).
-        let fit = times.time("cubature", false, || {
-            fit_cubature(&model, settings, opts.progress)
+        let fit = times.time("cubature", &opts.progress, || {
+            fit_cubature(&model, settings, &opts.progress)
         })?;
         cubature_report = Some(CubatureReport {
             points: fit.cubature.ip_index.len(),
@@ -302,7 +298,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         model.cubature = fit.cubature;
     }
     model.provenance.stage_seconds = times.0.clone();
-    let pack = times.time("export", opts.progress, || {
+    let pack = times.time("export", &opts.progress, || {
         let mut full = full_space(&kernels, opts, k, m, &modal, dofs);
         full.basis_kind = basis_kind.to_string();
         export::write(&opts.output, &model, &full)
@@ -404,24 +400,14 @@ fn solve_modes(
         check_symmetry: false,
         ..ModalOptions::default()
     };
-    let bar = opts.progress.then(|| progress_bar(wanted as u64, "modes"));
-    let callback = |done: usize, want: usize| {
-        if let Some(b) = &bar {
-            b.set_length(want as u64);
-            b.set_position(done as u64);
-        }
-    };
-    let result = modal::solve(
+    let callback = opts.progress.steps("modal");
+    modal::solve(
         k,
         m,
         rigid.as_ref().map(|r| r.as_ref()),
         &modal_opts,
         Some(&callback),
-    );
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    result
+    )
 }
 
 /// The modal-derivative basis of `modal`: derivatives of all its elastic modes, mass-PCA to as
@@ -433,46 +419,26 @@ fn derivative_basis(
     k: &pienerf_runtime::math::sparse::CsrMatrix,
     m: &pienerf_runtime::math::sparse::CsrMatrix,
     modal: &modal::ModalResult,
-    progress: bool,
+    progress: &Reporter,
 ) -> Result<DerivativeBasis> {
     let nl = NonlinearModel::new(ips, kernels, sf, MaterialModel::NeoHookean)?;
     let elastic = modal.eigenvalues.len() - modal.rigid_modes;
-    let bar = progress.then(|| progress_bar(1, "derivs"));
-    let callback = |done: usize, want: usize| {
-        if let Some(b) = &bar {
-            b.set_length(want as u64);
-            b.set_position(done as u64);
-        }
-    };
-    let out =
-        modal_derivatives::derivative_basis(&nl, k, m, modal, elastic, elastic, Some(&callback));
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    out
+    let callback = progress.steps("modal_derivatives");
+    modal_derivatives::derivative_basis(&nl, k, m, modal, elastic, elastic, Some(&callback))
 }
 
 /// Fits the cubature on all elastic modes of `model` (Neo-Hookean, the runtime's default).
 fn fit_cubature(
     model: &pienerf_runtime::ReducedModel,
     settings: CubatureSettings,
-    progress: bool,
+    progress: &Reporter,
 ) -> Result<cubature::CubatureFit> {
     let opts = CubatureOptions {
         error_target: settings.error_target,
         ..CubatureOptions::new(settings.max_points)
     };
-    let bar = progress.then(|| progress_bar(settings.max_points as u64, "cubature"));
-    let callback = |done: usize, _budget: usize| {
-        if let Some(b) = &bar {
-            b.set_position(done as u64);
-        }
-    };
-    let out = cubature::fit(model, &opts, Some(&callback));
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    out
+    let callback = progress.steps("cubature");
+    cubature::fit(model, &opts, Some(&callback))
 }
 
 /// Puts the derivative basis in place of the linear modes: its vectors and Rayleigh quotients,
@@ -493,18 +459,6 @@ fn replace_basis(
         .collect();
     modal.eigenvalues = basis.eigenvalues;
     modal.vectors = basis.vectors;
-}
-
-/// A progress bar on standard error.
-pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(len);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} {elapsed}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_message(what.to_string());
-    bar
 }
 
 fn column_major(v: &Mat<f64>) -> Vec<f64> {

@@ -41,7 +41,6 @@ pub struct SampleSettings {
     pub scale: f64,
     pub material: Material,
     pub pins: Vec<PinBox>,
-    pub progress: bool,
 }
 
 fn extension(path: &Path) -> String {

@@ -1,12 +1,17 @@
 //! `pienerf-precompute`: scene → reduced model, and model inspection.
 
+mod deform_bench;
+mod progress;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use pienerf_precompute::meshless::kernels::KernelOptions;
 use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::pipeline::{self, BuildOptions};
+use pienerf_precompute::progress::Progress;
 use pienerf_precompute::sampling::{Material, PinBox};
 use pienerf_precompute::{Error, inspect};
 
@@ -47,7 +52,7 @@ enum Command {
     },
     /// Warp-fidelity benchmark: an analytic deformation projected onto the model's Q-GMLS
     /// space, rendered with a warp, scored against the analytic inverse map.
-    DeformBench(pienerf_precompute::bench::deform_bench::DeformBenchArgs),
+    DeformBench(deform_bench::DeformBenchArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -135,7 +140,7 @@ impl BuildArgs {
             },
             scale: self.scale,
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
-            progress: !self.json,
+            progress: progress::reporter(self.json),
             modal_derivatives: self.modal_derivatives,
             cubature: self.cubature.map(|max_points| pipeline::CubatureSettings {
                 max_points,
@@ -194,22 +199,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             resolution,
         } => {
             let mesh = pienerf_precompute::import::scene::load_mesh(&mesh)?;
-            let bar = pipeline::progress_bar(1, "voxelize");
-            let progress = |done: usize, total: usize| {
-                bar.set_length(total as u64);
-                bar.set_position(done as u64);
-            };
+            let reporter = progress::reporter(false);
+            let t = Instant::now();
+            reporter.report(Progress::Started { stage: "voxelize" });
+            let steps = reporter.steps("voxelize");
             let grid = pienerf_precompute::import::voxelize::voxelize_with_progress(
                 &mesh,
                 resolution,
-                Some(&progress),
+                Some(&steps),
             )?;
-            bar.finish_and_clear();
+            reporter.report(Progress::Finished {
+                stage: "voxelize",
+                seconds: t.elapsed().as_secs_f64(),
+            });
             pienerf_runtime::io::grid_h5::write_grid(&output, &grid)?;
             let [x, y, z] = grid.dims;
             println!("wrote {} ({x}×{y}×{z} cells)", output.display());
         }
-        Command::DeformBench(args) => pienerf_precompute::bench::deform_bench::cli(&args)?,
+        Command::DeformBench(args) => deform_bench::run_cli(&args)?,
         Command::Inspect { model, json } => {
             let summary = inspect::load(&model)?;
             if json {

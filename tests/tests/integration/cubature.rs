@@ -546,7 +546,7 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         basis: qgmls::Basis::Quadratic,
         scale: 1.0,
         command_line: "bench".into(),
-        progress: false,
+        progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
         cubature: None,
     };
@@ -630,7 +630,7 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
         basis: qgmls::Basis::Quadratic,
         scale: 1.0,
         command_line: "test".into(),
-        progress: false,
+        progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
         cubature: Some(CubatureSettings {
             max_points: 80,

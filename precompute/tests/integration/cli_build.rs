@@ -208,7 +208,10 @@ fn assert_bad_input(args: &[&str], needle: &str, out: &Path) {
         String::from_utf8_lossy(&o.stderr)
     );
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    // Off a terminal the binary reports each finished stage on a line of its own.
+    let errors: Vec<&str> = err.lines().filter(|l| !l.starts_with("stage ")).collect();
+    assert_eq!(errors.len(), 1, "not one line: {err}");
+    assert!(errors[0].starts_with("error: "), "{err}");
     assert!(err.contains(needle), "{err} lacks {needle}");
     assert!(!out.exists(), "output written despite the error");
 }

@@ -21,7 +21,7 @@ fn build(scene: &std::path::Path, modes: usize, pins: Vec<PinBox>) -> BuildRepor
         basis: Basis::Quadratic,
         scale: 1.0,
         command_line: "test".into(),
-        progress: false,
+        progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
         cubature: None,
     };

@@ -1,0 +1,6 @@
+//! End-to-end tests across both crates, one binary for all of them.
+
+mod assembly;
+mod cubature;
+mod dynamics;
+mod frequencies;
