@@ -23,7 +23,7 @@ pub enum Error {
     #[error(transparent)]
     Runtime(#[from] pienerf_runtime::Error),
     #[error("HDF5: {0}")]
-    Hdf5(#[from] hdf5::Error),
+    Hdf5(#[from] rust_hdf5::Hdf5Error),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

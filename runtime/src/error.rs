@@ -26,7 +26,7 @@ pub enum Error {
     Hdf5 {
         path: PathBuf,
         #[source]
-        source: hdf5::Error,
+        source: rust_hdf5::Hdf5Error,
     },
     #[error("{0}")]
     Other(String),

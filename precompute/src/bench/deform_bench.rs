@@ -405,9 +405,10 @@ fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
         )
     };
     let file = model_h5::open_model(path)?;
+    let root = h5::Group::root(&file);
     let e = h5::h5err(path);
-    let k = file.group("kernels").map_err(|_| missing())?;
-    let g = file.group("matrices/mass").map_err(|_| missing())?;
+    let k = root.group("kernels").map_err(|_| missing())?;
+    let g = root.group("matrices/mass").map_err(|_| missing())?;
     let (pos, shape) = h5::read_array::<f64>(&k, "position", &[None, Some(3)], path)?;
     let (radius, _) = h5::read_array::<f64>(&k, "radius", &[Some(shape[0])], path)?;
     let basis = match h5::read_str_attr(&k, "basis").map_err(&e)?.as_str() {
@@ -415,26 +416,8 @@ fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
         "linear" => Basis::Linear,
         other => return Err(Error::input(path, format!("unknown basis {other:?}"))),
     };
-    let dims = h5::read_vec_attr::<i64>(&g, "shape").map_err(&e)?;
-    let (data, nnz) = h5::read_array::<f64>(&g, "data", &[None], path)?;
-    let (indices, _) = h5::read_array::<i64>(&g, "indices", &[Some(nnz[0])], path)?;
-    let n = usize::try_from(dims.first().copied().unwrap_or(-1))
-        .map_err(|_| Error::input(path, "bad mass shape"))?;
-    let (indptr, _) = h5::read_array::<i64>(&g, "indptr", &[Some(n + 1)], path)?;
-    let to_usize = |v: Vec<i64>| -> Result<Vec<usize>> {
-        v.into_iter()
-            .map(|x| usize::try_from(x).map_err(|_| Error::input(path, "negative CSR index")))
-            .collect()
-    };
-    let mass = CsrMatrix {
-        nrows: n,
-        ncols: n,
-        indptr: to_usize(indptr)?,
-        indices: to_usize(indices)?,
-        data,
-    };
-    mass.validate()
-        .map_err(|r| Error::input(path, format!("/matrices/mass: {r}")))?;
+    let mass = model_h5::read_csr(&g, path)?;
+    let n = mass.nrows;
     if n != 3 * basis.slots() * shape[0] {
         return Err(Error::input(
             path,
@@ -472,7 +455,7 @@ fn component_block(m: &CsrMatrix) -> CsrMatrix {
     };
     for r in 0..n {
         for p in m.indptr[3 * r]..m.indptr[3 * r + 1] {
-            if m.indices[p] % 3 == 0 {
+            if m.indices[p].is_multiple_of(3) {
                 out.indices.push(m.indices[p] / 3);
                 out.data.push(m.data[p]);
             }

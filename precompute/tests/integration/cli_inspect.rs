@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use pienerf_runtime::io::model_h5;
+use pienerf_runtime::io::{h5, model_h5};
 use pienerf_runtime::model::testing::synthetic;
 
 /// HDF5 opens files without close-on-exec: a file another test thread is writing can stay
@@ -77,37 +77,18 @@ fn inspect_rejects_bad_files_with_one_line() {
     assert_one_line_error(&text, "not an HDF5 file");
 
     let foreign = dir.path().join("foreign.h5");
-    hdf5::File::create(&foreign)
-        .unwrap()
-        .new_attr::<hdf5::types::VarLenUnicode>()
-        .create("format")
-        .unwrap()
-        .write_scalar(
-            &"pienerf-radiance-grid"
-                .parse::<hdf5::types::VarLenUnicode>()
-                .unwrap(),
-        )
-        .unwrap();
+    h5::write_atomically(&foreign, |root| {
+        h5::write_str_attr(root, "format", "pienerf-radiance-grid").map_err(h5::h5err(&foreign))
+    })
+    .unwrap();
     assert_one_line_error(&foreign, "pienerf-radiance-grid");
 
     let versioned = dir.path().join("versioned.h5");
-    {
-        let f = hdf5::File::create(&versioned).unwrap();
-        f.new_attr::<hdf5::types::VarLenUnicode>()
-            .create("format")
-            .unwrap()
-            .write_scalar(
-                &"pienerf-model"
-                    .parse::<hdf5::types::VarLenUnicode>()
-                    .unwrap(),
-            )
-            .unwrap();
-        f.new_attr::<u32>()
-            .create("format_version")
-            .unwrap()
-            .write_scalar(&7u32)
-            .unwrap();
-    }
+    h5::write_atomically(&versioned, |root| {
+        h5::write_str_attr(root, "format", "pienerf-model").map_err(h5::h5err(&versioned))?;
+        h5::write_scalar_attr(root, "format_version", 7u32).map_err(h5::h5err(&versioned))
+    })
+    .unwrap();
     assert_one_line_error(&versioned, "version 7");
     assert_one_line_error(&dir.path().join("absent.h5"), "absent.h5");
     assert_one_line_error(dir.path(), "directory");

@@ -14,11 +14,12 @@
 use std::io::Read;
 use std::path::Path;
 
-use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenUnicode};
 use nalgebra::Point3;
+use rust_hdf5::H5Dataset;
 
 use crate::error::{Error, Result};
 use crate::field::{Aabb, RadianceGrid};
+use crate::io::h5::{self, Attributes, Group, H5Result, h5err, one_line};
 
 /// Value of the root `format` attribute.
 pub const GRID_FORMAT: &str = "pienerf-radiance-grid";
@@ -30,27 +31,24 @@ const HDF5_SIGNATURE: [u8; 8] = [0x89, b'H', b'D', b'F', b'\r', b'\n', 0x1a, b'\
 const MAX_SIGNATURE_OFFSET: u64 = 1 << 20;
 
 /// Deflate (gzip) level for the datasets: 4 is near the size of 9 at a fraction of the time.
-const DEFLATE_LEVEL: u8 = 4;
+const DEFLATE_LEVEL: u32 = 4;
 
 /// Chunk edge (cells) along each grid axis; 32³ f32 = 128 KiB chunks.
 const CHUNK_EDGE: usize = 32;
 
-/// Longest fixed-length string attribute read, bytes.
-const MAX_FIXED_STRING: usize = 1024;
-
 /// Reads and validates a scene grid file.
 pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
     check_signature(path)?;
-    let h5 = |source| Error::Hdf5 {
+    let file = rust_hdf5::H5File::open(path).map_err(|source| Error::Hdf5 {
         path: path.to_path_buf(),
         source,
-    };
-    let file = hdf5::File::open(path).map_err(h5)?;
-    check_format_attr(path, &file)?;
-    let bbox_min = read_vec3_attr(path, &file, "bbox_min")?;
-    let bbox_max = read_vec3_attr(path, &file, "bbox_max")?;
-    let density_ds = open_dataset(path, &file, "density")?;
-    let rgb_ds = open_dataset(path, &file, "rgb")?;
+    })?;
+    let root = Group::root(&file);
+    check_format_attr(path, &root)?;
+    let bbox_min = read_vec3_attr(path, &root, "bbox_min")?;
+    let bbox_max = read_vec3_attr(path, &root, "bbox_max")?;
+    let density_ds = open_dataset(path, &root, "density")?;
+    let rgb_ds = open_dataset(path, &root, "rgb")?;
     let shape = density_ds.shape();
     if shape.len() != 3 {
         return Err(Error::format(
@@ -71,11 +69,9 @@ pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
     let grid = RadianceGrid {
         dims: [shape[2], shape[1], shape[0]],
         bbox: Aabb::new(Point3::from(bbox_min), Point3::from(bbox_max)),
-        density: density_ds.read_raw::<f32>().map_err(h5)?,
-        rgb: rgb_ds.read_raw::<f32>().map_err(h5)?,
-        surface_density: file
-            .attr("surface_density")
-            .and_then(|a| a.read_scalar::<f64>())
+        density: read_as_f32(path, &density_ds, "density")?,
+        rgb: read_as_f32(path, &rgb_ds, "rgb")?,
+        surface_density: h5::read_scalar_attr::<f64>(&root, "surface_density")
             .ok()
             .filter(|v| v.is_finite() && *v > 0.0),
     };
@@ -83,59 +79,47 @@ pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
     Ok(grid)
 }
 
+/// Reads any numeric dataset (f32, f64 as numpy writes by default, integers) as f32.
+fn read_as_f32(path: &Path, ds: &H5Dataset, name: &str) -> Result<Vec<f32>> {
+    let values = ds
+        .read_numeric_as::<f64>()
+        .map_err(|e| Error::format(path, format!("/{name}: {}", one_line(&e))))?;
+    Ok(values.into_iter().map(|v| v as f32).collect())
+}
+
 /// Writes `grid` (validated first) to `path`, chunked and deflate-compressed, through a
 /// temporary file in the same folder that is renamed at the end.
 pub fn write_grid(path: &Path, grid: &RadianceGrid) -> Result<()> {
     grid.validate().map_err(|r| Error::invalid(path, r))?;
-    let tmp = crate::io::atomic::temporary_sibling(path);
-    let result = write_grid_file(&tmp, grid).map_err(|source| Error::Hdf5 {
-        path: path.to_path_buf(),
-        source,
-    });
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
-    }
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    h5::write_atomically(path, |root| {
+        write_grid_contents(root, grid).map_err(h5err(path))
+    })
 }
 
-fn write_grid_file(path: &Path, grid: &RadianceGrid) -> hdf5::Result<()> {
+fn write_grid_contents(root: &Group<'_>, grid: &RadianceGrid) -> H5Result<()> {
     let [nx, ny, nz] = grid.dims;
-    let chunk = (nz.min(CHUNK_EDGE), ny.min(CHUNK_EDGE), nx.min(CHUNK_EDGE));
-    let file = hdf5::File::create(path)?;
-    let mut density = file.new_dataset::<f32>().shape((nz, ny, nx)).chunk(chunk);
-    let mut rgb = file
-        .new_dataset::<f32>()
-        .shape((nz, ny, nx, 3))
-        .chunk((chunk.0, chunk.1, chunk.2, 3));
-    if hdf5::filters::deflate_available() {
-        density = density.deflate(DEFLATE_LEVEL);
-        rgb = rgb.deflate(DEFLATE_LEVEL);
-    }
-    density.create("density")?.write_raw(&grid.density)?;
-    rgb.create("rgb")?.write_raw(&grid.rgb)?;
+    let chunk = [nz.min(CHUNK_EDGE), ny.min(CHUNK_EDGE), nx.min(CHUNK_EDGE)];
+    let g = root.handle();
+    g.new_dataset::<f32>()
+        .shape([nz, ny, nx])
+        .chunk(&chunk)
+        .deflate(DEFLATE_LEVEL)
+        .create("density")?
+        .write_raw(&grid.density)?;
+    g.new_dataset::<f32>()
+        .shape([nz, ny, nx, 3])
+        .chunk(&[chunk[0], chunk[1], chunk[2], 3])
+        .deflate(DEFLATE_LEVEL)
+        .create("rgb")?
+        .write_raw(&grid.rgb)?;
     let (lo, hi) = (grid.bbox.min, grid.bbox.max);
-    for (name, v) in [
-        ("bbox_min", [lo.x, lo.y, lo.z]),
-        ("bbox_max", [hi.x, hi.y, hi.z]),
-    ] {
-        file.new_attr::<f64>()
-            .shape(3)
-            .create(name)?
-            .write_raw(&v[..])?;
-    }
-    let format: VarLenUnicode = GRID_FORMAT
-        .parse()
-        .map_err(|e| hdf5::Error::from(format!("{e}")))?;
-    file.new_attr::<VarLenUnicode>()
-        .create("format")?
-        .write_scalar(&format)?;
+    root.set_vec("bbox_min", &[lo.x, lo.y, lo.z])?;
+    root.set_vec("bbox_max", &[hi.x, hi.y, hi.z])?;
+    root.set_str("format", GRID_FORMAT)?;
     if let Some(level) = grid.surface_density {
-        file.new_attr::<f64>()
-            .create("surface_density")?
-            .write_scalar(&level)?;
+        root.set_scalar("surface_density", level)?;
     }
-    file.close()
+    Ok(())
 }
 
 /// Fails with a one-line [`Error::Format`] unless the file carries the HDF5 signature.
@@ -155,14 +139,14 @@ fn check_signature(path: &Path) -> Result<()> {
     }
 }
 
-fn check_format_attr(path: &Path, file: &hdf5::File) -> Result<()> {
-    let Ok(attr) = file.attr("format") else {
+fn check_format_attr(path: &Path, root: &Group<'_>) -> Result<()> {
+    let Ok(attr) = root.attr("format") else {
         return Ok(());
     };
-    let value = read_string_attr(&attr).map_err(|e| {
+    let value = attr.read_string().map_err(|e| {
         Error::format(
             path,
-            format!("root attribute 'format' is not a string: {e}"),
+            format!("root attribute 'format' is not a string: {}", one_line(&e)),
         )
     })?;
     if value != GRID_FORMAT {
@@ -174,31 +158,16 @@ fn check_format_attr(path: &Path, file: &hdf5::File) -> Result<()> {
     Ok(())
 }
 
-/// A scalar (or one-element) string attribute of any HDF5 string type.
-fn read_string_attr(attr: &hdf5::Attribute) -> hdf5::Result<String> {
-    if attr.size() != 1 {
-        return Err(format!("{} elements", attr.size()).into());
-    }
-    Ok(match attr.dtype()?.to_descriptor()? {
-        TypeDescriptor::VarLenUnicode => attr.read_raw::<VarLenUnicode>()?[0].as_str().to_string(),
-        TypeDescriptor::VarLenAscii => attr.read_raw::<VarLenAscii>()?[0].as_str().to_string(),
-        TypeDescriptor::FixedAscii(_) => attr.read_raw::<FixedAscii<MAX_FIXED_STRING>>()?[0]
-            .as_str()
-            .to_string(),
-        TypeDescriptor::FixedUnicode(_) => attr.read_raw::<FixedUnicode<MAX_FIXED_STRING>>()?[0]
-            .as_str()
-            .to_string(),
-        other => return Err(format!("type {other}").into()),
-    })
-}
-
-fn read_vec3_attr(path: &Path, file: &hdf5::File, name: &str) -> Result<[f64; 3]> {
-    let attr = file
+fn read_vec3_attr(path: &Path, root: &Group<'_>, name: &str) -> Result<[f64; 3]> {
+    let attr = root
         .attr(name)
         .map_err(|_| Error::format(path, format!("missing root attribute '{name}'")))?;
-    let v = attr
-        .read_raw::<f64>()
-        .map_err(|e| Error::format(path, format!("root attribute '{name}' is not numeric: {e}")))?;
+    let v = attr.read_numeric_as::<f64>().map_err(|e| {
+        Error::format(
+            path,
+            format!("root attribute '{name}' is not numeric: {}", one_line(&e)),
+        )
+    })?;
     <[f64; 3]>::try_from(v.as_slice()).map_err(|_| {
         Error::format(
             path,
@@ -207,8 +176,8 @@ fn read_vec3_attr(path: &Path, file: &hdf5::File, name: &str) -> Result<[f64; 3]
     })
 }
 
-fn open_dataset(path: &Path, file: &hdf5::File, name: &str) -> Result<hdf5::Dataset> {
-    file.dataset(name)
+fn open_dataset(path: &Path, root: &Group<'_>, name: &str) -> Result<H5Dataset> {
+    root.dataset(name)
         .map_err(|_| Error::format(path, format!("missing dataset '/{name}'")))
 }
 
@@ -234,28 +203,44 @@ mod tests {
         rgb_shape: &[usize],
         attrs: &[(&str, &[f64])],
     ) {
-        let file = hdf5::File::create(path).unwrap();
-        file.new_dataset::<f32>()
-            .shape(density_shape)
-            .create("density")
-            .unwrap()
-            .write_raw(density)
-            .unwrap();
+        write_raw_file_with(path, density_shape, density, rgb_shape, attrs, None);
+    }
+
+    /// [`write_raw_file`] with an optional root `format` attribute.
+    fn write_raw_file_with(
+        path: &Path,
+        density_shape: &[usize],
+        density: &[f32],
+        rgb_shape: &[usize],
+        attrs: &[(&str, &[f64])],
+        format: Option<&str>,
+    ) {
+        let file = rust_hdf5::H5File::create(path).unwrap();
+        let root = Group::root(&file);
+        if !density_shape.is_empty() {
+            root.handle()
+                .new_dataset::<f32>()
+                .shape(density_shape)
+                .create("density")
+                .unwrap()
+                .write_raw(density)
+                .unwrap();
+        }
         let rgb = vec![0.5f32; rgb_shape.iter().product()];
-        file.new_dataset::<f32>()
+        root.handle()
+            .new_dataset::<f32>()
             .shape(rgb_shape)
             .create("rgb")
             .unwrap()
             .write_raw(&rgb)
             .unwrap();
         for (name, v) in attrs {
-            file.new_attr::<f64>()
-                .shape(v.len())
-                .create(*name)
-                .unwrap()
-                .write_raw(*v)
-                .unwrap();
+            root.set_vec(name, v).unwrap();
         }
+        if let Some(f) = format {
+            root.set_str("format", f).unwrap();
+        }
+        file.close().unwrap();
     }
 
     const BOX: [(&str, &[f64]); 2] = [
@@ -277,7 +262,7 @@ mod tests {
         assert_eq!(r.rgb, g.rgb);
         let p = Point3::new(0.1, 0.05, 0.1);
         assert_eq!(r.density(&p), g.density(&p));
-        let file = hdf5::File::open(&path).unwrap();
+        let file = rust_hdf5::H5File::open(&path).unwrap();
         assert_eq!(file.dataset("density").unwrap().shape(), vec![2, 3, 5]);
         assert_eq!(file.dataset("rgb").unwrap().shape(), vec![2, 3, 5, 3]);
         assert!(file.dataset("density").unwrap().is_chunked());
@@ -344,33 +329,17 @@ mod tests {
     fn wrong_format_attribute_and_missing_dataset_are_rejected() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("model.h5");
-        write_raw_file(&path, &[2, 2, 2], &[1.0; 8], &[2, 2, 2, 3], &BOX);
-        {
-            let file = hdf5::File::open_rw(&path).unwrap();
-            let v: VarLenUnicode = "pienerf-model".parse().unwrap();
-            file.new_attr::<VarLenUnicode>()
-                .create("format")
-                .unwrap()
-                .write_scalar(&v)
-                .unwrap();
-        }
+        write_raw_file_with(
+            &path,
+            &[2, 2, 2],
+            &[1.0; 8],
+            &[2, 2, 2, 3],
+            &BOX,
+            Some("pienerf-model"),
+        );
         assert!(read_err(&path).contains("expected 'pienerf-radiance-grid'"));
         let path = dir.path().join("nodensity.h5");
-        {
-            let file = hdf5::File::create(&path).unwrap();
-            file.new_dataset::<f32>()
-                .shape([1, 1, 1, 3])
-                .create("rgb")
-                .unwrap();
-            for (name, v) in BOX {
-                file.new_attr::<f64>()
-                    .shape(3)
-                    .create(name)
-                    .unwrap()
-                    .write_raw(v)
-                    .unwrap();
-            }
-        }
+        write_raw_file(&path, &[], &[], &[1, 1, 1, 3], &BOX);
         assert!(read_err(&path).contains("missing dataset '/density'"));
     }
 

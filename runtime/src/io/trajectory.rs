@@ -76,7 +76,7 @@ mod io {
             ));
         }
         h5::write_atomically(path, |file| {
-            (|| -> hdf5::Result<()> {
+            (|| -> h5::H5Result<()> {
                 write_str_attr(file, "format", FORMAT_NAME)?;
                 write_scalar_attr(file, "format_version", FORMAT_VERSION)?;
                 write_str_attr(file, "model", &traj.model)?;
@@ -134,14 +134,16 @@ mod io {
     /// Reads a trajectory written by [`write`].
     pub fn read(path: &Path) -> Result<Trajectory> {
         let file = h5::open_file(path)?;
-        let format = h5::read_str_attr(&file, "format").unwrap_or_default();
+        let root = h5::Group::root(&file);
+        let file = &root;
+        let format = h5::read_str_attr(file, "format").unwrap_or_default();
         if format != FORMAT_NAME {
             return Err(Error::format(
                 path,
                 format!("format attribute is {format:?}, expected {FORMAT_NAME:?}"),
             ));
         }
-        let version: u32 = h5::read_scalar_attr(&file, "format_version").map_err(h5err(path))?;
+        let version: u32 = h5::read_scalar_attr(file, "format_version").map_err(h5err(path))?;
         if version != FORMAT_VERSION {
             return Err(Error::Version {
                 path: path.into(),
@@ -149,9 +151,9 @@ mod io {
                 supported: FORMAT_VERSION,
             });
         }
-        let (time, _) = read_array::<f64>(&file, "time", &[None], path)?;
+        let (time, _) = read_array::<f64>(file, "time", &[None], path)?;
         let f = time.len();
-        let (z, shape) = read_array::<f64>(&file, "z", &[Some(f), None], path)?;
+        let (z, shape) = read_array::<f64>(file, "z", &[Some(f), None], path)?;
         let r = shape[1];
         let frame = file
             .group("frame")
@@ -186,9 +188,9 @@ mod io {
             states,
             kinetic_energy,
             elastic_energy,
-            model: h5::read_str_attr(&file, "model").unwrap_or_default(),
-            integrator: h5::read_str_attr(&file, "integrator").unwrap_or_default(),
-            dt: h5::read_scalar_attr(&file, "dt").map_err(h5err(path))?,
+            model: h5::read_str_attr(file, "model").unwrap_or_default(),
+            integrator: h5::read_str_attr(file, "integrator").unwrap_or_default(),
+            dt: h5::read_scalar_attr(file, "dt").map_err(h5err(path))?,
         })
     }
 }

@@ -4,3 +4,4 @@ mod assembly;
 mod cubature;
 mod dynamics;
 mod frequencies;
+mod h5_interop;
