@@ -5,14 +5,16 @@
 //! functions → [`mechanics`] (assembly of K and M, the full-space nonlinear reference, statics)
 //! → [`reduction`] (modal analysis, modal derivatives, cubature) → [`export`] to `model.h5`
 //! and `model.pien`. [`pipeline`] runs the stages in order; [`inspect`] summarises a model;
-//! [`bench`] holds the measurement tools behind `deform-bench`; long work reports through
-//! [`progress`] callbacks, so the library never prints.
+//! [`bench`] holds the measurement tools behind `deform-bench`; [`linalg`] is the sparse linear
+//! algebra (CSR helpers, ordering, the sparse Cholesky factorisation) the stages share; long
+//! work reports through [`progress`] callbacks, so the library never prints.
 
 pub mod bench;
 pub mod error;
 pub mod export;
 pub mod import;
 pub mod inspect;
+pub mod linalg;
 pub mod mechanics;
 pub mod meshless;
 pub mod pipeline;

@@ -33,10 +33,10 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::import::scene::{self, Scene};
 use crate::import::voxelize;
+use crate::linalg::cholesky::SparseCholesky;
 use crate::meshless::kernels::Kernels;
 use crate::meshless::qgmls::{self, Basis};
 use crate::meshless::supports;
-use crate::reduction::modal::ShiftedFactor;
 
 /// Default amounts: shear factor, squash fraction, twist and bend angles in degrees.
 pub const DEFAULT_SHEAR: f64 = 0.3;
@@ -467,8 +467,8 @@ fn component_block(m: &CsrMatrix) -> CsrMatrix {
 
 /// Solves `M q = b` for the full DOF vector through the scalar block (three right-hand sides).
 fn solve_mass(scalar: &CsrMatrix, b: &[f64]) -> Result<Vec<f64>> {
-    let mut factor = ShiftedFactor::analyse(scalar, scalar)?;
-    factor.factorize(0.0)?;
+    let mut factor = SparseCholesky::analyse(scalar)?;
+    factor.factorize(&scalar.data)?;
     let n = scalar.nrows;
     let mut x = faer::Mat::<f64>::from_fn(n, 3, |i, c| b[3 * i + c]);
     factor.solve_in_place(x.as_mut());

@@ -41,17 +41,12 @@
 //! (not from the predictor q̃, which for stiff pins and large `h` lies far outside the physical
 //! range).
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::sparse::linalg::cholesky::{
-    LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
-};
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par, Side};
 use nalgebra::DMatrix;
 use pienerf_runtime::math::sparse::CsrMatrix;
 use pienerf_runtime::sim::material::{self, CuboidPoint, Hessian36, MaterialModel, Vector36};
 use rayon::prelude::*;
 
+use crate::linalg::cholesky::SparseCholesky;
 use crate::mechanics::assembly;
 use crate::meshless::kernels::Kernels;
 use crate::meshless::qgmls::ShapeFunctions;
@@ -808,7 +803,7 @@ impl<'a> NonlinearModel<'a> {
         reference: f64,
         load_factor: f64,
         opts: &NewtonOptions,
-        factor: &mut SparseCholesky,
+        factor: &mut SparseCholesky<'_>,
         log: &mut Vec<IterationReport>,
     ) -> std::result::Result<(Vec<f64>, f64), String> {
         let mut q = q0.to_vec();
@@ -824,7 +819,7 @@ impl<'a> NonlinearModel<'a> {
                 break;
             }
             self.objective_hessian(obj, &q, &mut a);
-            let shift = factor.factorize_shifted(&self.pattern, &a)?;
+            let shift = factorize_shifted(factor, &self.pattern, &a)?;
             let neg: Vec<f64> = g.iter().map(|x| -x).collect();
             let delta = factor.solve(&neg);
             let slope: f64 = g.iter().zip(&delta).map(|(a, b)| a * b).sum();
@@ -934,127 +929,36 @@ fn block_pattern(sf: &ShapeFunctions, by_kernel: &[Vec<(usize, usize)>], s: usiz
     out
 }
 
-/// Sparse `LLᵀ` of symmetric matrices sharing one pattern: symbolic analysis once, numeric
-/// factorisation per call.
-pub struct SparseCholesky {
-    n: usize,
-    indptr: Vec<usize>,
-    indices: Vec<usize>,
-    symbolic: SymbolicCholesky<usize>,
-    l_values: Vec<f64>,
-}
-
-fn par() -> Par {
-    Par::rayon(0)
-}
-
-impl SparseCholesky {
-    /// Symbolic analysis of `pattern` (full symmetric CSR; its values are ignored).
-    pub fn analyse(pattern: &CsrMatrix) -> Result<Self> {
-        pattern
-            .validate()
-            .map_err(|e| Error::Invalid(format!("fullspace: sparse matrix: {e}")))?;
-        let n = pattern.nrows;
-        let symbolic_a =
-            SymbolicSparseColMatRef::new_checked(n, n, &pattern.indptr, None, &pattern.indices);
-        let ordering =
-            crate::reduction::modal::block_ordering(&pattern.indptr, &pattern.indices, n);
-        let order = match &ordering {
-            Some((fwd, inv)) => {
-                SymmetricOrdering::Custom(faer::perm::PermRef::new_checked(fwd, inv, n))
-            }
-            None => SymmetricOrdering::Amd,
-        };
-        let symbolic =
-            factorize_symbolic_cholesky(symbolic_a, Side::Lower, order, Default::default())
-                .map_err(|e| Error::Numerical(format!("fullspace: symbolic Cholesky: {e:?}")))?;
-        let len = symbolic.len_val();
-        Ok(Self {
-            n,
-            indptr: pattern.indptr.clone(),
-            indices: pattern.indices.clone(),
-            symbolic,
-            l_values: vec![0.0; len],
+/// Factorises `A` (values `a` on `pattern`), or `A + τ diag(A)` with the smallest τ of the
+/// module docs' sequence that is positive definite. Returns τ (0 when A itself was).
+fn factorize_shifted(
+    factor: &mut SparseCholesky<'_>,
+    pattern: &CsrMatrix,
+    a: &[f64],
+) -> std::result::Result<f64, String> {
+    if factor.factorize(a).is_ok() {
+        return Ok(0.0);
+    }
+    let diagonal: Vec<usize> = (0..pattern.nrows)
+        .map(|i| {
+            let row = &pattern.indices[pattern.indptr[i]..pattern.indptr[i + 1]];
+            pattern.indptr[i] + row.binary_search(&i).expect("diagonal stored")
         })
-    }
-
-    /// Numeric factorisation of the matrix with the analysed pattern and these `values`.
-    pub fn factorize(&mut self, values: &[f64]) -> Result<()> {
-        let a = SparseColMatRef::new(
-            SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.indptr, None, &self.indices),
-            values,
-        );
-        let req = self
-            .symbolic
-            .factorize_numeric_llt_scratch::<f64>(par(), Default::default());
-        let mut mem = MemBuffer::try_new(req)
-            .map_err(|_| Error::Numerical("fullspace: out of memory for the Cholesky".into()))?;
-        self.symbolic
-            .factorize_numeric_llt(
-                &mut self.l_values,
-                a,
-                Side::Lower,
-                Default::default(),
-                par(),
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
-            .map(|_| ())
-            .map_err(|e| Error::Numerical(format!("fullspace: not positive definite ({e:?})")))
-    }
-
-    /// Factorises `A`, or `A + τ diag(A)` with the smallest τ of the module docs' sequence
-    /// that is positive definite. Returns τ (0 when A itself was).
-    fn factorize_shifted(
-        &mut self,
-        pattern: &CsrMatrix,
-        a: &[f64],
-    ) -> std::result::Result<f64, String> {
-        if self.factorize(a).is_ok() {
-            return Ok(0.0);
+        .collect();
+    let mut tau = SHIFT_INITIAL;
+    while tau <= SHIFT_MAX {
+        let mut shifted = a.to_vec();
+        for &p in &diagonal {
+            shifted[p] += tau * a[p].abs();
         }
-        let diagonal: Vec<usize> = (0..self.n)
-            .map(|i| {
-                let row = &pattern.indices[pattern.indptr[i]..pattern.indptr[i + 1]];
-                pattern.indptr[i] + row.binary_search(&i).expect("diagonal stored")
-            })
-            .collect();
-        let mut tau = SHIFT_INITIAL;
-        while tau <= SHIFT_MAX {
-            let mut shifted = a.to_vec();
-            for &p in &diagonal {
-                shifted[p] += tau * a[p].abs();
-            }
-            if self.factorize(&shifted).is_ok() {
-                return Ok(tau);
-            }
-            tau *= SHIFT_GROWTH;
+        if factor.factorize(&shifted).is_ok() {
+            return Ok(tau);
         }
-        Err(format!(
-            "tangent not positive definite even with diagonal shift {SHIFT_MAX}"
-        ))
+        tau *= SHIFT_GROWTH;
     }
-
-    /// `A⁻¹ b` with the last factorisation.
-    pub fn solve(&self, b: &[f64]) -> Vec<f64> {
-        let mut x = faer::Mat::<f64>::from_fn(b.len(), 1, |i, _| b[i]);
-        self.solve_in_place(x.as_mut());
-        (0..b.len()).map(|i| x[(i, 0)]).collect()
-    }
-
-    /// `x ← A⁻¹ x` for a dense block.
-    pub fn solve_in_place(&self, x: MatMut<'_, f64>) {
-        let req = self
-            .symbolic
-            .solve_in_place_scratch::<f64>(x.ncols(), par());
-        let mut mem = MemBuffer::new(req);
-        LltRef::new(&self.symbolic, &self.l_values).solve_in_place_with_conj(
-            Conj::No,
-            x,
-            par(),
-            MemStack::new(&mut mem),
-        );
-    }
+    Err(format!(
+        "tangent not positive definite even with diagonal shift {SHIFT_MAX}"
+    ))
 }
 
 #[cfg(test)]

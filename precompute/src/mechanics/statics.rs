@@ -7,8 +7,8 @@ use faer::Mat;
 use pienerf_runtime::math::sparse::CsrMatrix;
 
 use crate::error::Result;
+use crate::linalg::cholesky::{ShiftedCholesky, SparseCholesky};
 use crate::meshless::qgmls::ShapeFunctions;
-use crate::reduction::modal::ShiftedFactor;
 
 /// The generalised force of point forces applied at IPs: `f = Σ_k J_kᵀ F_k`, i.e. slot a of
 /// kernel i receives `N_i^a(X_k) F_k`. `loads` are (IP index, force in N); `dofs` the length.
@@ -32,14 +32,15 @@ pub fn ip_load_vector(sf: &ShapeFunctions, dofs: usize, loads: &[(usize, [f64; 3
 
 /// Solves `K u = f` for symmetric positive definite K (pinned bodies) by sparse Cholesky.
 pub fn solve(k: &CsrMatrix, f: &[f64]) -> Result<Vec<f64>> {
-    // K − σM with M = K and σ = 0 is K itself: the modal factorisation serves statics too.
-    solve_shifted(k, k, 0.0, f)
+    let mut factor = SparseCholesky::analyse(k)?;
+    factor.factorize(&k.data)?;
+    Ok(factor.solve(f))
 }
 
 /// Solves `(K − σM) u = f` by sparse Cholesky (K − σM must be positive definite). With σ < 0
 /// small this solves a free body under a self-equilibrated load: the rigid part of u is zero.
 pub fn solve_shifted(k: &CsrMatrix, m: &CsrMatrix, sigma: f64, f: &[f64]) -> Result<Vec<f64>> {
-    let mut factor = ShiftedFactor::analyse(k, m)?;
+    let mut factor = ShiftedCholesky::analyse(k, m)?;
     factor.factorize(sigma)?;
     let mut x = Mat::<f64>::from_fn(f.len(), 1, |i, _| f[i]);
     factor.solve_in_place(x.as_mut());

@@ -7,8 +7,9 @@
 //! Thick-restart block Lanczos (a block Krylov–Schur iteration) with full M-reorthogonalisation on
 //! the shift-inverted operator `T = (K − σM)⁻¹ M`, which is self-adjoint in the M inner product and
 //! maps an eigenpair `(λ, φ)` to `(θ = 1/(λ − σ), φ)`: the lowest λ become the largest, best
-//! separated θ. `K − σM` is factorised once per shift by faer's supernodal sparse Cholesky (`LLᵀ`);
-//! the symbolic analysis (AMD ordering, elimination tree) is done once. Blocks of `b` vectors
+//! separated θ. `K − σM` is factorised once per shift by the sparse Cholesky `LLᵀ` of
+//! [`crate::linalg::cholesky::ShiftedCholesky`]; the symbolic analysis (ordering, elimination
+//! tree) is done once. Blocks of `b` vectors
 //! (default [`DEFAULT_BLOCK_SIZE`]) let repeated eigenvalues of multiplicity up to `b` be found
 //! with all their copies.
 //!
@@ -33,20 +34,17 @@
 //! solved without its rigid modes) the backward error `‖Kφ − λMφ‖₂ / (‖K‖₁ ‖φ‖₂)` instead. Rigid
 //! mode: `‖Kφ‖₂ / (‖K‖₁ ‖φ‖₂)`, where `‖K‖₁` (max column sum) bounds `‖K‖₂` from above.
 
-use std::borrow::Cow;
 use std::time::Instant;
 
-use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::matmul::matmul;
 use faer::prelude::{Reborrow, ReborrowMut};
-use faer::sparse::linalg::cholesky::{
-    LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
-};
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Accum, Conj, Mat, MatMut, MatRef, Par, Side};
+use faer::{Accum, Mat, MatMut, MatRef, Side};
 use pienerf_runtime::math::sparse::CsrMatrix;
 use rayon::prelude::*;
 
+use crate::linalg::cholesky::ShiftedCholesky;
+use crate::linalg::csr::{csr_mul_mat, validate_square, without_zeros};
+use crate::linalg::par;
 use crate::{Error, Result};
 
 /// Default total number of modes (rigid included).
@@ -96,8 +94,6 @@ const INNER_TOLERANCE_REDUCTION: f64 = 1e-2;
 const EXPANSION_FACTOR: usize = 2;
 /// Smallest basis growth between restarts, in blocks.
 const MIN_EXPANSION_BLOCKS: usize = 3;
-/// Rows per rayon task in the sparse × dense products.
-const ROWS_PER_TASK: usize = 256;
 
 /// Settings of [`solve`]; every field has a documented default ([`ModalOptions::default`]).
 #[derive(Clone, Debug)]
@@ -194,12 +190,12 @@ pub fn solve(
     let deflation = Deflation::new(k, m, rigid, k_norm)?;
 
     let start = Instant::now();
-    let mut factor = ShiftedFactor::analyse(k, m)?;
+    let mut factor = ShiftedCholesky::analyse(k, m)?;
     let mut shift = match opts.shift {
         Some(s) => s,
         None => initial_shift(k, m),
     };
-    factor.factorize(shift)?;
+    factorize_pencil(&mut factor, shift)?;
     let mut seconds_factor = start.elapsed().as_secs_f64();
 
     let nev = opts.modes - q;
@@ -221,7 +217,7 @@ pub fn solve(
         let reshift_allowed = opts.shift.is_none();
         let out = run.iterate(&mut factor, reshift_allowed, progress)?;
         seconds_factor += out.seconds_factor;
-        shift = factor.shift;
+        shift = factor.shift();
         out
     };
     let seconds_iterate = start.elapsed().as_secs_f64() - elastic.seconds_factor;
@@ -233,87 +229,6 @@ pub fn solve(
         seconds_iterate,
         shift,
     ))
-}
-
-/// Views a symmetric CSR matrix as faer's CSC without copying: for `A = Aᵀ` the CSR arrays of
-/// `A` are the CSC arrays of `Aᵀ = A`. Fails on a malformed or non-square matrix.
-pub fn csr_as_faer(a: &CsrMatrix) -> Result<SparseColMatRef<'_, usize, f64>> {
-    a.validate()
-        .map_err(|e| Error::Invalid(format!("sparse matrix: {e}")))?;
-    if a.nrows != a.ncols {
-        return Err(Error::Invalid(format!(
-            "sparse matrix is {}×{}, expected square",
-            a.nrows, a.ncols
-        )));
-    }
-    let symbolic =
-        SymbolicSparseColMatRef::new_checked(a.nrows, a.ncols, &a.indptr, None, &a.indices);
-    Ok(SparseColMatRef::new(symbolic, &a.data))
-}
-
-/// `A X` for a CSR matrix `A` (nrows × ncols) and a dense `X` (ncols × b), rows in parallel.
-/// Panics if the shapes disagree (an internal invariant; inputs are validated by [`solve`]).
-pub fn csr_mul_mat(a: &CsrMatrix, x: MatRef<'_, f64>) -> Mat<f64> {
-    assert_eq!(x.nrows(), a.ncols, "csr_mul_mat: shape mismatch");
-    let b = x.ncols();
-    let mut out = Mat::zeros(a.nrows, b);
-    if b == 0 || a.nrows == 0 {
-        return out;
-    }
-    let mut xt = vec![0.0; a.ncols * b];
-    for j in 0..b {
-        for i in 0..a.ncols {
-            xt[i * b + j] = x[(i, j)];
-        }
-    }
-    let mut yt = vec![0.0; a.nrows * b];
-    yt.par_chunks_mut(ROWS_PER_TASK * b)
-        .enumerate()
-        .for_each(|(task, chunk)| {
-            for (local, acc) in chunk.chunks_exact_mut(b).enumerate() {
-                let row = task * ROWS_PER_TASK + local;
-                for p in a.indptr[row]..a.indptr[row + 1] {
-                    let v = a.data[p];
-                    let xr = &xt[a.indices[p] * b..a.indices[p] * b + b];
-                    for (s, xv) in acc.iter_mut().zip(xr) {
-                        *s += v * xv;
-                    }
-                }
-            }
-        });
-    for j in 0..b {
-        for i in 0..a.nrows {
-            out[(i, j)] = yt[i * b + j];
-        }
-    }
-    out
-}
-
-/// `a` without its stored zeros, when at least a quarter of its entries are zeros (else `None`:
-/// not worth a copy). The result is the same matrix with a sparser pattern.
-fn without_zeros(a: &CsrMatrix) -> Option<CsrMatrix> {
-    let zeros = a.data.iter().filter(|&&v| v == 0.0).count();
-    if 4 * zeros < a.nnz() {
-        return None;
-    }
-    let mut out = CsrMatrix {
-        nrows: a.nrows,
-        ncols: a.ncols,
-        indptr: Vec::with_capacity(a.nrows + 1),
-        indices: Vec::with_capacity(a.nnz() - zeros),
-        data: Vec::with_capacity(a.nnz() - zeros),
-    };
-    out.indptr.push(0);
-    for row in 0..a.nrows {
-        for p in a.indptr[row]..a.indptr[row + 1] {
-            if a.data[p] != 0.0 {
-                out.indices.push(a.indices[p]);
-                out.data.push(a.data[p]);
-            }
-        }
-        out.indptr.push(out.indices.len());
-    }
-    Some(out)
 }
 
 /// Largest entry of `|VᵀMV − I|` for `V` n × r: 0 for exactly M-orthonormal columns.
@@ -364,25 +279,13 @@ fn residual_of(
     r.norm_l2() / denominator.max(f64::MIN_POSITIVE)
 }
 
-fn par() -> Par {
-    Par::rayon(0)
-}
-
 // ---------------------------------------------------------------------------------------------
 // Validation
 // ---------------------------------------------------------------------------------------------
 
 fn validate_pencil(k: &CsrMatrix, m: &CsrMatrix, check_symmetry: bool) -> Result<()> {
-    for (name, a) in [("K", k), ("M", m)] {
-        a.validate()
-            .map_err(|e| Error::Invalid(format!("modal: {name}: {e}")))?;
-        if a.nrows != a.ncols {
-            return Err(Error::Invalid(format!(
-                "modal: {name} is {}×{}, expected square",
-                a.nrows, a.ncols
-            )));
-        }
-    }
+    validate_square(k, "modal: K")?;
+    validate_square(m, "modal: M")?;
     if k.nrows != m.nrows {
         return Err(Error::Invalid(format!(
             "modal: K is {0}×{0} but M is {1}×{1}",
@@ -511,242 +414,14 @@ fn initial_shift(k: &CsrMatrix, m: &CsrMatrix) -> f64 {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Shifted factorisation
-// ---------------------------------------------------------------------------------------------
-
-/// Sparsity pattern of `K − σM`: K's arrays when K and M share a pattern (no copy), else the
-/// union with the positions of K's and M's entries in it.
-struct PencilPattern<'a> {
-    indptr: Cow<'a, [usize]>,
-    indices: Cow<'a, [usize]>,
-    /// `(k_pos, m_pos)`: index into the union of every stored entry of K and M.
-    positions: Option<(Vec<usize>, Vec<usize>)>,
-}
-
-impl<'a> PencilPattern<'a> {
-    fn new(k: &'a CsrMatrix, m: &'a CsrMatrix) -> Self {
-        if k.indptr == m.indptr && k.indices == m.indices {
-            return Self {
-                indptr: Cow::Borrowed(&k.indptr),
-                indices: Cow::Borrowed(&k.indices),
-                positions: None,
-            };
-        }
-        let n = k.nrows;
-        let mut indptr = Vec::with_capacity(n + 1);
-        let mut indices = Vec::with_capacity(k.nnz().max(m.nnz()));
-        let (mut k_pos, mut m_pos) = (vec![0; k.nnz()], vec![0; m.nnz()]);
-        indptr.push(0);
-        for i in 0..n {
-            let (mut p, pe) = (k.indptr[i], k.indptr[i + 1]);
-            let (mut s, se) = (m.indptr[i], m.indptr[i + 1]);
-            while p < pe || s < se {
-                let jk = if p < pe { k.indices[p] } else { usize::MAX };
-                let jm = if s < se { m.indices[s] } else { usize::MAX };
-                let j = jk.min(jm);
-                if jk == j {
-                    k_pos[p] = indices.len();
-                    p += 1;
-                }
-                if jm == j {
-                    m_pos[s] = indices.len();
-                    s += 1;
-                }
-                indices.push(j);
-            }
-            indptr.push(indices.len());
-        }
-        Self {
-            indptr: Cow::Owned(indptr),
-            indices: Cow::Owned(indices),
-            positions: Some((k_pos, m_pos)),
-        }
-    }
-
-    fn nnz(&self) -> usize {
-        self.indices.len()
-    }
-
-    /// Writes the values of `K − σM` on this pattern into `out`.
-    fn values(&self, k: &CsrMatrix, m: &CsrMatrix, sigma: f64, out: &mut [f64]) {
-        match &self.positions {
-            None => out
-                .par_iter_mut()
-                .zip(k.data.par_iter().zip(&m.data))
-                .for_each(|(o, (kv, mv))| *o = kv - sigma * mv),
-            Some((k_pos, m_pos)) => {
-                out.fill(0.0);
-                for (&p, v) in k_pos.iter().zip(&k.data) {
-                    out[p] += v;
-                }
-                for (&p, v) in m_pos.iter().zip(&m.data) {
-                    out[p] -= sigma * v;
-                }
-            }
-        }
-    }
-}
-
-/// Block sizes tried by [`block_ordering`]: the DOFs of one quadratic kernel (30), one linear
-/// kernel (12), one node (3).
-const ORDERING_BLOCKS: [usize; 3] = [30, 12, 3];
-
-/// A fill-reducing ordering computed on the block graph when the pattern consists of dense
-/// B×B blocks (as kernel-DOF matrices do): AMD on n/B nodes instead of n, expanded so each
-/// block stays contiguous. That is both much cheaper to compute and gives the supernodal
-/// factorisation whole blocks. Returns (forward, inverse) permutations, or `None` when no block
-/// structure is found (then plain AMD is used).
-pub(crate) fn block_ordering(
-    indptr: &[usize],
-    indices: &[usize],
-    n: usize,
-) -> Option<(Vec<usize>, Vec<usize>)> {
-    let b = ORDERING_BLOCKS
-        .into_iter()
-        .find(|&b| n % b == 0 && n > b && has_block_pattern(indptr, indices, n, b))?;
-    let nb = n / b;
-    let mut bptr = Vec::with_capacity(nb + 1);
-    let mut bidx = Vec::new();
-    bptr.push(0);
-    for p in 0..nb {
-        let row = &indices[indptr[p * b]..indptr[p * b + 1]];
-        bidx.extend(row.iter().step_by(b).map(|&c| c / b));
-        bptr.push(bidx.len());
-    }
-    let graph = SymbolicSparseColMatRef::new_checked(nb, nb, &bptr, None, &bidx);
-    let mut fwd = vec![0usize; nb];
-    let mut inv = vec![0usize; nb];
-    let mut mem = MemBuffer::try_new(faer::sparse::linalg::amd::order_scratch::<usize>(
-        nb,
-        bidx.len(),
-    ))
-    .ok()?;
-    faer::sparse::linalg::amd::order(
-        &mut fwd,
-        &mut inv,
-        graph,
-        Default::default(),
-        MemStack::new(&mut mem),
-    )
-    .ok()?;
-    let forward: Vec<usize> = fwd.iter().flat_map(|&p| p * b..(p + 1) * b).collect();
-    let mut inverse = vec![0usize; n];
-    for (new, &old) in forward.iter().enumerate() {
-        inverse[old] = new;
-    }
-    Some((forward, inverse))
-}
-
-/// True when rows come in groups of `b` with identical column lists made of whole blocks.
-fn has_block_pattern(indptr: &[usize], indices: &[usize], n: usize, b: usize) -> bool {
-    (0..n / b).all(|p| {
-        let first = &indices[indptr[p * b]..indptr[p * b + 1]];
-        first.len() % b == 0
-            && first
-                .chunks_exact(b)
-                .all(|c| c[0] % b == 0 && c.windows(2).all(|w| w[1] == w[0] + 1))
-            && (1..b).all(|r| &indices[indptr[p * b + r]..indptr[p * b + r + 1]] == first)
+/// Numeric factorisation of `K − σM`, with the failure explained in terms of the pencil.
+fn factorize_pencil(factor: &mut ShiftedCholesky<'_>, sigma: f64) -> Result<()> {
+    factor.factorize(sigma).map_err(|e| match e {
+        Error::Numerical(reason) => Error::Numerical(format!(
+            "modal: {reason}; K must be positive semi-definite and M positive definite"
+        )),
+        other => other,
     })
-}
-
-/// Sparse `LLᵀ` of `K − σM`: symbolic once, numeric per shift.
-pub struct ShiftedFactor<'a> {
-    k: &'a CsrMatrix,
-    m: &'a CsrMatrix,
-    pattern: PencilPattern<'a>,
-    symbolic: SymbolicCholesky<usize>,
-    a_values: Vec<f64>,
-    l_values: Vec<f64>,
-    shift: f64,
-}
-
-impl<'a> ShiftedFactor<'a> {
-    pub fn analyse(k: &'a CsrMatrix, m: &'a CsrMatrix) -> Result<Self> {
-        let pattern = PencilPattern::new(k, m);
-        let n = k.nrows;
-        let symbolic_a =
-            SymbolicSparseColMatRef::new_checked(n, n, &pattern.indptr, None, &pattern.indices);
-        let ordering = block_ordering(&pattern.indptr, &pattern.indices, n);
-        let order = match &ordering {
-            Some((fwd, inv)) => {
-                SymmetricOrdering::Custom(faer::perm::PermRef::new_checked(fwd, inv, n))
-            }
-            None => SymmetricOrdering::Amd,
-        };
-        let symbolic =
-            factorize_symbolic_cholesky(symbolic_a, Side::Lower, order, Default::default())
-                .map_err(|e| {
-                    Error::Numerical(format!("modal: symbolic Cholesky of K − σM: {e:?}"))
-                })?;
-        let nnz = pattern.nnz();
-        let len_l = symbolic.len_val();
-        Ok(Self {
-            k,
-            m,
-            pattern,
-            symbolic,
-            a_values: vec![0.0; nnz],
-            l_values: vec![0.0; len_l],
-            shift: f64::NAN,
-        })
-    }
-
-    /// Numeric factorisation of `K − σM`.
-    pub fn factorize(&mut self, sigma: f64) -> Result<()> {
-        self.pattern
-            .values(self.k, self.m, sigma, &mut self.a_values);
-        let n = self.k.nrows;
-        let a = SparseColMatRef::new(
-            SymbolicSparseColMatRef::new_checked(
-                n,
-                n,
-                &self.pattern.indptr,
-                None,
-                &self.pattern.indices,
-            ),
-            &self.a_values[..],
-        );
-        let req = self
-            .symbolic
-            .factorize_numeric_llt_scratch::<f64>(par(), Default::default());
-        let mut mem = MemBuffer::try_new(req)
-            .map_err(|_| Error::Numerical("modal: out of memory for the Cholesky".into()))?;
-        let result = self.symbolic.factorize_numeric_llt(
-            &mut self.l_values,
-            a,
-            Side::Lower,
-            Default::default(),
-            par(),
-            MemStack::new(&mut mem),
-            Default::default(),
-        );
-        self.shift = f64::NAN;
-        match result {
-            Ok(_) => {
-                self.shift = sigma;
-                Ok(())
-            }
-            Err(e) => Err(Error::Numerical(format!(
-                "modal: K − σM is not positive definite at σ = {sigma:.6e} ({e:?}); K must be \
-                 positive semi-definite and M positive definite"
-            ))),
-        }
-    }
-
-    /// `x ← (K − σM)⁻¹ x` for a dense block `x` (n × b).
-    pub fn solve_in_place(&self, x: MatMut<'_, f64>) {
-        let req = self
-            .symbolic
-            .solve_in_place_scratch::<f64>(x.ncols(), par());
-        let mut mem = MemBuffer::new(req);
-        LltRef::new(&self.symbolic, &self.l_values).solve_in_place_with_conj(
-            Conj::No,
-            x,
-            par(),
-            MemStack::new(&mut mem),
-        );
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1115,7 +790,7 @@ impl<'a> Lanczos<'a> {
     }
 
     /// Expands the basis by blocks `T v_last` until it holds `max_basis + b` columns.
-    fn expand(&mut self, factor: &ShiftedFactor<'_>) -> Result<()> {
+    fn expand(&mut self, factor: &ShiftedCholesky<'_>) -> Result<()> {
         let b = self.sizes.b;
         while self.filled < self.sizes.max_basis + b {
             let j0 = self.filled - b;
@@ -1206,7 +881,7 @@ impl<'a> Lanczos<'a> {
     /// Runs to convergence; may refactorise once at a better shift when `reshift_allowed`.
     fn iterate(
         &mut self,
-        factor: &mut ShiftedFactor<'_>,
+        factor: &mut ShiftedCholesky<'_>,
         reshift_allowed: bool,
         progress: Option<&dyn Fn(usize, usize)>,
     ) -> Result<ElasticModes> {
@@ -1225,11 +900,11 @@ impl<'a> Lanczos<'a> {
             let ritz = self.rayleigh_ritz()?;
             if reshift_pending {
                 reshift_pending = false;
-                let lambda_r = factor.shift + 1.0 / ritz.theta[nev - 1];
-                if lambda_r > 0.0 && -factor.shift > SHIFT_MAX_FRACTION * lambda_r {
+                let lambda_r = factor.shift() + 1.0 / ritz.theta[nev - 1];
+                if lambda_r > 0.0 && -factor.shift() > SHIFT_MAX_FRACTION * lambda_r {
                     let (phi, _) = self.ritz_vectors(&ritz, b);
                     let t = Instant::now();
-                    factor.factorize(-SHIFT_FRACTION * lambda_r)?;
+                    factorize_pencil(factor, -SHIFT_FRACTION * lambda_r)?;
                     seconds_factor += t.elapsed().as_secs_f64();
                     self.start(phi)?;
                     continue;
@@ -1276,7 +951,7 @@ impl<'a> Lanczos<'a> {
     /// `(λ − σ)/(λ_high − σ)`. Returns the best (vectors, eigenvalues, residuals).
     fn polish(
         &self,
-        factor: &ShiftedFactor<'_>,
+        factor: &ShiftedCholesky<'_>,
         mut phi: Mat<f64>,
         mut mphi: Mat<f64>,
         mut lambdas: Vec<f64>,
@@ -1373,6 +1048,7 @@ fn assemble(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faer::Par;
     use std::collections::BTreeMap;
 
     /// Assembles a CSR matrix from (row, col, value) triplets, summing duplicates.

@@ -30,8 +30,10 @@ use nalgebra::{DMatrix, SymmetricEigen};
 use pienerf_runtime::math::sparse::CsrMatrix;
 use rayon::prelude::*;
 
+use crate::linalg::cholesky::ShiftedCholesky;
+use crate::linalg::csr::csr_mul_mat;
 use crate::mechanics::fullspace::{DERIVATIVE_STRAIN_STEP, NonlinearModel};
-use crate::reduction::modal::{ModalResult, ShiftedFactor, csr_mul_mat};
+use crate::reduction::modal::ModalResult;
 use crate::{Error, Result};
 
 pub use pienerf_runtime::io::model_h5::{BASIS_KIND_LINEAR_MODES, BASIS_KIND_MODAL_DERIVATIVES};
@@ -125,7 +127,7 @@ pub fn modal_derivatives(
     } else {
         0.0
     };
-    let mut factor = ShiftedFactor::analyse(k, m)?;
+    let mut factor = ShiftedCholesky::analyse(k, m)?;
     factor.factorize(sigma)?;
     let mut vectors = Mat::<f64>::zeros(n, pairs.len());
     let mut residuals = vec![0.0; pairs.len()];
@@ -150,7 +152,7 @@ pub fn modal_derivatives(
 /// rigid modes when given (module docs). Returns X, the relative residuals and the steps.
 fn refine(
     k: &CsrMatrix,
-    factor: &ShiftedFactor<'_>,
+    factor: &ShiftedCholesky<'_>,
     b: &Mat<f64>,
     rigid: Option<&(Mat<f64>, Mat<f64>)>,
 ) -> Result<(Mat<f64>, Vec<f64>, usize)> {
