@@ -6,11 +6,10 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use pienerf_runtime::io::trajectory::{self, Trajectory};
-use pienerf_runtime::sim::dynamics::{
-    Integrator, NewtonOptions, Poke, SimulationOptions, Simulator,
-};
+use pienerf_runtime::sim::dynamics::{Integrator, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::Quadrature;
 use pienerf_runtime::sim::material::MaterialModel;
+use pienerf_runtime::sim::newton::NewtonOptions;
 use pienerf_runtime::{Error, ReducedModel};
 
 /// Which IPs carry the nonlinear forces.
@@ -164,6 +163,7 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
             tolerance: args.tolerance,
             max_iterations: args.max_iterations,
             reuse_tangent: !args.exact_newton,
+            ..NewtonOptions::default()
         },
     })
 }

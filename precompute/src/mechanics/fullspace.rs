@@ -21,15 +21,17 @@
 //! # Static equilibrium ([`NonlinearModel::solve_static`])
 //! Minimises `Π(q) = U(q) − λ fᵀq` for load factors λ rising to 1 in increments (`load_steps`
 //! equal ones; an increment whose Newton iteration fails is halved, up to `max_bisections`
-//! times). Each Newton step solves `A δ = −∇Π` with faer's sparse Cholesky (symbolic analysis
-//! once, numeric factorisation per iteration). If `A = ∇²Π` is not positive definite the
-//! factorisation is retried on `A + τ diag(A)` with `τ` = [`SHIFT_INITIAL`], multiplied by
-//! [`SHIFT_GROWTH`] per retry up to [`SHIFT_MAX`] (a Levenberg–Marquardt style Jacobi-scaled
-//! shift, which keeps δ a descent direction). The step length α is found by backtracking
-//! (halving) from 1 until the Armijo condition `Π(q + αδ) ≤ Π(q) + c₁ α ∇Πᵀδ` holds
-//! (c₁ = [`ARMIJO`]); once the energy change is at rounding level ([`ENERGY_ROUNDOFF`]) a step
-//! that lowers ‖∇Π‖ is accepted instead. Converged when `‖∇Π‖₂ ≤ tolerance · ‖f‖₂`
-//! (default [`DEFAULT_TOLERANCE`]), checked at every load factor against the full load.
+//! times), by the runtime's Newton minimiser [`pienerf_runtime::sim::newton`] with
+//! [`NEWTON_OPTIONS`]. Each Newton step solves `A δ = −∇Π` with the sparse Cholesky of
+//! [`crate::linalg::cholesky`] (symbolic analysis once, numeric factorisation per iteration).
+//! If `A = ∇²Π` is not positive definite the factorisation is retried on `A + τ diag(A)` with
+//! `τ` = [`SHIFT_INITIAL`], multiplied by [`SHIFT_GROWTH`] per retry up to [`SHIFT_MAX`] (a
+//! Levenberg–Marquardt style Jacobi-scaled shift, which keeps δ a descent direction). The step
+//! length α is found by backtracking (halving, at most [`LINE_SEARCH_HALVINGS`] lengths) from 1
+//! until the Armijo condition `Π(q + αδ) ≤ Π(q) + c₁ α ∇Πᵀδ` holds (c₁ = [`ARMIJO`]); once the
+//! energy change is at rounding level ([`ENERGY_ROUNDOFF`]) a step that lowers ‖∇Π‖ is accepted
+//! instead. Converged when `‖∇Π‖₂ ≤ tolerance · ‖f‖₂` (default [`DEFAULT_TOLERANCE`]), checked
+//! at every load factor against the full load.
 //!
 //! # Implicit dynamics ([`NonlinearModel::step_implicit`])
 //! Both integrators minimise the incremental potential
@@ -42,8 +44,13 @@
 //! range).
 
 use nalgebra::DMatrix;
+use nalgebra::DVector;
 use pienerf_runtime::math::sparse::CsrMatrix;
+use pienerf_runtime::sim::dynamics::Integrator;
 use pienerf_runtime::sim::material::{self, CuboidPoint, Hessian36, MaterialModel, Vector36};
+use pienerf_runtime::sim::newton::{
+    self, LineSearch, NewtonOptions, NewtonReport, Objective, ResidualScale, Rounding, Value,
+};
 use rayon::prelude::*;
 
 use crate::linalg::cholesky::SparseCholesky;
@@ -73,8 +80,24 @@ pub const ARMIJO: f64 = 1e-4;
 /// the size of the per-IP terms that cancel at small strain, plus |U|, |fᵀq| and the inertia
 /// term) are rounding noise (≈ 500 ε).
 pub const ENERGY_ROUNDOFF: f64 = 1e-13;
-/// Smallest step length tried by the line search before the step counts as failed.
-pub const MIN_STEP_LENGTH: f64 = 1e-10;
+/// Step lengths tried by the line search, `α = 1, ½, …, 2⁻³³`: all those at least 10⁻¹⁰.
+pub const LINE_SEARCH_HALVINGS: usize = 34;
+/// The line search of every full-space Newton solve: strict Armijo with [`ARMIJO`], the
+/// rounding-level fallback of [`ENERGY_ROUNDOFF`] (module docs), [`LINE_SEARCH_HALVINGS`].
+pub const LINE_SEARCH: LineSearch = LineSearch {
+    armijo: ARMIJO,
+    max_halvings: LINE_SEARCH_HALVINGS,
+    rounding: Rounding::GradientDecrease(ENERGY_ROUNDOFF),
+    accept_last: false,
+};
+/// The Newton settings of the full-space reference: [`DEFAULT_TOLERANCE`],
+/// [`DEFAULT_MAX_ITERATIONS`], a fresh tangent every iteration (full Newton), [`LINE_SEARCH`].
+pub const NEWTON_OPTIONS: NewtonOptions = NewtonOptions {
+    tolerance: DEFAULT_TOLERANCE,
+    max_iterations: DEFAULT_MAX_ITERATIONS,
+    reuse_tangent: false,
+    line_search: LINE_SEARCH,
+};
 /// Default strain-sized central-difference step of [`NonlinearModel::tangent_derivative`]:
 /// truncation error O(step²) ≈ 1e-10 and rounding error O(ε/step) ≈ 1e-11, relative.
 pub const DERIVATIVE_STRAIN_STEP: f64 = 1e-5;
@@ -129,45 +152,35 @@ pub struct NonlinearModel<'a> {
     energy_scale: f64,
 }
 
-/// One Newton iteration, for the logs and the tests.
-#[derive(Clone, Debug, PartialEq)]
-pub struct IterationReport {
-    /// Load factor λ of the increment being solved (1 for time steps).
-    pub load_factor: f64,
-    /// Iteration within the increment, from 0.
-    pub iteration: usize,
-    /// `‖∇Π‖₂` relative to the convergence reference, before the step.
-    pub residual: f64,
-    /// Π before the step, J.
-    pub energy: f64,
-    /// Accepted line-search step length α.
-    pub step_length: f64,
-    /// Relative diagonal shift τ used in the factorisation (0 when A was positive definite).
-    pub shift: f64,
-}
-
-/// Settings of the Newton solves; [`NewtonOptions::default`] documents the defaults.
+/// Settings of [`NonlinearModel::solve_static`]; [`StaticOptions::default`] documents the
+/// defaults.
 #[derive(Clone, Debug)]
-pub struct NewtonOptions {
-    /// Relative residual at convergence ([`DEFAULT_TOLERANCE`]).
-    pub tolerance: f64,
-    /// Newton iterations per increment ([`DEFAULT_MAX_ITERATIONS`]).
-    pub max_iterations: usize,
+pub struct StaticOptions {
+    /// The Newton solve of each increment ([`NEWTON_OPTIONS`]).
+    pub newton: NewtonOptions,
     /// Initial equal load increments ([`DEFAULT_LOAD_STEPS`]).
     pub load_steps: usize,
     /// Halvings allowed per failed increment ([`DEFAULT_MAX_BISECTIONS`]).
     pub max_bisections: usize,
 }
 
-impl Default for NewtonOptions {
+impl Default for StaticOptions {
     fn default() -> Self {
         Self {
-            tolerance: DEFAULT_TOLERANCE,
-            max_iterations: DEFAULT_MAX_ITERATIONS,
+            newton: NEWTON_OPTIONS,
             load_steps: DEFAULT_LOAD_STEPS,
             max_bisections: DEFAULT_MAX_BISECTIONS,
         }
     }
+}
+
+/// One load increment of a static solve: the load factor it solved for and its Newton report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadIncrement {
+    /// Load factor λ of the increment.
+    pub load_factor: f64,
+    /// The Newton minimisation (its residuals relative to `‖f‖₂` of the full load).
+    pub newton: NewtonReport,
 }
 
 /// A converged static equilibrium.
@@ -175,22 +188,25 @@ impl Default for NewtonOptions {
 pub struct StaticSolution {
     /// DOF vector, m.
     pub q: Vec<f64>,
-    /// Every Newton iteration, in order.
-    pub iterations: Vec<IterationReport>,
-    /// Load increments solved (more than requested when some were halved).
-    pub increments: usize,
+    /// Every load increment attempted, in order (a failed one is followed by its halves).
+    pub increments: Vec<LoadIncrement>,
     /// Final `‖∇Π‖₂ / ‖f‖₂`.
     pub relative_residual: f64,
 }
 
-/// Time integrator of [`NonlinearModel::step_implicit`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Integrator {
-    /// First order, dissipative.
-    BackwardEuler,
-    /// Newmark average acceleration (β = ¼, γ = ½): second order, energy-conserving for
-    /// linear systems.
-    Newmark,
+impl StaticSolution {
+    /// Accepted Newton steps over all increments, failed ones included.
+    pub fn iterations(&self) -> usize {
+        self.increments.iter().map(|i| i.newton.history.len()).sum()
+    }
+
+    /// Load increments solved (more than requested when some were halved).
+    pub fn solved_increments(&self) -> usize {
+        self.increments
+            .iter()
+            .filter(|i| i.newton.converged())
+            .count()
+    }
 }
 
 /// Position (m), velocity (m/s) and acceleration (m/s²) in DOF space.
@@ -199,14 +215,6 @@ pub struct DynamicState {
     pub q: Vec<f64>,
     pub v: Vec<f64>,
     pub a: Vec<f64>,
-}
-
-/// The outcome of one time step.
-#[derive(Clone, Debug)]
-pub struct StepReport {
-    pub iterations: Vec<IterationReport>,
-    /// Final `‖∇Π‖₂ / ρ` (module docs).
-    pub relative_residual: f64,
 }
 
 /// The inertia term `c/(2h²) (q − q̃)ᵀ M (q − q̃)` of the incremental potential.
@@ -218,9 +226,48 @@ struct Inertia<'m> {
 }
 
 /// `Π(q) = U(q) − fᵀq (+ inertia)`.
-struct Objective<'m> {
+struct Potential<'m> {
     load: Vec<f64>,
     inertia: Option<Inertia<'m>>,
+}
+
+/// Π of one Newton solve with the sparse factorisation of its (shifted) Hessian, for
+/// [`newton::minimise`].
+struct FullSpaceNewton<'s, 'a, 'p> {
+    model: &'s NonlinearModel<'a>,
+    potential: &'s Potential<'s>,
+    factor: &'s mut SparseCholesky<'p>,
+    /// The Hessian's values on the pattern of K.
+    hessian: Vec<f64>,
+    factorised: bool,
+}
+
+impl Objective for FullSpaceNewton<'_, '_, '_> {
+    fn value(&mut self, q: &DVector<f64>) -> Value {
+        let (value, magnitude) = self.model.potential_value(self.potential, q.as_slice());
+        Value { value, magnitude }
+    }
+
+    fn gradient(&mut self, q: &DVector<f64>) -> DVector<f64> {
+        DVector::from_vec(self.model.potential_gradient(self.potential, q.as_slice()))
+    }
+
+    fn factorise(&mut self, q: &DVector<f64>) -> std::result::Result<f64, String> {
+        self.factorised = false;
+        self.model
+            .potential_hessian(self.potential, q.as_slice(), &mut self.hessian);
+        let shift = factorize_shifted(self.factor, &self.model.pattern, &self.hessian)?;
+        self.factorised = true;
+        Ok(shift)
+    }
+
+    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
+        DVector::from_vec(self.factor.solve(r.as_slice()))
+    }
+
+    fn is_factorised(&self) -> bool {
+        self.factorised
+    }
 }
 
 impl<'a> NonlinearModel<'a> {
@@ -573,9 +620,14 @@ impl<'a> NonlinearModel<'a> {
     /// The static equilibrium under the generalised load `f` (N): minimises `U(q) − fᵀq` (module
     /// docs). Needs a pinned body. Errors: [`Error::Invalid`] for bad input or a free body,
     /// [`Error::Numerical`] when an increment fails after all bisections.
-    pub fn solve_static(&self, f: &[f64], opts: &NewtonOptions) -> Result<StaticSolution> {
+    pub fn solve_static(&self, f: &[f64], opts: &StaticOptions) -> Result<StaticSolution> {
         self.check_len("load", f)?;
-        validate_options(opts)?;
+        validate_options(&opts.newton)?;
+        if opts.load_steps == 0 {
+            return Err(Error::Invalid(
+                "fullspace: load steps must be at least 1".into(),
+            ));
+        }
         if !self.is_pinned() {
             return Err(Error::Invalid(
                 "fullspace: a free body has no static equilibrium under load; pin some IPs".into(),
@@ -585,8 +637,7 @@ impl<'a> NonlinearModel<'a> {
         let mut q = vec![0.0; self.dofs()];
         let mut solution = StaticSolution {
             q: Vec::new(),
-            iterations: Vec::new(),
-            increments: 0,
+            increments: Vec::new(),
             relative_residual: 0.0,
         };
         if reference == 0.0 {
@@ -599,39 +650,31 @@ impl<'a> NonlinearModel<'a> {
         let mut bisections = 0;
         while lambda < 1.0 {
             let target = (lambda + increment).min(1.0);
-            let objective = Objective {
+            let potential = Potential {
                 load: f.iter().map(|x| target * x).collect(),
                 inertia: None,
             };
-            let mut log = Vec::new();
-            match self.minimise(
-                &objective,
-                &q,
-                reference,
-                target,
-                opts,
-                &mut factor,
-                &mut log,
-            ) {
-                Ok((next, residual)) => {
-                    q = next;
-                    lambda = target;
-                    solution.increments += 1;
-                    solution.relative_residual = residual;
+            let (next, report) =
+                self.minimise(&potential, &q, reference, &opts.newton, &mut factor);
+            if report.converged() {
+                q = next;
+                lambda = target;
+                solution.relative_residual = report.relative_residual;
+            } else {
+                bisections += 1;
+                if bisections > opts.max_bisections {
+                    return Err(Error::Numerical(format!(
+                        "fullspace: static solve failed at load factor {target:.4} after {} \
+                         halvings: {}",
+                        opts.max_bisections, report.stop
+                    )));
                 }
-                Err(reason) => {
-                    bisections += 1;
-                    if bisections > opts.max_bisections {
-                        return Err(Error::Numerical(format!(
-                            "fullspace: static solve failed at load factor {target:.4} after \
-                             {} halvings: {reason}",
-                            opts.max_bisections
-                        )));
-                    }
-                    increment *= 0.5;
-                }
+                increment *= 0.5;
             }
-            solution.iterations.extend(log);
+            solution.increments.push(LoadIncrement {
+                load_factor: target,
+                newton: report,
+            });
         }
         solution.q = q;
         Ok(solution)
@@ -659,7 +702,7 @@ impl<'a> NonlinearModel<'a> {
         f: &[f64],
         integrator: Integrator,
         opts: &NewtonOptions,
-    ) -> Result<(DynamicState, StepReport)> {
+    ) -> Result<(DynamicState, NewtonReport)> {
         for (what, v) in [
             ("q", &state.q),
             ("v", &state.v),
@@ -689,7 +732,7 @@ impl<'a> NonlinearModel<'a> {
                     .collect(),
             ),
         };
-        let objective = Objective {
+        let potential = Potential {
             load: f.to_vec(),
             inertia: Some(Inertia {
                 mass,
@@ -697,28 +740,19 @@ impl<'a> NonlinearModel<'a> {
                 target: target.clone(),
             }),
         };
-        let reference = norm(f).max(norm(&self.objective_gradient(&objective, &state.q)));
-        let mut report = StepReport {
-            iterations: Vec::new(),
-            relative_residual: 0.0,
-        };
-        let q = if reference == 0.0 {
-            state.q.clone()
+        let reference = norm(f).max(norm(&self.potential_gradient(&potential, &state.q)));
+        let (q, report) = if reference == 0.0 {
+            (state.q.clone(), NewtonReport::stationary())
         } else {
             let mut factor = SparseCholesky::analyse(&self.pattern)?;
-            let (q, residual) = self
-                .minimise(
-                    &objective,
-                    &state.q,
-                    reference,
-                    1.0,
-                    opts,
-                    &mut factor,
-                    &mut report.iterations,
-                )
-                .map_err(|r| Error::Numerical(format!("fullspace: time step failed: {r}")))?;
-            report.relative_residual = residual;
-            q
+            let (q, report) = self.minimise(&potential, &state.q, reference, opts, &mut factor);
+            if !report.converged() {
+                return Err(Error::Numerical(format!(
+                    "fullspace: time step failed: {}",
+                    report.stop
+                )));
+            }
+            (q, report)
         };
         let n = self.dofs();
         let next = match integrator {
@@ -755,7 +789,7 @@ impl<'a> NonlinearModel<'a> {
     }
 
     /// `Π(q)` and the magnitude of its terms (for the rounding test).
-    fn objective_value(&self, obj: &Objective<'_>, q: &[f64]) -> (f64, f64) {
+    fn potential_value(&self, obj: &Potential<'_>, q: &[f64]) -> (f64, f64) {
         let u = self.energy(q);
         let work: f64 = obj.load.iter().zip(q).map(|(a, b)| a * b).sum();
         let kinetic = obj.inertia.as_ref().map_or(0.0, |inertia| {
@@ -769,7 +803,7 @@ impl<'a> NonlinearModel<'a> {
         )
     }
 
-    fn objective_gradient(&self, obj: &Objective<'_>, q: &[f64]) -> Vec<f64> {
+    fn potential_gradient(&self, obj: &Potential<'_>, q: &[f64]) -> Vec<f64> {
         let mut g = self.force(q);
         for (gi, fi) in g.iter_mut().zip(&obj.load) {
             *gi -= fi;
@@ -784,7 +818,7 @@ impl<'a> NonlinearModel<'a> {
         g
     }
 
-    fn objective_hessian(&self, obj: &Objective<'_>, q: &[f64], data: &mut [f64]) {
+    fn potential_hessian(&self, obj: &Potential<'_>, q: &[f64], data: &mut [f64]) {
         self.tangent_into(q, data);
         if let Some(inertia) = &obj.inertia {
             for (a, m) in data.iter_mut().zip(&inertia.mass.data) {
@@ -793,88 +827,30 @@ impl<'a> NonlinearModel<'a> {
         }
     }
 
-    /// Newton with line search from `q0` until `‖∇Π‖ ≤ tol · reference`. Returns the minimiser
-    /// and its relative residual, or why it failed.
-    #[allow(clippy::too_many_arguments)]
+    /// Newton with line search on Π from `q0` until `‖∇Π‖ ≤ tolerance · reference` (module
+    /// docs). Returns the last iterate and the report.
     fn minimise(
         &self,
-        obj: &Objective<'_>,
+        potential: &Potential<'_>,
         q0: &[f64],
         reference: f64,
-        load_factor: f64,
         opts: &NewtonOptions,
         factor: &mut SparseCholesky<'_>,
-        log: &mut Vec<IterationReport>,
-    ) -> std::result::Result<(Vec<f64>, f64), String> {
-        let mut q = q0.to_vec();
-        let mut g = self.objective_gradient(obj, &q);
-        let (mut pi, _) = self.objective_value(obj, &q);
-        let mut a = self.pattern.data.clone();
-        for iteration in 0..=opts.max_iterations {
-            let residual = norm(&g) / reference;
-            if residual <= opts.tolerance {
-                return Ok((q, residual));
-            }
-            if iteration == opts.max_iterations {
-                break;
-            }
-            self.objective_hessian(obj, &q, &mut a);
-            let shift = factorize_shifted(factor, &self.pattern, &a)?;
-            let neg: Vec<f64> = g.iter().map(|x| -x).collect();
-            let delta = factor.solve(&neg);
-            let slope: f64 = g.iter().zip(&delta).map(|(a, b)| a * b).sum();
-            let (q_new, g_new, pi_new, alpha) = self.line_search(obj, &q, &g, pi, &delta, slope)?;
-            log.push(IterationReport {
-                load_factor,
-                iteration,
-                residual,
-                energy: pi,
-                step_length: alpha,
-                shift,
-            });
-            (q, g, pi) = (q_new, g_new, pi_new);
-        }
-        Err(format!(
-            "no convergence in {} Newton iterations (relative residual {:.3e} > {:.1e})",
-            opts.max_iterations,
-            norm(&g) / reference,
-            opts.tolerance
-        ))
-    }
-
-    /// Backtracking from α = 1 (module docs). Returns (q, ∇Π, Π, α).
-    #[allow(clippy::type_complexity)]
-    fn line_search(
-        &self,
-        obj: &Objective<'_>,
-        q: &[f64],
-        g: &[f64],
-        pi: f64,
-        delta: &[f64],
-        slope: f64,
-    ) -> std::result::Result<(Vec<f64>, Vec<f64>, f64, f64), String> {
-        let g_norm = norm(g);
-        let mut alpha = 1.0;
-        while alpha >= MIN_STEP_LENGTH {
-            let trial: Vec<f64> = q.iter().zip(delta).map(|(a, b)| a + alpha * b).collect();
-            let (pi_t, magnitude) = self.objective_value(obj, &trial);
-            if pi_t.is_finite() {
-                if pi_t <= pi + ARMIJO * alpha * slope {
-                    let g_t = self.objective_gradient(obj, &trial);
-                    return Ok((trial, g_t, pi_t, alpha));
-                }
-                if (pi_t - pi).abs() <= ENERGY_ROUNDOFF * magnitude {
-                    let g_t = self.objective_gradient(obj, &trial);
-                    if norm(&g_t) < g_norm {
-                        return Ok((trial, g_t, pi_t, alpha));
-                    }
-                }
-            }
-            alpha *= 0.5;
-        }
-        Err(format!(
-            "line search found no decrease (‖∇Π‖ = {g_norm:.3e}, slope {slope:.3e})"
-        ))
+    ) -> (Vec<f64>, NewtonReport) {
+        let mut objective = FullSpaceNewton {
+            model: self,
+            potential,
+            factor,
+            hessian: self.pattern.data.clone(),
+            factorised: false,
+        };
+        let (q, report) = newton::minimise(
+            &mut objective,
+            DVector::from_column_slice(q0),
+            ResidualScale::Fixed(reference),
+            opts,
+        );
+        (q.as_slice().to_vec(), report)
     }
 }
 
@@ -885,17 +861,18 @@ fn validate_options(opts: &NewtonOptions) -> Result<()> {
             opts.tolerance
         )));
     }
-    if opts.load_steps == 0 || opts.max_iterations == 0 {
+    if opts.max_iterations == 0 {
         return Err(Error::Invalid(
-            "fullspace: load steps and Newton iterations must be at least 1".into(),
+            "fullspace: Newton iterations must be at least 1".into(),
         ));
     }
     Ok(())
 }
 
-/// Euclidean norm.
+/// Euclidean norm, computed as the Newton minimiser computes gradient norms (so a residual
+/// relative to a norm of this function is exactly 1 at the start).
 pub fn norm(v: &[f64]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+    nalgebra::DVectorView::from_slice(v, v.len()).norm()
 }
 
 /// The all-zero full symmetric CSR matrix whose nonzero blocks are the kernel pairs that share
@@ -1144,7 +1121,7 @@ pub(crate) mod tests {
         let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
         let f = tip_load(&ips, &sf, nl.dofs(), 100.0);
         let linear = statics::solve(&k, &f).unwrap();
-        let opts = NewtonOptions::default();
+        let opts = StaticOptions::default();
         let sol = nl.solve_static(&f, &opts).unwrap();
         let diff: Vec<f64> = sol.q.iter().zip(&linear).map(|(a, b)| a - b).collect();
         let rel = norm(&diff) / norm(&linear);
@@ -1152,11 +1129,11 @@ pub(crate) mod tests {
         eprintln!(
             "small load: tip {tip:.3e} m, ‖q − q_lin‖/‖q_lin‖ = {rel:.2e}, {} iterations, \
              residual {:.2e}",
-            sol.iterations.len(),
+            sol.iterations(),
             sol.relative_residual
         );
         assert!(rel <= 1e-3, "nonlinear vs linear {rel:e}");
-        assert!(sol.relative_residual <= opts.tolerance);
+        assert!(sol.relative_residual <= opts.newton.tolerance);
     }
 
     /// Heavy (about 26 Newton iterations, 15 s on 2 busy cores; measured: 34% tip deflection,
@@ -1173,9 +1150,9 @@ pub(crate) mod tests {
         // A load whose linear tip deflection is 40% of the length.
         let scale = 0.4 * LENGTH / tip;
         let big: Vec<f64> = f.iter().map(|x| x * scale).collect();
-        let opts = NewtonOptions {
+        let opts = StaticOptions {
             load_steps: 4,
-            ..NewtonOptions::default()
+            ..StaticOptions::default()
         };
         let sol = nl.solve_static(&big, &opts).unwrap();
         let tip_nl = tip_deflection(&ips, &sf, &sol.q);
@@ -1190,10 +1167,10 @@ pub(crate) mod tests {
             "large load: tip {tip_nl:.4} m ({:.1}% of L), {} increments, {} iterations, \
              residual {residual:.2e}",
             100.0 * tip_nl / LENGTH,
-            sol.increments,
-            sol.iterations.len()
+            sol.solved_increments(),
+            sol.iterations()
         );
-        assert!(residual <= opts.tolerance, "residual {residual:e}");
+        assert!(residual <= opts.newton.tolerance, "residual {residual:e}");
         assert!(tip_nl >= 0.2 * LENGTH, "tip deflection {tip_nl}");
         // Geometric stiffening: less than the linear 40%.
         assert!(tip_nl < 0.4 * LENGTH);
@@ -1217,7 +1194,7 @@ pub(crate) mod tests {
         };
         // First bending period ≈ 1.2 ms; 10 steps of 0.1 ms cover most of one.
         let dt = 1e-4;
-        let opts = NewtonOptions::default();
+        let opts = NEWTON_OPTIONS;
         for integrator in [Integrator::Newmark, Integrator::BackwardEuler] {
             let a = nl.initial_acceleration(&m, &q0, &zero).unwrap();
             let mut s = DynamicState {
@@ -1289,11 +1266,11 @@ pub(crate) mod tests {
         let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
         let f = vec![1.0; nl.dofs()];
         assert!(matches!(
-            nl.solve_static(&f, &NewtonOptions::default()),
+            nl.solve_static(&f, &StaticOptions::default()),
             Err(Error::Invalid(_))
         ));
         assert!(matches!(
-            nl.solve_static(&f[1..], &NewtonOptions::default()),
+            nl.solve_static(&f[1..], &StaticOptions::default()),
             Err(Error::Invalid(_))
         ));
     }

@@ -25,7 +25,8 @@
 //!
 //! (reduced mass = I because the modes are M-orthonormal; `C = α I + β_K K₀` Rayleigh damping
 //! with the reduced rest tangent K₀; `f_g = Σ_k ρ_k V_k U_kᵀ R_nᵀ g` the gravity load on the
-//! elastic modes). Φ is minimised by Newton's method with a backtracking (Armijo) line search.
+//! elastic modes). Φ is minimised by the Newton method with a backtracking (Armijo) line search
+//! of [`crate::sim::newton`].
 //!
 //! # Frame–elastic coupling (stated simplifications)
 //! - The frame's translation uses the chosen integrator; its rotation always uses an implicit
@@ -41,24 +42,23 @@
 //! The Newton matrix is the exact elastic tangent plus the inertia, damping and a Gauss–Newton
 //! contact term `κ_k J_kᵀ n nᵀ J_k` (the second derivative of the rotation is dropped). When
 //! its Cholesky factorisation fails (a non-convex region of the energy), the matrix is made
-//! positive definite by clamping its eigenvalues to at least [`EIGEN_FLOOR`] times the largest.
-//! By default ([`NewtonOptions::reuse_tangent`]) the factorised matrix is kept across
-//! iterations and steps and rebuilt at the current iterate only when an iteration reduced the
-//! residual by less than [`REUSE_CONTRACTION`] or the line search had to backtrack (a modified
-//! Newton method: same converged answer, far fewer tangents). Without reuse every iteration
-//! is a full Newton iteration.
+//! positive definite by [`newton::positive_factor`] (eigenvalues clamped to at least
+//! [`newton::EIGEN_FLOOR`] times the largest, and to the inertia `1/(βdt²)`). By default
+//! ([`NewtonOptions::reuse_tangent`]) the factorised matrix is kept across iterations and steps
+//! and rebuilt at the current iterate only when an iteration reduced the residual by less than
+//! [`newton::REUSE_CONTRACTION`] or the line search had to backtrack (a modified Newton method:
+//! same converged answer, far fewer tangents). Without reuse every iteration is a full Newton
+//! iteration.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 use crate::model::ReducedModel;
 use crate::model::state::{RigidFrame, State};
 use crate::sim::forces::{Evaluation, Quadrature, ReducedForces};
 use crate::sim::material::MaterialModel;
-
-/// Eigenvalue floor (relative to the largest) of the positive-definite fallback.
-pub const EIGEN_FLOOR: f64 = 1e-8;
-/// Residual reduction below which a reused tangent is kept (modified Newton).
-pub const REUSE_CONTRACTION: f64 = 0.25;
+use crate::sim::newton::{
+    self, DenseFactor, LineSearch, NewtonOptions, Objective, ResidualScale, Rounding, Value,
+};
 /// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
 pub const GROUND_STIFFNESS: f64 = 1.0;
 /// Fraction of the body's radius always kept as the contact candidates' height margin.
@@ -72,12 +72,6 @@ pub const POKE_IPS: usize = 8;
 pub const ENERGY_GROWTH_LIMIT: f64 = 0.01;
 /// Most halvings of a time step whose Newton iteration fails (2⁴ = 16 sub-steps).
 pub const MAX_SUBSTEP_DEPTH: usize = 4;
-/// Armijo sufficient-decrease constant of the line search.
-const ARMIJO: f64 = 1e-4;
-/// Relative round-off allowance on Φ in the line search (Φ is a sum of many IP energies).
-const LINE_SEARCH_NOISE: f64 = 1e-13;
-/// Maximum halvings of the line search.
-const MAX_HALVINGS: usize = 30;
 
 /// Time integrator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -131,29 +125,6 @@ pub struct Poke {
     pub t1: f64,
 }
 
-/// Newton solver settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct NewtonOptions {
-    /// Converged when `‖∇Φ‖ ≤ tolerance · max(‖∇Φ(predictor)‖, force scale)`.
-    pub tolerance: f64,
-    /// Iteration limit per step (the step is accepted at the limit and counted as unconverged).
-    pub max_iterations: usize,
-    /// Keep the factorised Newton matrix across iterations and steps while each iteration
-    /// reduces the residual by at least [`REUSE_CONTRACTION`] and the line search takes full
-    /// steps (a modified Newton method; the converged result is the same to the tolerance).
-    pub reuse_tangent: bool,
-}
-
-impl Default for NewtonOptions {
-    fn default() -> Self {
-        NewtonOptions {
-            tolerance: 1e-8,
-            max_iterations: 30,
-            reuse_tangent: true,
-        }
-    }
-}
-
 /// Everything that defines a simulation apart from the model.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimulationOptions {
@@ -172,6 +143,8 @@ pub struct SimulationOptions {
     pub modes: Option<usize>,
     /// IPs carrying the nonlinear forces.
     pub quadrature: Quadrature,
+    /// Newton settings of the step's minimisation (tolerance relative to
+    /// `max(‖∇Φ(predictor)‖, force scale)`).
     pub newton: NewtonOptions,
 }
 
@@ -261,7 +234,7 @@ pub struct Simulator<'m> {
     elastic_energy: f64,
     pokes: Vec<ResolvedPoke>,
     /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
-    factor: Option<Cholesky<f64, Dyn>>,
+    factor: DenseFactor,
     time: f64,
     steps: usize,
 }
@@ -356,7 +329,7 @@ impl<'m> Simulator<'m> {
             mass_moments: Vec::new(),
             elastic_energy: 0.0,
             pokes: Vec::new(),
-            factor: None,
+            factor: DenseFactor::default(),
             time: 0.0,
             steps: 0,
             opts,
@@ -861,7 +834,7 @@ impl<'m> Simulator<'m> {
         let mut rep = self.step_adaptive(dt, 0);
         if self.opts.dt != dt {
             self.opts.dt = dt;
-            self.factor = None;
+            self.factor.clear();
         }
         self.steps += 1;
         rep.substeps = rep.substeps.max(1);
@@ -879,7 +852,7 @@ impl<'m> Simulator<'m> {
         );
         if self.opts.dt != dt {
             self.opts.dt = dt;
-            self.factor = None;
+            self.factor.clear();
         }
         let check_energy = self.opts.integrator == Integrator::Newmark;
         let before = check_energy.then(|| (self.mechanical_energy(), self.poke_positions()));
@@ -905,7 +878,7 @@ impl<'m> Simulator<'m> {
         }
         let restore = |sim: &mut Self| {
             (sim.z, sim.v, sim.a, sim.rigid, sim.time, sim.elastic_energy) = saved.clone();
-            sim.factor = None;
+            sim.factor.clear();
         };
         if depth == MAX_SUBSTEP_DEPTH {
             // Last resort: keep the configuration with the lowest incremental potential found
@@ -953,74 +926,29 @@ impl<'m> Simulator<'m> {
             y.rows_mut(r, 3).copy_from(&sf.c_pred);
             y.rows_mut(r + 3, 3).copy_from(&sf.omega_dt);
         }
-        let mut report = StepReport::default();
         let newton = self.opts.newton;
-        let mut scale = None;
-        let mut ev = self.forces.evaluate(y.rows(0, r).as_slice(), false);
-        let mut prev_norm = f64::INFINITY;
-        let mut refresh = !newton.reuse_tangent || self.factor.is_none();
-        let mut stalled = false;
-        for it in 0..=newton.max_iterations {
-            let (phi_rest, mut grad, hess, contacts) = self.objective(&y, &sf, true);
-            report.contacts = contacts;
-            {
-                let mut head = grad.rows_mut(0, r);
-                head += &ev.force;
-            }
-            let gnorm = grad.norm();
-            if !gnorm.is_finite() {
-                break;
-            }
-            let s = *scale.get_or_insert_with(|| gnorm.max(self.force_scale()));
-            report.relative_residual = gnorm / s;
-            if gnorm > REUSE_CONTRACTION * prev_norm {
-                refresh = true;
-            }
-            prev_norm = gnorm;
-            if gnorm <= newton.tolerance * s {
-                report.converged = true;
-                break;
-            }
-            if it == newton.max_iterations {
-                break;
-            }
-            if refresh || self.factor.is_none() {
-                let mut a = hess;
-                let t = self.forces.tangent(y.rows(0, r).as_slice());
-                let mut block = a.view_mut((0, 0), (r, r));
-                block += t;
-                let inertia = 1.0 / (sf.beta * self.opts.dt * self.opts.dt);
-                let (factor, regularized) = positive_factor(a, inertia);
-                report.regularized |= regularized;
-                report.tangent_evaluations += 1;
-                self.factor = Some(factor);
-                refresh = !newton.reuse_tangent;
-            }
-            let dir = -self.factor.as_ref().expect("factor").solve(&grad);
-            let phi0 = phi_rest + ev.energy;
-            report.newton_iterations += 1;
-            match self.line_search(&y, &dir, phi0, grad.dot(&dir), &sf) {
-                Some((trial, trial_ev, backtracked)) => {
-                    refresh |= backtracked;
-                    y = trial;
-                    ev = trial_ev;
-                    stalled = false;
-                }
-                // No decrease along a stale direction: retry once with a fresh tangent;
-                // at a fresh tangent the iterate is as good as it gets (round-off floor).
-                None if !stalled => {
-                    stalled = true;
-                    refresh = true;
-                }
-                None => break,
-            }
+        let factor = std::mem::take(&mut self.factor);
+        let scale = ResidualScale::Initial {
+            floor: self.force_scale(),
+        };
+        let mut objective = StepObjective::new(self, &sf, factor);
+        let (y, result) = newton::minimise(&mut objective, y, scale, &newton);
+        let (factor, elastic, contacts) = objective.finish(&y);
+        if newton.reuse_tangent {
+            self.factor = factor;
         }
-        if !newton.reuse_tangent {
-            self.factor = None;
-        }
-        self.elastic_energy = ev.energy;
+        self.elastic_energy = elastic.energy;
         self.finish_step(&y, &sf);
-        report
+        StepReport {
+            newton_iterations: result.iterations,
+            tangent_evaluations: result.tangent_evaluations,
+            converged: result.converged(),
+            relative_residual: result.relative_residual,
+            regularized: result.regularized,
+            contacts,
+            substeps: 0,
+            energy_rejections: 0,
+        }
     }
 
     /// A force scale for the convergence test when the initial residual is tiny: the inertial
@@ -1028,35 +956,6 @@ impl<'m> Simulator<'m> {
     fn force_scale(&self) -> f64 {
         let dt = self.opts.dt;
         1e-6 * (1.0 / (dt * dt)).max(1.0)
-    }
-
-    /// Backtracking line search on Φ from y along dir. Returns the accepted point, the elastic
-    /// evaluation there (energy and force) and whether the full step was rejected; `None` when
-    /// no step length decreases Φ.
-    fn line_search(
-        &self,
-        y: &DVector<f64>,
-        dir: &DVector<f64>,
-        phi0: f64,
-        slope: f64,
-        sf: &StepFrame,
-    ) -> Option<(DVector<f64>, Evaluation, bool)> {
-        let r = self.r;
-        if slope.is_nan() || slope >= 0.0 {
-            return None;
-        }
-        let mut alpha = 1.0;
-        for halvings in 0..MAX_HALVINGS {
-            let trial = y + dir * alpha;
-            let ev = self.forces.evaluate(trial.rows(0, r).as_slice(), false);
-            let phi = self.objective(&trial, sf, false).0 + ev.energy;
-            let noise = LINE_SEARCH_NOISE * phi0.abs();
-            if phi.is_finite() && phi <= phi0 + ARMIJO * alpha * slope + noise {
-                return Some((trial, ev, halvings > 0));
-            }
-            alpha *= 0.5;
-        }
-        None
     }
 
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
@@ -1095,34 +994,6 @@ impl<'m> Simulator<'m> {
     }
 }
 
-/// Cholesky factor of a symmetric matrix made positive definite where needed: when the
-/// factorisation of A fails, A is replaced by `V max(Λ, floor) Vᵀ` from its
-/// eigen-decomposition, `floor = max(EIGEN_FLOOR·λ_max, min_floor)`. In a time step
-/// `min_floor` is the inertia `1/(βdt²)`, so a direction of negative curvature moves no farther
-/// than a free mass would. Returns the factor and whether the fallback was used.
-pub fn positive_factor(a: DMatrix<f64>, min_floor: f64) -> (Cholesky<f64, Dyn>, bool) {
-    if let Some(ch) = a.clone().cholesky() {
-        return (ch, false);
-    }
-    let eig = a.symmetric_eigen();
-    let top = eig.eigenvalues.amax().max(f64::MIN_POSITIVE);
-    let floor = (EIGEN_FLOOR * top).max(min_floor);
-    let clamped = eig.eigenvalues.map(|l| l.max(floor));
-    let v = &eig.eigenvectors;
-    let projected = v * DMatrix::from_diagonal(&clamped) * v.transpose();
-    let sym = (&projected + projected.transpose()) * 0.5;
-    let ch = sym
-        .cholesky()
-        .expect("a clamped eigen-decomposition is positive definite");
-    (ch, true)
-}
-
-/// Solves `A x = −g` with [`positive_factor`]. Returns x and whether the fallback was used.
-pub fn solve_positive(a: DMatrix<f64>, g: &DVector<f64>) -> (DVector<f64>, bool) {
-    let (ch, regularized) = positive_factor(a, 0.0);
-    (-ch.solve(g), regularized)
-}
-
 /// Statics: the reduced equilibrium `f_int(z) = Σ_k ρ_k V_k U_kᵀ g` of a pinned body under
 /// gravity `g` (m/s²), by [`static_solve`] in one load step. Returns z.
 pub fn static_gravity_sag(
@@ -1156,10 +1027,11 @@ impl Simulator<'_> {
 
 /// Statics under a general load: the reduced equilibrium `f_int(z) = f`, where `load` is the
 /// generalised force on the elastic coordinates (`[r]`, N·m per unit coordinate; for point
-/// forces `F_k` (N) at IPs, `f_m = Σ_k U_{k,m} · F_k` with the mode displacements U). Newton with
-/// backtracking (Armijo) line search on `Π(z) = U(z) − fᵀz`, the tangent made positive definite
-/// by [`solve_positive`]; the load is applied in `load_steps` equal increments, each solved
-/// from the previous solution. Converged when `‖∇Π‖ ≤ tolerance · ‖f‖` at every increment.
+/// forces `F_k` (N) at IPs, `f_m = Σ_k U_{k,m} · F_k` with the mode displacements U). Full Newton
+/// ([`newton::minimise`]) with the [`STATIC_LINE_SEARCH`] on `Π(z) = U(z) − fᵀz`, the tangent
+/// made positive definite by [`newton::positive_factor`]; the load is applied in `load_steps` equal
+/// increments, each solved from the previous solution. Converged when `‖∇Π‖ ≤ tolerance · ‖f‖`
+/// at every increment.
 pub fn static_solve(
     forces: &ReducedForces,
     load: &[f64],
@@ -1179,42 +1051,185 @@ pub fn static_solve(
     if fnorm == 0.0 {
         return Ok(z.as_slice().to_vec());
     }
+    let options = NewtonOptions {
+        tolerance,
+        max_iterations: STATIC_MAX_ITERATIONS,
+        reuse_tangent: false,
+        line_search: STATIC_LINE_SEARCH,
+    };
     for step in 1..=load_steps {
-        let f = &full * (step as f64 / load_steps as f64);
-        let mut converged = false;
-        for _ in 0..STATIC_MAX_ITERATIONS {
-            let ev = forces.evaluate(z.as_slice(), true);
-            let grad = &ev.force - &f;
-            if grad.norm() <= tolerance * fnorm {
-                converged = true;
-                break;
-            }
-            let (dir, _) = solve_positive(ev.tangent.expect("tangent"), &grad);
-            let phi0 = ev.energy - f.dot(&z);
-            let slope = grad.dot(&dir);
-            let mut alpha = 1.0;
-            loop {
-                let trial = &z + &dir * alpha;
-                let phi = forces.energy(trial.as_slice()) - f.dot(&trial);
-                if phi <= phi0 + ARMIJO * alpha * slope + 1e-12 * phi0.abs() || alpha < 1e-10 {
-                    z = trial;
-                    break;
-                }
-                alpha *= 0.5;
-            }
-        }
-        if !converged {
+        let load = &full * (step as f64 / load_steps as f64);
+        let mut objective = StaticObjective {
+            forces,
+            load: &load,
+            tangent: None,
+            factor: DenseFactor::default(),
+        };
+        let (solution, report) =
+            newton::minimise(&mut objective, z, ResidualScale::Fixed(fnorm), &options);
+        if !report.converged() {
             return Err(format!(
-                "static solve did not converge in {STATIC_MAX_ITERATIONS} Newton iterations at \
-                 load step {step} of {load_steps}"
+                "static solve did not converge at load step {step} of {load_steps}: {}",
+                report.stop
             ));
         }
+        z = solution;
     }
     Ok(z.as_slice().to_vec())
 }
 
 /// Newton iterations allowed per load increment of [`static_solve`].
 const STATIC_MAX_ITERATIONS: usize = 100;
+
+/// The line search of [`static_solve`]: step lengths down to 2⁻³⁴ (the first below 10⁻¹⁰), a
+/// slack of `10⁻¹² |Π|`, and the shortest step taken when none decreases Π.
+pub const STATIC_LINE_SEARCH: LineSearch = LineSearch {
+    armijo: newton::DEFAULT_ARMIJO,
+    max_halvings: 35,
+    rounding: Rounding::Slack(1e-12),
+    accept_last: true,
+};
+
+/// `Π(z) = U(z) − fᵀz` of [`static_solve`] for the reduced forces, with the dense tangent.
+struct StaticObjective<'a, 'm> {
+    forces: &'a ReducedForces<'m>,
+    /// The load f of the increment (`[r]`).
+    load: &'a DVector<f64>,
+    /// The tangent `∂²U/∂z²` at the point of the last gradient, kept for the factorisation.
+    tangent: Option<(DVector<f64>, DMatrix<f64>)>,
+    factor: DenseFactor,
+}
+
+impl Objective for StaticObjective<'_, '_> {
+    fn value(&mut self, z: &DVector<f64>) -> Value {
+        let value = self.forces.energy(z.as_slice()) - self.load.dot(z);
+        Value {
+            value,
+            magnitude: value.abs(),
+        }
+    }
+
+    fn gradient(&mut self, z: &DVector<f64>) -> DVector<f64> {
+        let ev = self.forces.evaluate(z.as_slice(), true);
+        self.tangent = Some((z.clone(), ev.tangent.expect("tangent")));
+        &ev.force - self.load
+    }
+
+    fn factorise(&mut self, z: &DVector<f64>) -> Result<f64, String> {
+        let tangent = match self.tangent.take() {
+            Some((at, t)) if at == *z => t,
+            _ => self.forces.tangent(z.as_slice()),
+        };
+        Ok(self.factor.factorise(tangent, 0.0))
+    }
+
+    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
+        self.factor.solve(r)
+    }
+
+    fn is_factorised(&self) -> bool {
+        self.factor.is_factorised()
+    }
+}
+
+/// Φ of one time step (module docs) over the step unknowns y, for [`newton::minimise`]. The
+/// elastic evaluation (energy and force) made for a value is reused by the gradient at the same
+/// point; the factorised Newton matrix is handed in and back so that it can outlive the step.
+struct StepObjective<'s, 'm> {
+    sim: &'s Simulator<'m>,
+    frame: &'s StepFrame,
+    factor: DenseFactor,
+    /// The elastic evaluation at the last value's point.
+    trial: Option<(DVector<f64>, Evaluation)>,
+    /// The elastic evaluation at the last gradient's point.
+    current: Option<(DVector<f64>, Evaluation)>,
+    /// The Newton matrix without the elastic tangent at the last gradient's point.
+    rest_hessian: Option<(DVector<f64>, DMatrix<f64>)>,
+    /// IPs in contact with the ground at the last gradient's point.
+    contacts: usize,
+}
+
+impl<'s, 'm> StepObjective<'s, 'm> {
+    fn new(sim: &'s Simulator<'m>, frame: &'s StepFrame, factor: DenseFactor) -> Self {
+        StepObjective {
+            sim,
+            frame,
+            factor,
+            trial: None,
+            current: None,
+            rest_hessian: None,
+            contacts: 0,
+        }
+    }
+
+    fn elastic(&self, y: &DVector<f64>) -> Evaluation {
+        self.sim
+            .forces
+            .evaluate(y.rows(0, self.sim.r).as_slice(), false)
+    }
+
+    /// The factor, the elastic evaluation at the final unknowns `y` and the contact count.
+    fn finish(self, y: &DVector<f64>) -> (DenseFactor, Evaluation, usize) {
+        let elastic = match (self.current, self.trial) {
+            (Some((at, ev)), _) if at == *y => ev,
+            (_, Some((at, ev))) if at == *y => ev,
+            _ => self
+                .sim
+                .forces
+                .evaluate(y.rows(0, self.sim.r).as_slice(), false),
+        };
+        (self.factor, elastic, self.contacts)
+    }
+}
+
+impl Objective for StepObjective<'_, '_> {
+    fn value(&mut self, y: &DVector<f64>) -> Value {
+        let ev = self.elastic(y);
+        let value = self.sim.objective(y, self.frame, false).0 + ev.energy;
+        self.trial = Some((y.clone(), ev));
+        Value {
+            value,
+            magnitude: value.abs(),
+        }
+    }
+
+    fn gradient(&mut self, y: &DVector<f64>) -> DVector<f64> {
+        let ev = match self.trial.take() {
+            Some((at, ev)) if at == *y => ev,
+            _ => self.elastic(y),
+        };
+        let (_, mut grad, hess, contacts) = self.sim.objective(y, self.frame, true);
+        {
+            let mut head = grad.rows_mut(0, self.sim.r);
+            head += &ev.force;
+        }
+        self.contacts = contacts;
+        self.rest_hessian = Some((y.clone(), hess));
+        self.current = Some((y.clone(), ev));
+        grad
+    }
+
+    fn factorise(&mut self, y: &DVector<f64>) -> Result<f64, String> {
+        let r = self.sim.r;
+        let mut a = match self.rest_hessian.take() {
+            Some((at, hess)) if at == *y => hess,
+            _ => self.sim.objective(y, self.frame, true).2,
+        };
+        let t = self.sim.forces.tangent(y.rows(0, r).as_slice());
+        let mut block = a.view_mut((0, 0), (r, r));
+        block += t;
+        let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
+        Ok(self.factor.factorise(a, inertia))
+    }
+
+    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
+        self.factor.solve(r)
+    }
+
+    fn is_factorised(&self) -> bool {
+        self.factor.is_factorised()
+    }
+}
 
 #[cfg(test)]
 mod tests {

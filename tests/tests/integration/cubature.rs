@@ -285,7 +285,7 @@ fn full_tip(b: &BoxModel, q: &[f64]) -> [f64; 3] {
 fn full_space_tip(b: &BoxModel, loads: &[(usize, [f64; 3])], load_steps: usize) -> [f64; 3] {
     let nl = NonlinearModel::new(&b.ips, &b.kernels, &b.shapes, MaterialModel::NeoHookean).unwrap();
     let f = statics::ip_load_vector(&b.shapes, b.stiffness.nrows, loads);
-    let opts = fullspace::NewtonOptions {
+    let opts = fullspace::StaticOptions {
         load_steps,
         ..Default::default()
     };
