@@ -52,7 +52,7 @@ fn cantilever_first_six_frequencies_within_2_percent_with_both_copies_of_double_
     // The square section makes bending modes double: both copies, as two distinct vectors.
     assert!((f[1] - f[0]).abs() < 0.005 * f[0] && (f[3] - f[2]).abs() < 0.005 * f[2]);
     // Pinned K is stiff (penalty): the Lanczos residuals stall near 1e-8 and block inverse
-    // iteration polishes them (modal::Lanczos::polish).
+    // iteration polishes them (modal::lanczos::Lanczos::polish).
     assert!(
         r.residuals.iter().all(|&res| res < 1e-8),
         "{:?}",
