@@ -14,7 +14,8 @@ use pienerf_precompute::sampling::Material;
 use pienerf_runtime::ReducedModel;
 use pienerf_runtime::model::Cubature;
 use pienerf_runtime::model::state::State;
-use pienerf_runtime::sim::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
+use pienerf_runtime::sim::dynamics::statics::static_solve;
+use pienerf_runtime::sim::dynamics::{Integrator, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
 use pienerf_runtime::sim::material::MaterialModel;
 use pienerf_tests::{BoxModel, box_model};
@@ -320,7 +321,7 @@ fn reduced_tip(
                 .sum()
         })
         .collect();
-    let z = dynamics::static_solve(&forces, &f, load_steps, 1e-9).unwrap();
+    let z = static_solve(&forces, &f, load_steps, 1e-9).unwrap();
     let tip = tip_ips(ips);
     let mut s = [0.0; 3];
     for &k in &tip {

@@ -4,7 +4,8 @@
 use pienerf_precompute::mechanics::statics;
 use pienerf_precompute::meshless::qgmls;
 use pienerf_precompute::sampling::Material;
-use pienerf_runtime::sim::dynamics::{self, Integrator, Poke, SimulationOptions, Simulator};
+use pienerf_runtime::sim::dynamics::statics::static_gravity_sag;
+use pienerf_runtime::sim::dynamics::{Integrator, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
 use pienerf_runtime::sim::material::MaterialModel;
 use pienerf_tests::{STEEL, box_model};
@@ -51,7 +52,7 @@ fn reduced_gravity_sag_matches_the_full_space_linear_solve() {
     for r in [1, 4, 12, 24] {
         let forces =
             ReducedForces::new(m, MaterialModel::NeoHookean, Some(r), Quadrature::AllIps).unwrap();
-        let z = dynamics::static_gravity_sag(&forces, m, G, 1e-9).unwrap();
+        let z = static_gravity_sag(&forces, m, G, 1e-9).unwrap();
         let reduced: f64 = tip
             .iter()
             .map(|&k| {

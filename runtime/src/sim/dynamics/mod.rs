@@ -1,0 +1,456 @@
+//! Implicit time stepping of a reduced model: elastic modal coordinates plus, for free bodies,
+//! a rigid frame.
+//!
+//! # Unknowns and units
+//! Each step solves for `y = (z, c, θ)`: the elastic coordinates z (r), and for free bodies
+//! the centre of mass c (3, metres, world) and the rotation increment θ (3, radians, world
+//! axes; the new orientation is `exp(θ) R_n`). Pinned bodies have only z; their frame stays at
+//! rest. Internally positions are metres; [`State`] stores them in scene units.
+//!
+//! World position of IP k: `x_k = c + exp(θ) R_n b_k(z)` with `b_k = s (X_k − X_cm) + U_k z`
+//! (s = metres per scene unit, `U_k` the IP's mode displacements).
+//!
+//! # The step as a minimisation
+//! Both integrators write the new acceleration as `a = (z − z̃)/(β dt²)` and the new velocity
+//! as `v = ṽ + γ dt a`, with the predictors `z̃, ṽ`:
+//! - Newmark (β = 1/4, γ = 1/2, average acceleration): `z̃ = z_n + dt v_n + dt²/4 a_n`,
+//!   `ṽ = v_n + dt/2 a_n`;
+//! - backward Euler (β = γ = 1): `z̃ = z_n + dt v_n`, `ṽ = v_n`.
+//!
+//! The step's equations `M a + C v + f_int(z) = f_ext` are the stationarity conditions of
+//!
+//! `Φ(y) = ½|z − z̃|²/(βdt²) + ½ γ/(βdt) (z − z̃)ᵀC(z − z̃) + (Cṽ)ᵀz + U(z)`
+//! `     + ½ m|c − c̃|²/(βdt²) − m g·c + ½ (θ − dt ω_n)ᵀ I_n (θ − dt ω_n)/dt²`
+//! `     + Σ_ground ½ κ_k (Y − x_k,y)₊² − Σ_pokes f·x_k − f_gᵀ z`
+//!
+//! (reduced mass = I because the modes are M-orthonormal; `C = α I + β_K K₀` Rayleigh damping
+//! with the reduced rest tangent K₀; `f_g = Σ_k ρ_k V_k U_kᵀ R_nᵀ g` the gravity load on the
+//! elastic modes). Φ is minimised by the Newton method with a backtracking (Armijo) line search
+//! of [`crate::sim::newton`].
+//!
+//! # Frame–elastic coupling (stated simplifications)
+//! - The frame's translation uses the chosen integrator; its rotation always uses an implicit
+//!   update of the angular momentum, `L_{n+1} = L_n + dt τ(y)`, with the world inertia `I_n`
+//!   of the rest shape at the start of the step and `ω = I⁻¹ L` (so L is exactly conserved in
+//!   torque-free motion; gyroscopic terms inside a step are neglected).
+//! - External forces act on frame and elastic coordinates together through the IP positions
+//!   above (contact and pokes deform and push/turn the body). Inertial coupling between frame
+//!   and deformation (centrifugal, Coriolis and Euler forces on the elastic part) is neglected:
+//!   the elastic modes are M-orthogonal to the rigid ones, so a translating frame exerts none.
+//!
+//! # Tangent
+//! The Newton matrix is the exact elastic tangent plus the inertia, damping and a Gauss–Newton
+//! contact term `κ_k J_kᵀ n nᵀ J_k` (the second derivative of the rotation is dropped). When
+//! its Cholesky factorisation fails (a non-convex region of the energy), the matrix is made
+//! positive definite by [`newton::positive_factor`] (eigenvalues clamped to at least
+//! [`newton::EIGEN_FLOOR`] times the largest, and to the inertia `1/(βdt²)`). By default
+//! ([`NewtonOptions::reuse_tangent`]) the factorised matrix is kept across iterations and steps
+//! and rebuilt at the current iterate only when an iteration reduced the residual by less than
+//! [`newton::REUSE_CONTRACTION`] or the line search had to backtrack (a modified Newton method:
+//! same converged answer, far fewer tangents). Without reuse every iteration is a full Newton
+//! iteration.
+//!
+//! # Layout
+//! The step (Φ, its minimisation, sub-steps) is in `step.rs`, the rigid frame and the IP
+//! positions in `rigid.rs`, pokes and ground contact in `loads.rs`; [`statics`] solves the
+//! reduced equilibrium under a load.
+
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+
+use crate::model::ReducedModel;
+use crate::model::state::{RigidFrame, State};
+use crate::sim::forces::{Quadrature, ReducedForces};
+use crate::sim::material::MaterialModel;
+use crate::sim::newton::{DenseFactor, NewtonOptions};
+
+use loads::ResolvedPoke;
+use rigid::Rigid;
+
+mod loads;
+mod rigid;
+pub mod statics;
+mod step;
+#[cfg(test)]
+mod tests;
+
+/// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
+pub const GROUND_STIFFNESS: f64 = 1.0;
+/// Fraction of the body's radius always kept as the contact candidates' height margin.
+pub const CONTACT_MARGIN: f64 = 0.05;
+/// Number of nearest IPs that share a poke's force (by volume).
+pub const POKE_IPS: usize = 8;
+/// Largest relative growth of the mechanical energy (kinetic + elastic + gravity + ground,
+/// less the work of the pokes) that a Newmark step may show before it is retried as two half
+/// steps. The trapezoidal rule conserves energy for linear problems but can gain energy on
+/// stiff nonlinear ones at large steps (impacts, inversions); halving the step restores it.
+pub const ENERGY_GROWTH_LIMIT: f64 = 0.01;
+/// Most halvings of a time step whose Newton iteration fails (2⁴ = 16 sub-steps).
+pub const MAX_SUBSTEP_DEPTH: usize = 4;
+
+/// Time integrator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Integrator {
+    /// Implicit Newmark, β = 1/4, γ = 1/2 (no numerical damping).
+    #[default]
+    Newmark,
+    /// Implicit (backward) Euler (numerically damped, very robust).
+    BackwardEuler,
+}
+
+impl Integrator {
+    /// (β, γ) of the update `a = (z − z̃)/(β dt²)`, `v = ṽ + γ dt a`.
+    fn coefficients(self) -> (f64, f64) {
+        match self {
+            Integrator::Newmark => (0.25, 0.5),
+            Integrator::BackwardEuler => (1.0, 1.0),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Integrator::Newmark => "newmark",
+            Integrator::BackwardEuler => "euler",
+        }
+    }
+}
+
+impl std::str::FromStr for Integrator {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "newmark" => Ok(Integrator::Newmark),
+            "euler" => Ok(Integrator::BackwardEuler),
+            _ => Err(format!(
+                "unknown integrator {s:?} (expected newmark or euler)"
+            )),
+        }
+    }
+}
+
+/// A force applied at a material point over a time window.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Poke {
+    /// Rest position of the point, scene units (the force acts on the [`POKE_IPS`] nearest IPs).
+    pub point: [f64; 3],
+    /// Force in world axes, N.
+    pub force: [f64; 3],
+    /// Start and end time, s (active for `t0 ≤ t < t1`).
+    pub t0: f64,
+    pub t1: f64,
+}
+
+/// Everything that defines a simulation apart from the model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimulationOptions {
+    /// Time step, s.
+    pub dt: f64,
+    pub integrator: Integrator,
+    /// Gravity, m/s², world axes.
+    pub gravity: [f64; 3],
+    /// Ground plane `y = ground` (scene units, normal +y), if any.
+    pub ground: Option<f64>,
+    pub pokes: Vec<Poke>,
+    pub material: MaterialModel,
+    /// Rayleigh damping `C = α M + β K₀`: (α in 1/s, β in s).
+    pub rayleigh: (f64, f64),
+    /// Elastic modes to use (the first ones; all when `None`).
+    pub modes: Option<usize>,
+    /// IPs carrying the nonlinear forces.
+    pub quadrature: Quadrature,
+    /// Newton settings of the step's minimisation (tolerance relative to
+    /// `max(‖∇Φ(predictor)‖, force scale)`).
+    pub newton: NewtonOptions,
+}
+
+impl Default for SimulationOptions {
+    fn default() -> Self {
+        SimulationOptions {
+            dt: 1.0 / 120.0,
+            integrator: Integrator::Newmark,
+            gravity: [0.0; 3],
+            ground: None,
+            pokes: Vec::new(),
+            material: MaterialModel::NeoHookean,
+            rayleigh: (0.0, 0.0),
+            modes: None,
+            quadrature: Quadrature::AllIps,
+            newton: NewtonOptions::default(),
+        }
+    }
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepReport {
+    pub newton_iterations: usize,
+    pub tangent_evaluations: usize,
+    pub converged: bool,
+    /// Final `‖∇Φ‖` relative to the convergence scale.
+    pub relative_residual: f64,
+    /// Whether the positive-definite fallback was used.
+    pub regularized: bool,
+    /// IPs in contact with the ground at the end of the step.
+    pub contacts: usize,
+    /// Sub-steps the step was split into (1 when the first attempt converged).
+    pub substeps: usize,
+    /// Newmark attempts rejected because they created energy (see [`ENERGY_GROWTH_LIMIT`]).
+    pub energy_rejections: usize,
+}
+
+/// The simulator: owns the dynamic state of one model.
+pub struct Simulator<'m> {
+    model: &'m ReducedModel,
+    forces: ReducedForces<'m>,
+    opts: SimulationOptions,
+    free: bool,
+    r: usize,
+    first: usize,
+    /// Reduced rest tangent K₀ (r×r) and the damping matrix C.
+    damping: DMatrix<f64>,
+    z: DVector<f64>,
+    v: DVector<f64>,
+    a: DVector<f64>,
+    rigid: Rigid,
+    body_inertia: Matrix3<f64>,
+    /// Rest IP offsets from the centre of mass, m.
+    offsets: Vec<Vector3<f64>>,
+    /// Ground stiffness per IP, N/m.
+    ground_stiffness: Vec<f64>,
+    /// Radius of the rest shape about the centre of mass, m, and the largest IP displacement of
+    /// each mode, m per unit coordinate (a bound for the contact broad phase).
+    rest_radius: f64,
+    mode_reach: Vec<f64>,
+    /// `Σ_k ρ_k V_k U_k,m` per mode (kg·m per unit coordinate): the gravity load is its dot
+    /// product with the body-frame gravity.
+    mass_moments: Vec<Vector3<f64>>,
+    /// Elastic energy at the current z (J), kept from the last evaluation.
+    elastic_energy: f64,
+    pokes: Vec<ResolvedPoke>,
+    /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
+    factor: DenseFactor,
+    time: f64,
+    steps: usize,
+}
+
+impl<'m> Simulator<'m> {
+    /// Sets up a simulation of `model` at rest.
+    pub fn new(model: &'m ReducedModel, opts: SimulationOptions) -> Result<Self, String> {
+        if !(opts.dt.is_finite() && opts.dt > 0.0) {
+            return Err(format!("time step {} is not a positive number", opts.dt));
+        }
+        let forces = ReducedForces::new(model, opts.material, opts.modes, opts.quadrature.clone())?;
+        let r = forces.coordinates();
+        let first = model.modes.rigid_modes;
+        let free = first == 6;
+        let k0 = forces
+            .evaluate(&vec![0.0; r], true)
+            .tangent
+            .expect("tangent");
+        let damping = DMatrix::identity(r, r) * opts.rayleigh.0 + &k0 * opts.rayleigh.1;
+        let s = model.scale;
+        let com = Vector3::from(model.rigid.center_of_mass);
+        let offsets: Vec<Vector3<f64>> = model
+            .ips
+            .position
+            .iter()
+            .map(|p| (Vector3::from(*p) - com) * s)
+            .collect();
+        let rest_radius = offsets.iter().map(|o| o.norm()).fold(0.0, f64::max);
+        let ground_stiffness = (0..model.ips.len())
+            .map(|k| {
+                let ips = &model.ips;
+                GROUND_STIFFNESS * (2.0 * ips.mu[k] + ips.lambda[k]) * ips.volume[k].cbrt()
+            })
+            .collect();
+        let mut sim = Simulator {
+            model,
+            forces,
+            free,
+            r,
+            first,
+            damping,
+            z: DVector::zeros(r),
+            v: DVector::zeros(r),
+            a: DVector::zeros(r),
+            rigid: Rigid {
+                c: com * s,
+                v: Vector3::zeros(),
+                a: Vector3::zeros(),
+                rotation: UnitQuaternion::identity(),
+                momentum: Vector3::zeros(),
+            },
+            body_inertia: Matrix3::from_fn(|i, j| model.rigid.inertia[i][j]),
+            offsets,
+            ground_stiffness,
+            rest_radius,
+            mode_reach: Vec::new(),
+            mass_moments: Vec::new(),
+            elastic_energy: 0.0,
+            pokes: Vec::new(),
+            factor: DenseFactor::default(),
+            time: 0.0,
+            steps: 0,
+            opts,
+        };
+        sim.mode_reach = (0..r)
+            .map(|m| {
+                (0..model.ips.len())
+                    .map(|k| sim.mode_displacement(k, m).norm())
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        sim.pokes = sim.resolve_pokes()?;
+        sim.mass_moments = (0..r)
+            .map(|m| {
+                (0..model.ips.len())
+                    .map(|k| {
+                        sim.mode_displacement(k, m) * (model.ips.density[k] * model.ips.volume[k])
+                    })
+                    .sum()
+            })
+            .collect();
+        sim.a = sim.acceleration_now();
+        if sim.free {
+            sim.rigid.a = Vector3::from(sim.opts.gravity);
+        }
+        if sim.free && sim.model.rigid.mass <= 0.0 {
+            return Err("free body with zero mass".into());
+        }
+        Ok(sim)
+    }
+
+    fn mode_displacement(&self, k: usize, m: usize) -> Vector3<f64> {
+        let total = self.model.modes.count();
+        let i = (k * total + self.first + m) * 3;
+        let d = &self.model.modes.displacement[i..i + 3];
+        Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64)
+    }
+
+    /// `U_k z` (m).
+    fn displacement(&self, k: usize, z: &[f64]) -> Vector3<f64> {
+        let total = self.model.modes.count();
+        let i = (k * total + self.first) * 3;
+        let d = &self.model.modes.displacement[i..i + 3 * self.r];
+        let mut u = Vector3::zeros();
+        for (&zm, dm) in z.iter().zip(d.chunks_exact(3)) {
+            u += Vector3::new(dm[0] as f64, dm[1] as f64, dm[2] as f64) * zm;
+        }
+        u
+    }
+
+    /// Number of elastic coordinates.
+    pub fn coordinates(&self) -> usize {
+        self.r
+    }
+
+    /// Whether the body is free (has a rigid frame).
+    pub fn is_free(&self) -> bool {
+        self.free
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The current state (positions in scene units).
+    pub fn state(&self) -> State {
+        let mut frame = RigidFrame {
+            translation: (self.rigid.c / self.model.scale).into(),
+            rotation: [1.0, 0.0, 0.0, 0.0],
+        };
+        frame.set_rotation(&self.rigid.rotation);
+        State {
+            z: self.z.as_slice().to_vec(),
+            frame,
+        }
+    }
+
+    /// Sets the elastic coordinates and velocities (e.g. an initial excitation).
+    pub fn set_elastic(&mut self, z: &[f64], v: &[f64]) {
+        assert!(z.len() == self.r && v.len() == self.r);
+        self.z = DVector::from_column_slice(z);
+        self.v = DVector::from_column_slice(v);
+        self.a = DVector::zeros(self.r);
+        self.a = self.acceleration_now();
+        self.elastic_energy = self.forces.energy(z);
+    }
+
+    /// Sets the rigid velocity (m/s) and angular velocity (rad/s), world axes; also places
+    /// the centre of mass at `position` (scene units) when given.
+    pub fn set_rigid(&mut self, position: Option<[f64; 3]>, velocity: [f64; 3], angular: [f64; 3]) {
+        if !self.free {
+            return;
+        }
+        if let Some(p) = position {
+            self.rigid.c = Vector3::from(p) * self.model.scale;
+        }
+        self.rigid.v = Vector3::from(velocity);
+        self.rigid.momentum = self.world_inertia() * Vector3::from(angular);
+    }
+
+    /// Elastic acceleration from the current z, v under gravity alone: `f_g − C v − f_int`.
+    fn acceleration_now(&self) -> DVector<f64> {
+        let f = self.forces.evaluate(self.z.as_slice(), false).force;
+        self.gravity_load() - &self.damping * &self.v - f
+    }
+
+    /// Gravity load on the elastic modes in the current body frame, `Σ_k ρ V U_kᵀ Rᵀ g`.
+    fn gravity_load(&self) -> DVector<f64> {
+        let rt = self
+            .rigid
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .transpose();
+        let g_body = rt * Vector3::from(self.opts.gravity);
+        let mut load = DVector::zeros(self.r);
+        for (m, moment) in self.mass_moments.iter().enumerate() {
+            load[m] = moment.dot(&g_body);
+        }
+        load
+    }
+
+    /// Elastic potential energy at the current state, J.
+    pub fn elastic_energy(&self) -> f64 {
+        self.elastic_energy
+    }
+
+    /// Kinetic energy of the elastic and rigid motion, J.
+    pub fn kinetic_energy(&self) -> f64 {
+        let mut e = 0.5 * self.v.norm_squared();
+        if self.free {
+            let inertia = self.world_inertia();
+            let omega = inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
+            e += 0.5 * self.model.rigid.mass * self.rigid.v.norm_squared()
+                + 0.5 * omega.dot(&self.rigid.momentum);
+        }
+        e
+    }
+
+    /// Largest IP displacement from the rest shape in the body frame, m.
+    pub fn max_elastic_displacement(&self) -> f64 {
+        (0..self.model.ips.len())
+            .map(|k| self.displacement(k, self.z.as_slice()).norm())
+            .fold(0.0, f64::max)
+    }
+
+    fn dims(&self) -> usize {
+        if self.free { self.r + 6 } else { self.r }
+    }
+
+    /// The simulation options.
+    pub fn options(&self) -> &SimulationOptions {
+        &self.opts
+    }
+
+    /// Number of steps taken.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The reduced internal forces in use.
+    pub fn forces(&self) -> &ReducedForces<'m> {
+        &self.forces
+    }
+}
