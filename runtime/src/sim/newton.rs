@@ -273,8 +273,8 @@ struct Step {
     backtracked: bool,
 }
 
-/// Minimises Φ from `x0` (module docs). Returns the last iterate (the minimiser when the report
-/// says converged; else the best point reached) and the report.
+/// Minimises Φ from `x0` (module docs). Returns the last accepted iterate (the minimiser when
+/// the report says converged) and the report.
 pub fn minimise<O: Objective + ?Sized>(
     objective: &mut O,
     x0: DVector<f64>,
@@ -284,23 +284,16 @@ pub fn minimise<O: Objective + ?Sized>(
     let mut x = x0;
     let mut value = objective.value(&x).value;
     let mut gradient = objective.gradient(&x);
-    let mut report = NewtonReport {
-        iterations: 0,
-        tangent_evaluations: 0,
-        regularized: false,
-        relative_residual: 0.0,
-        stop: Stop::NotFinite,
-        history: Vec::new(),
-    };
+    let mut report = NewtonReport::stationary();
     let mut rho = None;
     let mut previous = f64::INFINITY;
     let mut refresh = !options.reuse_tangent || !objective.is_factorised();
     let mut stalled = false;
-    for iteration in 0..=options.max_iterations {
+    let mut iteration = 0;
+    report.stop = loop {
         let norm = gradient.norm();
         if !norm.is_finite() {
-            report.stop = Stop::NotFinite;
-            break;
+            break Stop::NotFinite;
         }
         let rho = *rho.get_or_insert_with(|| scale.at(norm));
         report.relative_residual = norm / rho;
@@ -309,16 +302,14 @@ pub fn minimise<O: Objective + ?Sized>(
         }
         previous = norm;
         if norm <= options.tolerance * rho {
-            report.stop = Stop::Converged;
-            break;
+            break Stop::Converged;
         }
         if iteration == options.max_iterations {
-            report.stop = Stop::IterationLimit {
+            break Stop::IterationLimit {
                 iterations: options.max_iterations,
                 relative_residual: report.relative_residual,
                 tolerance: options.tolerance,
             };
-            break;
         }
         let mut regularization = None;
         if refresh || !objective.is_factorised() {
@@ -328,10 +319,7 @@ pub fn minimise<O: Objective + ?Sized>(
                     report.regularized |= size > 0.0;
                     regularization = Some(size);
                 }
-                Err(reason) => {
-                    report.stop = Stop::Factorisation(reason);
-                    break;
-                }
+                Err(reason) => break Stop::Factorisation(reason),
             }
             refresh = !options.reuse_tangent;
         }
@@ -371,14 +359,14 @@ pub fn minimise<O: Objective + ?Sized>(
                 refresh = true;
             }
             None => {
-                report.stop = Stop::LineSearch {
+                break Stop::LineSearch {
                     gradient_norm: norm,
                     slope,
                 };
-                break;
             }
         }
-    }
+        iteration += 1;
+    };
     (x, report)
 }
 

@@ -131,6 +131,7 @@ impl NonlinearModel<'_> {
         solution.q = q;
         Ok(solution)
     }
+
     /// `M a = f − ∇U(q)`: the acceleration that starts a Newmark trajectory, m/s².
     pub fn initial_acceleration(&self, mass: &CsrMatrix, q: &[f64], f: &[f64]) -> Result<Vec<f64>> {
         self.check_len("q", q)?;
@@ -142,6 +143,7 @@ impl NonlinearModel<'_> {
         let rhs: Vec<f64> = f.iter().zip(&force).map(|(a, b)| a - b).collect();
         Ok(factor.solve(&rhs))
     }
+
     /// One implicit time step of length `dt` (s) under the generalised load `f` (N), with the
     /// consistent mass `mass` (module docs). Errors as [`NonlinearModel::solve_static`].
     pub fn step_implicit(
@@ -223,6 +225,7 @@ impl NonlinearModel<'_> {
         };
         Ok((next, report))
     }
+
     /// Fails unless `m` has exactly the block pattern of K (as the assembled M does).
     fn check_pattern(&self, m: &CsrMatrix) -> Result<()> {
         if m.nrows != self.pattern.nrows
@@ -236,6 +239,7 @@ impl NonlinearModel<'_> {
         }
         Ok(())
     }
+
     /// `Π(q)` and the magnitude of its terms (for the rounding test).
     fn potential_value(&self, obj: &Potential<'_>, q: &[f64]) -> (f64, f64) {
         let u = self.energy(q);
@@ -250,6 +254,7 @@ impl NonlinearModel<'_> {
             self.energy_scale + u.abs() + work.abs() + kinetic.abs(),
         )
     }
+
     fn potential_gradient(&self, obj: &Potential<'_>, q: &[f64]) -> Vec<f64> {
         let mut g = self.force(q);
         for (gi, fi) in g.iter_mut().zip(&obj.load) {
@@ -264,6 +269,7 @@ impl NonlinearModel<'_> {
         }
         g
     }
+
     fn potential_hessian(&self, obj: &Potential<'_>, q: &[f64], data: &mut [f64]) {
         self.tangent_into(q, data);
         if let Some(inertia) = &obj.inertia {
@@ -272,6 +278,7 @@ impl NonlinearModel<'_> {
             }
         }
     }
+
     /// Newton with line search on Π from `q0` until `‖∇Π‖ ≤ tolerance · reference` (module
     /// docs). Returns the last iterate and the report.
     fn minimise(

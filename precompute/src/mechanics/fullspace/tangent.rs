@@ -15,6 +15,7 @@ impl NonlinearModel<'_> {
         self.tangent_into(q, &mut t.data);
         t
     }
+
     /// Writes the values of `∇²U(q)` into `data` (the pattern's order; overwritten). The
     /// per-IP 36×36 Hessians are computed once (10 KiB per IP), then each kernel's row block.
     pub(super) fn tangent_into(&self, q: &[f64], data: &mut [f64]) {
@@ -41,6 +42,7 @@ impl NonlinearModel<'_> {
             .enumerate()
             .for_each(|(i, chunk)| self.tangent_rows(&hessians, i, chunk));
     }
+
     /// Kernel i's 3S tangent rows (`chunk`: row-major, each row `nbrs·3S` wide).
     fn tangent_rows(&self, hessians: &[Hessian36], i: usize, chunk: &mut [f64]) {
         let s = self.slots;
@@ -110,11 +112,12 @@ impl NonlinearModel<'_> {
             }
         }
     }
+
     /// `(∂(∇²U)/∂q · x) y` at q (N/m² · m²): the third derivative of U contracted with x and y,
     /// symmetric in x and y. Per IP, `J_kᵀ [H_k(v + εa) − H_k(v − εa)] b / 2ε` with `a = J_k x`,
     /// `b = J_k y` and ε chosen so that the largest strain-like entry of εa (|a_F|, `h_l |a_D_l|`)
-    /// is `strain_step` (default [`DERIVATIVE_STRAIN_STEP`]). The pin penalty is quadratic and
-    /// contributes nothing.
+    /// is `strain_step` (default [`DERIVATIVE_STRAIN_STEP`](super::DERIVATIVE_STRAIN_STEP)).
+    /// The pin penalty is quadratic and contributes nothing.
     pub fn tangent_derivative(
         &self,
         q: &[f64],

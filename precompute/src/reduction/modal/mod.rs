@@ -176,10 +176,13 @@ impl ModalResult {
 /// basis of the null space of K), or `None` for a pinned body. `progress(converged, wanted)` is
 /// called after every Rayleigh–Ritz step with counts that include the rigid modes.
 ///
-/// Errors: [`Error::Invalid`](crate::Error::Invalid) for malformed or mismatched input (dimensions, non-finite values,
-/// asymmetry, rigid modes that are dependent or not null), [`Error::Numerical`](crate::Error::Numerical) when `K − σM`
+/// Errors: [`Error::Invalid`] for malformed or mismatched input (dimensions, non-finite values,
+/// asymmetry, rigid modes that are dependent or not null), [`Error::Numerical`] when `K − σM`
 /// cannot be factorised (K not positive semi-definite or M not positive definite) or the iteration
 /// does not converge.
+///
+/// [`Error::Invalid`]: crate::Error::Invalid
+/// [`Error::Numerical`]: crate::Error::Numerical
 pub fn solve(
     k: &CsrMatrix,
     m: &CsrMatrix,

@@ -51,6 +51,7 @@ impl Simulator<'_> {
             })
             .collect()
     }
+
     /// World positions (m) of the IPs of every poke.
     pub(super) fn poke_positions(&self) -> Vec<Vec<Vector3<f64>>> {
         let (y, sf) = self.current_unknowns(false);
@@ -64,6 +65,7 @@ impl Simulator<'_> {
             })
             .collect()
     }
+
     /// Work (J) of the pokes active at the current time since the positions `before`.
     pub(super) fn poke_work(&self, before: &[Vec<Vector3<f64>>]) -> f64 {
         let after = self.poke_positions();
@@ -81,6 +83,7 @@ impl Simulator<'_> {
             })
             .sum()
     }
+
     pub(super) fn ground_energy(&self, y: &DVector<f64>, sf: &StepFrame) -> f64 {
         let Some(ground) = self.may_touch_ground(y) else {
             return 0.0;
@@ -97,6 +100,7 @@ impl Simulator<'_> {
             })
             .sum()
     }
+
     /// The IPs that can touch the ground within a step of `dt`: those whose current height
     /// above it is below a margin of [`CONTACT_MARGIN`] of the body's radius plus twice the
     /// distance the frame, the rotation, the elastic motion and gravity can carry a point in
@@ -128,6 +132,7 @@ impl Simulator<'_> {
             })
             .collect()
     }
+
     /// Whether any IP can touch the ground at the unknowns y (a bounding-sphere test).
     pub(super) fn may_touch_ground(&self, y: &DVector<f64>) -> Option<f64> {
         let ground = self.opts.ground? * self.model.scale;

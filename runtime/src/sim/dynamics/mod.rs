@@ -42,13 +42,17 @@
 //! The Newton matrix is the exact elastic tangent plus the inertia, damping and a Gauss–Newton
 //! contact term `κ_k J_kᵀ n nᵀ J_k` (the second derivative of the rotation is dropped). When
 //! its Cholesky factorisation fails (a non-convex region of the energy), the matrix is made
-//! positive definite by [`newton::positive_factor`] (eigenvalues clamped to at least
-//! [`newton::EIGEN_FLOOR`] times the largest, and to the inertia `1/(βdt²)`). By default
+//! positive definite by [`positive_factor`] (eigenvalues clamped to at least [`EIGEN_FLOOR`]
+//! times the largest, and to the inertia `1/(βdt²)`). By default
 //! ([`NewtonOptions::reuse_tangent`]) the factorised matrix is kept across iterations and steps
 //! and rebuilt at the current iterate only when an iteration reduced the residual by less than
-//! [`newton::REUSE_CONTRACTION`] or the line search had to backtrack (a modified Newton method:
-//! same converged answer, far fewer tangents). Without reuse every iteration is a full Newton
+//! [`REUSE_CONTRACTION`] or the line search had to backtrack (a modified Newton method: same
+//! converged answer, far fewer tangents). Without reuse every iteration is a full Newton
 //! iteration.
+//!
+//! [`positive_factor`]: crate::sim::newton::positive_factor
+//! [`EIGEN_FLOOR`]: crate::sim::newton::EIGEN_FLOOR
+//! [`REUSE_CONTRACTION`]: crate::sim::newton::REUSE_CONTRACTION
 //!
 //! # Layout
 //! The step (Φ, its minimisation, sub-steps) is in `step.rs`, the rigid frame and the IP

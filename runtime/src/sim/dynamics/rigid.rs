@@ -40,6 +40,7 @@ impl Simulator<'_> {
         let r = self.rigid.rotation.to_rotation_matrix().into_inner();
         r * self.body_inertia * r.transpose()
     }
+
     /// World position (m) of IP k and its Jacobian (3 × dims) at the unknowns `y`.
     pub(super) fn ip_position(
         &self,

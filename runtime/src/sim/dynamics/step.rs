@@ -55,6 +55,7 @@ impl Simulator<'_> {
         }
         (y, sf)
     }
+
     /// Mechanical energy (J): kinetic + elastic + ground penalty + gravity potential, and a
     /// positive scale for relative comparisons (the same without the gravity potential).
     fn mechanical_energy(&self) -> (f64, f64) {
@@ -68,6 +69,7 @@ impl Simulator<'_> {
         let positive = self.kinetic_energy() + self.elastic_energy() + ground;
         (positive + gravity, positive.max(f64::MIN_POSITIVE))
     }
+
     fn prepare(&self) -> StepFrame {
         let dt = self.opts.dt;
         let (beta, gamma) = self.opts.integrator.coefficients();
@@ -106,6 +108,7 @@ impl Simulator<'_> {
             contact_candidates: self.contact_candidates(dt),
         }
     }
+
     /// Φ(y), and when asked its gradient and Gauss–Newton/exact Newton matrix (without the
     /// elastic tangent, which the caller adds).
     fn objective(
@@ -188,6 +191,7 @@ impl Simulator<'_> {
         }
         (phi, grad, hess, contacts)
     }
+
     /// Advances one time step of `dt`. A step whose Newton iteration does not converge is
     /// retried as two half steps, recursively up to [`MAX_SUBSTEP_DEPTH`] halvings. A sub-step
     /// that still fails keeps its best configuration but drops the elastic velocity (a state
@@ -204,6 +208,7 @@ impl Simulator<'_> {
         rep.substeps = rep.substeps.max(1);
         rep
     }
+
     fn step_adaptive(&mut self, dt: f64, depth: usize) -> StepReport {
         let saved = (
             self.z.clone(),
@@ -278,6 +283,7 @@ impl Simulator<'_> {
                 + second.energy_rejections,
         }
     }
+
     fn single_step(&mut self) -> StepReport {
         let sf = self.prepare();
         let n = self.dims();
@@ -312,12 +318,14 @@ impl Simulator<'_> {
             energy_rejections: 0,
         }
     }
+
     /// A force scale for the convergence test when the initial residual is tiny: the inertial
     /// force of a 10⁻⁶ change of a coordinate within one step.
     fn force_scale(&self) -> f64 {
         let dt = self.opts.dt;
         1e-6 * (1.0 / (dt * dt)).max(1.0)
     }
+
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
         let dt = self.opts.dt;
         let r = self.r;
