@@ -911,13 +911,8 @@ mod tests {
     #[ignore]
     fn gaussian_scene_sampling_speed() {
         use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP, Splat};
-        let mut state = 1u64;
-        let mut r = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = pienerf_runtime::math::rng::SplitMix64::new(1);
+        let mut r = || rng.uniform();
         // 200k small splats filling a ball of radius 1.
         let splats: Vec<Splat> = (0..200_000)
             .map(|_| {

@@ -438,8 +438,9 @@ fn near_occupied(frame: &Frame, density: &[f32], c: [usize; 3]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::import::mesh::tests::{Rng, box_mesh, spot_path};
+    use crate::import::mesh::tests::{barycentric, box_mesh, spot_path};
     use crate::import::mesh::{cross, read_obj, sub};
+    use pienerf_runtime::math::rng::SplitMix64;
 
     /// Σ density · cell volume / INSIDE_DENSITY: the volume the grid encloses.
     fn grid_volume(grid: &RadianceGrid) -> f64 {
@@ -639,11 +640,11 @@ mod tests {
         );
         assert!((v / exact - 1.0).abs() < 0.01);
         let h = grid.bbox.extent()[0] / grid.dims[0] as f64;
-        let mut rng = Rng(5);
+        let mut rng = SplitMix64::new(5);
         let (mut grid_err, mut field_err, n) = (0.0f64, 0.0f64, 500);
         for _ in 0..n {
-            let t = (rng.next() * mesh.triangles.len() as f64) as usize;
-            let bary = rng.barycentric(0.05);
+            let t = (rng.uniform() * mesh.triangles.len() as f64) as usize;
+            let bary = barycentric(&mut rng, 0.05);
             let p = mesh.triangle_points(t);
             let x: [f64; 3] =
                 std::array::from_fn(|k| bary[0] * p[0][k] + bary[1] * p[1][k] + bary[2] * p[2][k]);

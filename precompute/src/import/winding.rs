@@ -520,19 +520,20 @@ fn closest_on_edges(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 mod tests {
     use super::*;
     use crate::import::mesh::read_obj;
-    use crate::import::mesh::tests::{Rng, box_mesh, sphere_mesh, spot_path};
+    use crate::import::mesh::tests::{barycentric, box_mesh, sphere_mesh, spot_path};
+    use pienerf_runtime::math::rng::SplitMix64;
 
     /// A point uniformly in the box [lo − pad, hi + pad] of `mesh`.
-    fn random_point(rng: &mut Rng, mesh: &TriangleMesh, pad: f64) -> [f64; 3] {
+    fn random_point(rng: &mut SplitMix64, mesh: &TriangleMesh, pad: f64) -> [f64; 3] {
         let b = mesh.bbox();
-        std::array::from_fn(|k| b.min[k] - pad + (b.max[k] - b.min[k] + 2.0 * pad) * rng.next())
+        std::array::from_fn(|k| b.min[k] - pad + (b.max[k] - b.min[k] + 2.0 * pad) * rng.uniform())
     }
 
     /// A point at signed distance `offset` along the normal of a random surface point.
-    fn near_surface(rng: &mut Rng, mesh: &TriangleMesh, offset: f64) -> [f64; 3] {
-        let t = (rng.next() * mesh.triangles.len() as f64) as usize;
+    fn near_surface(rng: &mut SplitMix64, mesh: &TriangleMesh, offset: f64) -> [f64; 3] {
+        let t = (rng.uniform() * mesh.triangles.len() as f64) as usize;
         let p = mesh.triangle_points(t);
-        let b = rng.barycentric(0.0);
+        let b = barycentric(rng, 0.0);
         let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
         let len = dot(n, n).sqrt();
         std::array::from_fn(|k| {
@@ -586,7 +587,7 @@ mod tests {
     fn fast_matches_exact_on_spot() {
         let mesh = read_obj(&spot_path()).unwrap();
         let bvh = TriangleBvh::new(&mesh);
-        let mut rng = Rng(7);
+        let mut rng = SplitMix64::new(7);
         let mut points: Vec<[f64; 3]> = (0..1500)
             .map(|_| random_point(&mut rng, &mesh, 0.2))
             .collect();
@@ -627,7 +628,7 @@ mod tests {
         }
         let sphere_mesh = sphere_mesh(4);
         let sphere = TriangleBvh::new(&sphere_mesh);
-        let mut rng = Rng(3);
+        let mut rng = SplitMix64::new(3);
         let mut worst: f64 = 0.0;
         for _ in 0..400 {
             let q = random_point(&mut rng, &sphere_mesh, 0.5);
@@ -671,7 +672,7 @@ mod tests {
     fn closest_point_matches_brute_force() {
         let mesh = read_obj(&spot_path()).unwrap();
         let bvh = TriangleBvh::new(&mesh);
-        let mut rng = Rng(11);
+        let mut rng = SplitMix64::new(11);
         for _ in 0..300 {
             let q = random_point(&mut rng, &mesh, 0.3);
             let c = bvh.closest_point(q).unwrap();

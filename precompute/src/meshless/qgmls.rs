@@ -871,18 +871,14 @@ mod tests {
     use crate::meshless::kernels::test_shapes::grid_in_boxes;
     use crate::meshless::kernels::{KernelOptions, place_kernels};
     use pienerf_runtime::math::fd::{approximate_jacobian, relative_error};
+    use pienerf_runtime::math::rng::SplitMix64;
 
     type Jet = ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]);
 
-    /// Deterministic uniform numbers in [-1, 1) (xorshift).
+    /// Deterministic uniform numbers in [-1, 1).
     fn rng(seed: u64) -> impl FnMut() -> f64 {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        }
+        let mut g = SplitMix64::new(seed);
+        move || g.symmetric()
     }
 
     /// A box of 3000 IPs (spacing 2 cm) with 60 placed kernels.

@@ -28,6 +28,7 @@
 //! target, at the point budget, or when no candidate correlates positively with ρ.
 
 use nalgebra::{DMatrix, DVector};
+use pienerf_runtime::math::rng::SplitMix64;
 use pienerf_runtime::model::{Cubature, ReducedModel};
 use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
 use pienerf_runtime::sim::material::MaterialModel;
@@ -126,13 +127,13 @@ pub fn fit(
     let poses_wanted = opts.training_poses.unwrap_or_else(|| {
         MIN_TRAINING_POSES.max((EQUATIONS_PER_POINT * opts.max_points).div_ceil(r))
     });
-    let mut rng = Rng(opts.seed);
+    let mut rng = SplitMix64::new(opts.seed);
     let train = poses(model, r, poses_wanted, &mut rng);
     let held_back = poses(
         model,
         r,
         opts.validation_poses,
-        &mut Rng(opts.seed ^ VALIDATION_STREAM),
+        &mut SplitMix64::new(opts.seed ^ VALIDATION_STREAM),
     );
     let targets: Vec<DVector<f64>> = train.iter().map(|z| nonlinear_target(&forces, z)).collect();
     let scales: Vec<f64> = targets
@@ -202,10 +203,10 @@ fn validate(model: &ReducedModel, opts: &CubatureOptions) -> Result<()> {
 
 /// `count` random training poses (module docs) on the first `r` elastic coordinates.
 pub fn training_poses(model: &ReducedModel, r: usize, count: usize, seed: u64) -> Vec<Vec<f64>> {
-    poses(model, r, count, &mut Rng(seed))
+    poses(model, r, count, &mut SplitMix64::new(seed))
 }
 
-fn poses(model: &ReducedModel, r: usize, count: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
+fn poses(model: &ReducedModel, r: usize, count: usize, rng: &mut SplitMix64) -> Vec<Vec<f64>> {
     let first = model.modes.rigid_modes;
     let omega: Vec<f64> = model.modes.eigenvalues[first..first + r]
         .iter()
@@ -257,11 +258,11 @@ fn stack(blocks: &[DVector<f64>], scales: &[f64]) -> DVector<f64> {
 }
 
 /// `min(n, pool)` distinct IP indices drawn uniformly (partial Fisher–Yates), ascending.
-fn candidate_pool(n: usize, pool: usize, rng: &mut Rng) -> Vec<usize> {
+fn candidate_pool(n: usize, pool: usize, rng: &mut SplitMix64) -> Vec<usize> {
     let mut all: Vec<usize> = (0..n).collect();
     let count = pool.min(n);
     for i in 0..count {
-        let j = i + (rng.next_u64() % (n - i) as u64) as usize;
+        let j = i + rng.below((n - i) as u64) as usize;
         all.swap(i, j);
     }
     let mut chosen = all[..count].to_vec();
@@ -527,37 +528,12 @@ pub fn force_error(
     Ok((rms, errors.iter().copied().fold(0.0, f64::max)))
 }
 
-/// Deterministic random numbers (splitmix64).
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller).
-    fn normal(&mut self) -> f64 {
-        let u = 1.0 - self.uniform();
-        let v = self.uniform();
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use pienerf_runtime::model::testing;
 
-    fn random_matrix(rows: usize, cols: usize, rng: &mut Rng) -> DMatrix<f64> {
+    fn random_matrix(rows: usize, cols: usize, rng: &mut SplitMix64) -> DMatrix<f64> {
         DMatrix::from_fn(rows, cols, |_, _| rng.normal())
     }
 
@@ -587,7 +563,7 @@ mod tests {
 
     #[test]
     fn nnls_matches_brute_force_enumeration() {
-        let mut rng = Rng(11);
+        let mut rng = SplitMix64::new(11);
         for trial in 0..40 {
             let (m, p) = (12, 2 + trial % 6);
             let a = random_matrix(m, p, &mut rng);
@@ -610,7 +586,7 @@ mod tests {
 
     #[test]
     fn nnls_recovers_a_non_negative_solution_exactly() {
-        let mut rng = Rng(3);
+        let mut rng = SplitMix64::new(3);
         let a = random_matrix(30, 8, &mut rng);
         let truth = DVector::from_vec(vec![0.0, 1.5, 0.0, 0.2, 3.0, 0.0, 0.7, 1.0]);
         let b = &a * &truth;

@@ -44,6 +44,7 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Accum, Conj, Mat, MatMut, MatRef, Par, Side};
+use pienerf_runtime::math::rng::SplitMix64;
 use pienerf_runtime::math::sparse::CsrMatrix;
 use rayon::prelude::*;
 
@@ -874,25 +875,11 @@ fn svqb(w: &mut Mat<f64>, mw: &mut Mat<f64>, drop2: f64) -> Result<(Mat<f64>, us
     Ok((bmat, rank))
 }
 
-/// Splitmix64 pseudo-random numbers, uniform in `[-1, 1)`.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    }
-}
-
 /// M-orthonormalises blocks against a growing basis `V` (with `MV` stored) and the rigid modes.
 struct Orthogonalizer<'a> {
     m: &'a CsrMatrix,
     deflation: &'a Deflation,
-    rng: Rng,
+    rng: SplitMix64,
 }
 
 impl Orthogonalizer<'_> {
@@ -958,7 +945,7 @@ impl Orthogonalizer<'_> {
         rank: usize,
     ) -> Result<()> {
         let (n, d) = (w.nrows(), w.ncols() - rank);
-        let mut x = Mat::from_fn(n, d, |_, _| self.rng.next());
+        let mut x = Mat::from_fn(n, d, |_, _| self.rng.symmetric());
         for _pass in 0..2 {
             self.project(v, mv, x.as_mut(), None);
             self.project(w.subcols(0, rank), mw.subcols(0, rank), x.as_mut(), None);
@@ -1086,7 +1073,7 @@ impl<'a> Lanczos<'a> {
             ortho: Orthogonalizer {
                 m,
                 deflation,
-                rng: Rng(opts.seed),
+                rng: SplitMix64::new(opts.seed),
             },
             sizes,
             k_norm,
@@ -1212,7 +1199,7 @@ impl<'a> Lanczos<'a> {
     ) -> Result<ElasticModes> {
         let (n, b, nev) = (self.v.nrows(), self.sizes.b, self.sizes.nev);
         let q = self.ortho.deflation.count();
-        let init = Mat::from_fn(n, b, |_, _| self.ortho.rng.next());
+        let init = Mat::from_fn(n, b, |_, _| self.ortho.rng.symmetric());
         self.start(init)?;
         let mut inner = INNER_TOLERANCE_INITIAL * self.tolerance;
         let mut reshift_pending = reshift_allowed;
@@ -1560,10 +1547,10 @@ mod tests {
                 (i / (nx * ny)) as f64,
             ]
         };
-        let mut rng = Rng(7);
+        let mut rng = SplitMix64::new(7);
         let (mut kt, mut mt) = (vec![], vec![]);
         for i in 0..nodes {
-            let mass = 1.0 + 0.5 * rng.next();
+            let mass = 1.0 + 0.5 * rng.symmetric();
             for c in 0..3 {
                 mt.push((3 * i + c, 3 * i + c, mass));
             }
@@ -1589,8 +1576,8 @@ mod tests {
                         let (pi, pj) = (pos(i), pos(j));
                         let d: Vec<f64> = (0..3).map(|c| pj[c] - pi[c]).collect();
                         let len = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-                        let stiffness = 1.5 + rng.next();
-                        let edge_mass = 0.2 * (1.0 + 0.5 * rng.next());
+                        let stiffness = 1.5 + rng.symmetric();
+                        let edge_mass = 0.2 * (1.0 + 0.5 * rng.symmetric());
                         for a in 0..3 {
                             for c in 0..3 {
                                 let kv = stiffness * d[a] * d[c] / (len * len);
@@ -1679,16 +1666,16 @@ mod tests {
 
     /// A random sparse diagonally dominant SPD pencil with a non-diagonal M on K's pattern.
     fn random_pencil(n: usize, per_row: usize, seed: u64) -> (CsrMatrix, CsrMatrix) {
-        let mut rng = Rng(seed);
+        let mut rng = SplitMix64::new(seed);
         let (mut kt, mut mt) = (vec![], vec![]);
         let (mut kd, mut md) = (vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
             for _ in 0..per_row {
-                let j = ((rng.next() + 1.0) * 0.5 * n as f64) as usize % n;
+                let j = ((rng.symmetric() + 1.0) * 0.5 * n as f64) as usize % n;
                 if j == i {
                     continue;
                 }
-                let (kv, mv) = (rng.next(), 0.1 * rng.next());
+                let (kv, mv) = (rng.symmetric(), 0.1 * rng.symmetric());
                 for (t, d, v) in [(&mut kt, &mut kd, kv), (&mut mt, &mut md, mv)] {
                     t.push((i, j, v));
                     t.push((j, i, v));
@@ -1698,8 +1685,8 @@ mod tests {
             }
         }
         for i in 0..n {
-            kt.push((i, i, kd[i] + 0.55 + 0.45 * rng.next()));
-            mt.push((i, i, md[i] + 1.0 + 0.5 * rng.next()));
+            kt.push((i, i, kd[i] + 0.55 + 0.45 * rng.symmetric()));
+            mt.push((i, i, md[i] + 1.0 + 0.5 * rng.symmetric()));
         }
         (csr(n, &kt), csr(n, &mt))
     }
@@ -1837,9 +1824,9 @@ mod tests {
     /// SPD `dofs × dofs`): dense blocks like Q-GMLS kernels, spectrum `{λ_L μ_(S,T)}` known.
     fn kronecker_pencil(dims: [usize; 3], dofs: usize) -> (CsrMatrix, CsrMatrix, Vec<f64>) {
         let (l, _) = laplacian_pencil(dims, |_| 1.0);
-        let mut rng = Rng(3);
-        let spd = |rng: &mut Rng, shift: f64| {
-            let a = Mat::from_fn(dofs, dofs, |_, _| rng.next());
+        let mut rng = SplitMix64::new(3);
+        let spd = |rng: &mut SplitMix64, shift: f64| {
+            let a = Mat::from_fn(dofs, dofs, |_, _| rng.symmetric());
             let mut s = a.transpose() * &a * faer::Scale(1.0 / dofs as f64);
             for i in 0..dofs {
                 s[(i, i)] += shift;

@@ -411,6 +411,7 @@ pub fn read_splats(path: &Path) -> Result<Vec<Splat>> {
 mod tests {
     use super::*;
     use crate::io::ply::{Element, PlyFormat, ScalarType, write_ply};
+    use crate::math::rng::SplitMix64;
 
     fn splat(
         position: [f64; 3],
@@ -489,20 +490,12 @@ mod tests {
         assert_eq!(f.rgb(&Point3::new(50.0, 0.0, 0.0)), [0.0; 3]);
     }
 
-    /// A small deterministic generator for test data (64-bit LCG), values in [0, 1).
-    fn lcg(state: &mut u64) -> f64 {
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*state >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     #[test]
     fn accelerated_queries_match_brute_force() {
-        let mut st = 7;
+        let mut rng = SplitMix64::new(7);
         let mut splats: Vec<Splat> = (0..600)
             .map(|_| {
-                let mut r = || lcg(&mut st);
+                let mut r = || rng.uniform();
                 splat(
                     [r() * 4.0, r() * 2.0, r()],
                     [
@@ -528,9 +521,9 @@ mod tests {
         let b = f.bbox();
         for _ in 0..2000 {
             let p = Point3::new(
-                b.min.x + lcg(&mut st) * b.extent().x,
-                b.min.y + lcg(&mut st) * b.extent().y,
-                b.min.z + lcg(&mut st) * b.extent().z,
+                b.min.x + rng.uniform() * b.extent().x,
+                b.min.y + rng.uniform() * b.extent().y,
+                b.min.z + rng.uniform() * b.extent().z,
             );
             let brute: f64 = f.kernels.iter().map(|k| k.eval(&p)).sum();
             assert!(

@@ -201,27 +201,17 @@ impl ReducedModel {
 /// values, so that I/O round trips and tools can be exercised without running a precompute).
 pub mod testing {
     use super::*;
-
-    /// A tiny linear congruential generator, so fixtures need no `rand` dependency.
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::math::rng::SplitMix64;
 
     /// A valid model with `n` IPs and `r` modes (6 of them rigid when `r ≥ 6`).
     pub fn synthetic(n: usize, r: usize, seed: u64) -> ReducedModel {
-        let mut g = Lcg(seed ^ 0x9E37_79B9_7F4A_7C15);
-        let mut v3 = |s: f64| [g.next() * s, g.next() * s, g.next() * s];
+        let mut g = SplitMix64::new(seed ^ 0x9E37_79B9_7F4A_7C15);
+        let mut v3 = |s: f64| [g.uniform() * s, g.uniform() * s, g.uniform() * s];
         let position: Vec<[f64; 3]> = (0..n).map(|_| v3(1.0)).collect();
         let extent: Vec<[f64; 3]> = (0..n).map(|_| v3(0.1)).collect();
-        let mut g = Lcg(seed);
-        let mut f = |len: usize, s: f64| -> Vec<f64> { (0..len).map(|_| g.next() * s).collect() };
+        let mut g = SplitMix64::new(seed);
+        let mut f =
+            |len: usize, s: f64| -> Vec<f64> { (0..len).map(|_| g.uniform() * s).collect() };
         let rigid_modes = if r >= 6 { 6 } else { 0 };
         let mut eigenvalues = f(r, 1e6);
         eigenvalues.sort_by(f64::total_cmp);

@@ -681,6 +681,7 @@ pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use pienerf_runtime::math::rng::SplitMix64;
     use std::io::Write;
 
     #[test]
@@ -706,27 +707,14 @@ pub(crate) mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj")
     }
 
-    /// Deterministic uniform numbers in [0, 1) (splitmix64).
-    pub(crate) struct Rng(pub u64);
-
-    impl Rng {
-        pub(crate) fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    /// Barycentric coordinates uniform on a triangle, each ≥ `min`.
+    pub(crate) fn barycentric(rng: &mut SplitMix64, min: f64) -> [f64; 3] {
+        let (mut a, mut b) = (rng.uniform(), rng.uniform());
+        if a + b > 1.0 {
+            (a, b) = (1.0 - a, 1.0 - b);
         }
-
-        /// Barycentric coordinates uniform on a triangle, each ≥ `min`.
-        pub(crate) fn barycentric(&mut self, min: f64) -> [f64; 3] {
-            let (mut a, mut b) = (self.next(), self.next());
-            if a + b > 1.0 {
-                (a, b) = (1.0 - a, 1.0 - b);
-            }
-            let s = 1.0 - 3.0 * min;
-            [min + s * (1.0 - a - b), min + s * a, min + s * b]
-        }
+        let s = 1.0 - 3.0 * min;
+        [min + s * (1.0 - a - b), min + s * a, min + s * b]
     }
 
     /// Axis-aligned box [lo, hi] as 12 outward triangles.
