@@ -26,9 +26,11 @@
 //!
 //! Deterministic: no randomness, ties broken by index, parallel reductions are exact (max).
 
-use crate::meshless::qgmls::KernelIndex;
+use crate::meshless::kernel_index::KernelIndex;
+use crate::meshless::point_grid::PointGrid;
 use crate::{Error, Result};
 use nalgebra::Matrix3;
+use pienerf_runtime::math::cell_grid::distance_squared;
 use rayon::prelude::*;
 use std::f64::consts::FRAC_1_SQRT_2;
 
@@ -45,6 +47,11 @@ impl Kernels {
     }
     pub fn is_empty(&self) -> bool {
         self.position.is_empty()
+    }
+    /// The spatial index of the kernels' supports (fails on invalid kernels, see
+    /// [`KernelIndex::new`]).
+    pub fn index(&self) -> Result<KernelIndex> {
+        KernelIndex::new(&self.position, &self.radius)
     }
 }
 
@@ -134,8 +141,6 @@ pub const SPACING_TOLERANCE: f64 = 0.02;
 pub const COVERAGE_MARGIN: f64 = 0.15;
 /// Cell edge of the IP neighbour grid in units of the mean IP spacing (ΣV/n)^⅓.
 const GRID_CELL_SPACINGS: f64 = 2.0;
-/// The IP neighbour grid has at most this many cells per IP (bounds memory for sparse sets).
-const GRID_CELLS_PER_POINT: f64 = 8.0;
 /// Elements per parallel task in the O(n) farthest-point update.
 const FPS_CHUNK: usize = 4096;
 
@@ -173,7 +178,7 @@ pub fn place_kernels_with_report(
     let mut radius = initial_radii(&position, &floor, opts);
     let enlarged = enforce_coverage(points, &position, &mut radius, opts.min_coverage);
     let kernels = Kernels { position, radius };
-    let index = KernelIndex::new(&kernels)?;
+    let index = kernels.index()?;
     let mut coverage: Vec<usize> = points.par_iter().map(|&x| index.coverage(x)).collect();
     coverage.sort_unstable();
     let report = PlacementReport {
@@ -608,200 +613,10 @@ fn enforce_coverage(
     enlarged
 }
 
-fn distance_squared(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|j| (a[j] - b[j]) * (a[j] - b[j])).sum()
-}
-
-/// Uniform grid over a point set for radius and k-nearest queries.
-pub struct PointGrid {
-    origin: [f64; 3],
-    cell: f64,
-    dims: [usize; 3],
-    /// CSR over cells: points of cell c are `items[start[c]..start[c + 1]]`, ascending.
-    start: Vec<u32>,
-    items: Vec<u32>,
-    points: Vec<[f64; 3]>,
-}
-
-impl PointGrid {
-    /// Grid with cell edge at least `cell` (enlarged so there are at most
-    /// [`GRID_CELLS_PER_POINT`] cells per point). Points must be finite and non-empty.
-    pub fn new(points: &[[f64; 3]], cell: f64) -> Self {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in points {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let extent = [0, 1, 2].map(|a| hi[a] - lo[a]);
-        let sparse = ((extent[0] + cell) * (extent[1] + cell) * (extent[2] + cell)
-            / (GRID_CELLS_PER_POINT * points.len() as f64))
-            .cbrt();
-        let cell = if cell > 0.0 { cell.max(sparse) } else { 1.0 };
-        let dims = extent.map(|e| (e / cell).floor() as usize + 1);
-        let mut count = vec![0u32; dims[0] * dims[1] * dims[2] + 1];
-        let mut grid = Self {
-            origin: lo,
-            cell,
-            dims,
-            start: Vec::new(),
-            items: vec![0; points.len()],
-            points: points.to_vec(),
-        };
-        let flat: Vec<usize> = points.iter().map(|&p| grid.flat(grid.cell_of(p))).collect();
-        for &c in &flat {
-            count[c + 1] += 1;
-        }
-        for c in 1..count.len() {
-            count[c] += count[c - 1];
-        }
-        let mut fill = count.clone();
-        for (k, &c) in flat.iter().enumerate() {
-            grid.items[fill[c] as usize] = k as u32;
-            fill[c] += 1;
-        }
-        grid.start = count;
-        grid
-    }
-
-    fn cell_of(&self, x: [f64; 3]) -> [isize; 3] {
-        [0, 1, 2].map(|a| ((x[a] - self.origin[a]) / self.cell).floor() as isize)
-    }
-
-    fn flat(&self, c: [isize; 3]) -> usize {
-        (c[2] as usize * self.dims[1] + c[1] as usize) * self.dims[0] + c[0] as usize
-    }
-
-    fn inside(&self, c: [isize; 3]) -> bool {
-        (0..3).all(|a| c[a] >= 0 && (c[a] as usize) < self.dims[a])
-    }
-
-    fn cell_items(&self, c: [isize; 3]) -> &[u32] {
-        let f = self.flat(c);
-        &self.items[self.start[f] as usize..self.start[f + 1] as usize]
-    }
-
-    /// Calls `f(index, distance²)` for every point within distance r of x (inclusive).
-    pub fn for_each_within(&self, x: [f64; 3], r: f64, mut f: impl FnMut(usize, f64)) {
-        let lo = self.cell_of([0, 1, 2].map(|a| x[a] - r));
-        let hi = self.cell_of([0, 1, 2].map(|a| x[a] + r));
-        let clamp = |v: isize, a: usize| v.clamp(0, self.dims[a] as isize - 1);
-        if (0..3).any(|a| hi[a] < 0 || lo[a] >= self.dims[a] as isize) {
-            return;
-        }
-        for k in clamp(lo[2], 2)..=clamp(hi[2], 2) {
-            for j in clamp(lo[1], 1)..=clamp(hi[1], 1) {
-                for i in clamp(lo[0], 0)..=clamp(hi[0], 0) {
-                    for &p in self.cell_items([i, j, k]) {
-                        let d2 = distance_squared(self.points[p as usize], x);
-                        if d2 <= r * r {
-                            f(p as usize, d2);
-                        }
-                    }
-                }
-            }
-        }
-    }
-
-    /// Whether any point lies within distance r of x (inclusive).
-    pub(crate) fn any_within(&self, x: [f64; 3], r: f64) -> bool {
-        let mut found = false;
-        self.for_each_within(x, r, |_, _| found = true);
-        found
-    }
-
-    /// The k nearest points to x as (distance², index), ascending (ties by index), in `out`.
-    pub(crate) fn k_nearest(&self, x: [f64; 3], k: usize, out: &mut Vec<(f64, u32)>) {
-        out.clear();
-        let k = k.min(self.points.len());
-        let home = self.cell_of(x);
-        let reach = (0..3)
-            .map(|a| {
-                home[a]
-                    .abs()
-                    .max((home[a] - self.dims[a] as isize + 1).abs())
-            })
-            .max()
-            .unwrap_or(0);
-        for s in 0..=reach {
-            self.visit_shell(home, s, |p| {
-                let d2 = distance_squared(self.points[p as usize], x);
-                let key = (d2, p);
-                if out.len() < k || key < out[k - 1] {
-                    let at = out.partition_point(|e| *e < key);
-                    out.insert(at, key);
-                    out.truncate(k);
-                }
-            });
-            let bound = s as f64 * self.cell;
-            if out.len() == k && out[k - 1].0 <= bound * bound {
-                return;
-            }
-        }
-    }
-
-    /// Visits the points of the cells at Chebyshev distance exactly s from `home`.
-    fn visit_shell(&self, home: [isize; 3], s: isize, mut f: impl FnMut(u32)) {
-        for dk in -s..=s {
-            for dj in -s..=s {
-                let edge = dk.abs() == s || dj.abs() == s;
-                let step = if edge || s == 0 { 1 } else { 2 * s as usize };
-                for di in (-s..=s).step_by(step) {
-                    let c = [home[0] + di, home[1] + dj, home[2] + dk];
-                    if self.inside(c) {
-                        for &p in self.cell_items(c) {
-                            f(p);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Point sets for tests: regular grids of cell centres inside boxes.
-#[cfg(test)]
-pub(crate) mod test_shapes {
-    /// Centres `(i + ½)·h` of the lattice cells of edge h whose centre lies inside at least one
-    /// of the boxes `(min, max)`, each with volume h³.
-    pub(crate) fn grid_in_boxes(
-        boxes: &[([f64; 3], [f64; 3])],
-        h: f64,
-    ) -> (Vec<[f64; 3]>, Vec<f64>) {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for (a, b) in boxes {
-            for d in 0..3 {
-                lo[d] = lo[d].min(a[d]);
-                hi[d] = hi[d].max(b[d]);
-            }
-        }
-        let range = |d: usize| (lo[d] / h).floor() as i64..(hi[d] / h).ceil() as i64;
-        let mut points = Vec::new();
-        for k in range(2) {
-            for j in range(1) {
-                for i in range(0) {
-                    let c = [i, j, k].map(|v| (v as f64 + 0.5) * h);
-                    if boxes
-                        .iter()
-                        .any(|(a, b)| (0..3).all(|d| c[d] > a[d] && c[d] < b[d]))
-                    {
-                        points.push(c);
-                    }
-                }
-            }
-        }
-        let volumes = vec![h * h * h; points.len()];
-        (points, volumes)
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::test_shapes::grid_in_boxes;
     use super::*;
+    use crate::meshless::point_grid::test_shapes::grid_in_boxes;
 
     fn options(target_count: usize) -> KernelOptions {
         KernelOptions {
@@ -811,7 +626,7 @@ mod tests {
     }
 
     fn coverage(kernels: &Kernels, points: &[[f64; 3]]) -> Vec<usize> {
-        let index = KernelIndex::new(kernels).unwrap();
+        let index = kernels.index().unwrap();
         points.iter().map(|&x| index.coverage(x)).collect()
     }
 
@@ -940,29 +755,5 @@ mod tests {
             place_kernels(&points, &volumes, &too_few),
             Err(Error::Invalid(_))
         ));
-    }
-
-    #[test]
-    fn k_nearest_matches_brute_force() {
-        let (points, _) = grid_in_boxes(
-            &[
-                ([0.0; 3], [0.5, 0.3, 0.2]),
-                ([0.4, 0.0, 0.0], [0.9, 0.05, 0.05]),
-            ],
-            0.05,
-        );
-        let grid = PointGrid::new(&points, 0.07);
-        let mut got = Vec::new();
-        for x in [[0.1, 0.1, 0.1], [0.85, 0.02, 0.3], [-1.0, 2.0, 0.0]] {
-            grid.k_nearest(x, 5, &mut got);
-            let mut want: Vec<(f64, u32)> = points
-                .iter()
-                .enumerate()
-                .map(|(k, &p)| (distance_squared(p, x), k as u32))
-                .collect();
-            want.sort_by(|a, b| a.partial_cmp(b).unwrap());
-            want.truncate(5);
-            assert_eq!(got, want, "at {x:?}");
-        }
     }
 }

@@ -26,6 +26,7 @@
 //! well conditioned and makes the shape functions invariant to translating or scaling the
 //! scene. All derivatives are taken in the scaled coordinates ξ = (x − X)/s and converted.
 
+use crate::meshless::kernel_index::KernelIndex;
 use crate::meshless::kernels::Kernels;
 use crate::{Error, Result};
 use nalgebra::{Cholesky, SMatrix, SVector};
@@ -94,138 +95,12 @@ const PAIRS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 
 /// IPs per parallel task in [`shape_functions`] (large enough to amortise scheduling).
 const POINTS_PER_TASK: usize = 64;
 
-/// Index cells per kernel: the cell edge of [`KernelIndex`] is at least the median kernel
-/// radius, and the grid has at most this many cells per kernel (bounds memory for tiny radii).
-const INDEX_CELLS_PER_KERNEL: f64 = 8.0;
-
 /// Jacobi sweeps of the eigenvalue solver behind the condition number (it converges
 /// quadratically; 10×10 SPD matrices need 5–7).
 const JACOBI_MAX_SWEEPS: usize = 30;
 
 /// Jacobi stops when the off-diagonal Frobenius norm is below this fraction of the diagonal's.
 const JACOBI_TOLERANCE: f64 = 1e-15;
-
-/// Spatial grid over kernel supports for "which kernels cover x" queries.
-///
-/// Each kernel is listed in every cell its support's bounding box overlaps, so a query reads one
-/// cell. Holds its own copy of the kernel positions and radii (metres).
-#[derive(Clone, Debug)]
-pub struct KernelIndex {
-    origin: [f64; 3],
-    cell: f64,
-    dims: [usize; 3],
-    /// CSR over cells: kernels of cell c are `items[start[c]..start[c + 1]]`, ascending.
-    start: Vec<u32>,
-    items: Vec<u32>,
-    position: Vec<[f64; 3]>,
-    radius: Vec<f64>,
-}
-
-impl KernelIndex {
-    /// Builds the index. Fails on an empty kernel set, non-finite positions or radii that are
-    /// not positive and finite.
-    pub fn new(kernels: &Kernels) -> Result<Self> {
-        validate_kernels(kernels)?;
-        let n = kernels.len();
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for (p, &r) in kernels.position.iter().zip(&kernels.radius) {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a] - r);
-                hi[a] = hi[a].max(p[a] + r);
-            }
-        }
-        let mut sorted = kernels.radius.clone();
-        sorted.sort_by(f64::total_cmp);
-        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-        let volume_cell =
-            (extent[0] * extent[1] * extent[2] / (INDEX_CELLS_PER_KERNEL * n as f64)).cbrt();
-        let cell = sorted[n / 2].max(volume_cell);
-        let dims = extent.map(|e| ((e / cell).ceil() as usize).max(1));
-        let cell_range = |p: [f64; 3], r: f64, a: usize| {
-            let c = |v: f64| (((v - lo[a]) / cell).floor().max(0.0) as usize).min(dims[a] - 1);
-            c(p[a] - r)..=c(p[a] + r)
-        };
-        let flat = |i: usize, j: usize, k: usize| (k * dims[1] + j) * dims[0] + i;
-        let mut count = vec![0u32; dims[0] * dims[1] * dims[2] + 1];
-        let visit = |p: [f64; 3], r: f64, f: &mut dyn FnMut(usize)| {
-            for k in cell_range(p, r, 2) {
-                for j in cell_range(p, r, 1) {
-                    for i in cell_range(p, r, 0) {
-                        f(flat(i, j, k));
-                    }
-                }
-            }
-        };
-        for (p, &r) in kernels.position.iter().zip(&kernels.radius) {
-            visit(*p, r, &mut |c| count[c + 1] += 1);
-        }
-        for c in 1..count.len() {
-            count[c] += count[c - 1];
-        }
-        let start = count.clone();
-        let mut fill = count;
-        let mut items = vec![0u32; start[start.len() - 1] as usize];
-        for (i, (p, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
-            visit(*p, r, &mut |c| {
-                items[fill[c] as usize] = i as u32;
-                fill[c] += 1;
-            });
-        }
-        Ok(Self {
-            origin: lo,
-            cell,
-            dims,
-            start,
-            items,
-            position: kernels.position.clone(),
-            radius: kernels.radius.clone(),
-        })
-    }
-
-    /// Number of kernels indexed.
-    pub fn len(&self) -> usize {
-        self.position.len()
-    }
-
-    /// Whether no kernels are indexed (never true for an index built by [`KernelIndex::new`]).
-    pub fn is_empty(&self) -> bool {
-        self.position.is_empty()
-    }
-
-    /// Kernels whose open support ball `|x − x_i| < r_i` contains x, ascending, written to `out`
-    /// (cleared first).
-    pub fn covering(&self, x: [f64; 3], out: &mut Vec<u32>) {
-        out.clear();
-        self.for_each_covering(x, |i| out.push(i));
-    }
-
-    /// Number of kernels covering x.
-    pub fn coverage(&self, x: [f64; 3]) -> usize {
-        let mut n = 0;
-        self.for_each_covering(x, |_| n += 1);
-        n
-    }
-
-    fn for_each_covering(&self, x: [f64; 3], mut f: impl FnMut(u32)) {
-        let mut flat = 0;
-        for a in (0..3).rev() {
-            let c = ((x[a] - self.origin[a]) / self.cell).floor();
-            if !(c >= 0.0 && c < self.dims[a] as f64) {
-                return;
-            }
-            flat = flat * self.dims[a] + c as usize;
-        }
-        let cell = &self.items[self.start[flat] as usize..self.start[flat + 1] as usize];
-        for &i in cell {
-            let p = self.position[i as usize];
-            let r = self.radius[i as usize];
-            if distance_squared(p, x) < r * r {
-                f(i);
-            }
-        }
-    }
-}
 
 /// Statistics of an evaluation of the shape functions over a point set.
 #[derive(Clone, Debug, PartialEq)]
@@ -300,7 +175,7 @@ pub fn shape_functions_restricted(
             points[k]
         )));
     }
-    let index = KernelIndex::new(kernels)?;
+    let index = kernels.index()?;
     match basis {
         Basis::Quadratic => fill::<10>(&index, points, allowed, basis),
         Basis::Linear => fill::<4>(&index, points, allowed, basis),
@@ -396,31 +271,6 @@ pub fn dofs_from_field(
         }
     }
     q
-}
-
-fn validate_kernels(kernels: &Kernels) -> Result<()> {
-    if kernels.is_empty() {
-        return Err(Error::Invalid("Q-GMLS: no kernels".into()));
-    }
-    if kernels.position.len() != kernels.radius.len() {
-        return Err(Error::Invalid(format!(
-            "Q-GMLS: {} kernel positions but {} radii",
-            kernels.position.len(),
-            kernels.radius.len()
-        )));
-    }
-    for (i, (p, &r)) in kernels.position.iter().zip(&kernels.radius).enumerate() {
-        if !(p.iter().all(|v| v.is_finite()) && r.is_finite() && r > 0.0) {
-            return Err(Error::Invalid(format!(
-                "Q-GMLS: kernel {i} at {p:?} has radius {r} (need finite position, radius > 0)"
-            )));
-        }
-    }
-    Ok(())
-}
-
-fn distance_squared(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|j| (a[j] - b[j]) * (a[j] - b[j])).sum()
 }
 
 /// Why the fit failed at a point.
@@ -543,13 +393,13 @@ fn fit<const S: usize>(
     let scale = scratch
         .covering
         .iter()
-        .map(|&i| index.radius[i as usize])
+        .map(|&i| index.radius()[i as usize])
         .sum::<f64>()
         / coverage as f64;
     scratch.terms.clear();
     let mut g = SMatrix::<f64, S, S>::zeros();
     for &i in &scratch.covering {
-        let (xk, r) = (index.position[i as usize], index.radius[i as usize]);
+        let (xk, r) = (index.position()[i as usize], index.radius()[i as usize]);
         let xi = [0, 1, 2].map(|j| (xk[j] - x[j]) / scale);
         let rho = r / scale;
         let (w, dw, ddw) = weight_jet([0, 1, 2].map(|j| (x[j] - xk[j]) / r));
@@ -868,8 +718,9 @@ fn jacobi_rotate<const S: usize>(a: &mut SMatrix<f64, S, S>, p: usize, q: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::meshless::kernels::test_shapes::grid_in_boxes;
     use crate::meshless::kernels::{KernelOptions, place_kernels};
+    use crate::meshless::point_grid::test_shapes::grid_in_boxes;
+    use pienerf_runtime::math::cell_grid::distance_squared;
     use pienerf_runtime::math::fd::{approximate_jacobian, relative_error};
     use pienerf_runtime::math::rng::SplitMix64;
 
@@ -1028,7 +879,7 @@ mod tests {
     #[test]
     fn derivatives_match_finite_differences() {
         let (points, kernels) = fixture();
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         let mut r = rng(11);
         for _ in 0..4 {
             let x = points[((r() + 1.0) * 0.5 * points.len() as f64) as usize];
@@ -1045,7 +896,7 @@ mod tests {
             position: vec![[0.0, 0.0, 0.0], [0.5, 0.1, 0.0], [0.2, 0.35, 0.1]],
             radius: vec![0.4, 0.45, 0.3],
         };
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         let cases = [
             ([-0.2, 0.05, 0.1], 1),
             ([0.3, 0.0, 0.05], 2),
@@ -1090,7 +941,7 @@ mod tests {
             msg.contains("2.000000") && msg.contains("no kernel"),
             "{msg}"
         );
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         assert!(evaluate_at(&index, Basis::Quadratic, [2.0, 0.1, 0.1]).is_none());
     }
 
@@ -1108,7 +959,7 @@ mod tests {
             msg.contains("ill-conditioned") && msg.contains("2 covering"),
             "{msg}"
         );
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         assert!(evaluate_at(&index, Basis::Quadratic, [0.0; 3]).is_none());
     }
 
@@ -1116,7 +967,7 @@ mod tests {
     fn evaluate_at_agrees_with_shape_functions() {
         let (points, kernels) = fixture();
         let (sf, _) = shape_functions(&kernels, &points, Basis::Quadratic).unwrap();
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         for k in [0, 17, 1234, points.len() - 1] {
             let shape = evaluate_at(&index, Basis::Quadratic, points[k]).unwrap();
             let e = sf.entries(k);
@@ -1132,11 +983,8 @@ mod tests {
             position: vec![[0.0; 3]],
             radius: vec![-1.0],
         };
-        assert!(matches!(KernelIndex::new(&bad), Err(Error::Invalid(_))));
-        assert!(matches!(
-            KernelIndex::new(&Kernels::default()),
-            Err(Error::Invalid(_))
-        ));
+        assert!(matches!(bad.index(), Err(Error::Invalid(_))));
+        assert!(matches!(Kernels::default().index(), Err(Error::Invalid(_))));
         let good = Kernels {
             position: vec![[0.0; 3]],
             radius: vec![1.0],
@@ -1151,7 +999,7 @@ mod tests {
     #[test]
     fn index_matches_brute_force() {
         let (points, kernels) = fixture();
-        let index = KernelIndex::new(&kernels).unwrap();
+        let index = kernels.index().unwrap();
         let mut got = Vec::new();
         for x in points.iter().step_by(5) {
             index.covering(*x, &mut got);

@@ -10,7 +10,8 @@
 
 use rayon::prelude::*;
 
-use crate::meshless::kernels::{Kernels, PointGrid};
+use crate::meshless::kernels::Kernels;
+use crate::meshless::point_grid::PointGrid;
 
 /// Two IPs are adjacent when closer than this multiple of the mean IP spacing (ΣV/N)^⅓:
 /// √3 ≈ 1.73 takes the 26 grid neighbours of a regular lattice, with margin for the boundary

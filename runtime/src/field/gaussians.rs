@@ -27,6 +27,7 @@ use nalgebra::Point3;
 use super::{Aabb, RadianceField};
 use crate::error::{Error, Result};
 use crate::io::ply::read_ply_filtered;
+use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box};
 
 /// Degree-0 real spherical-harmonic constant, 1/(2√π).
 pub const SH_C0: f64 = 0.282_094_791_773_878_14;
@@ -124,6 +125,14 @@ impl Kernel {
         })
     }
 
+    /// The truncated ellipsoid's box `(mean − half, mean + half)`, scene units.
+    fn bounds(&self) -> ([f64; 3], [f64; 3]) {
+        (
+            std::array::from_fn(|a| self.mean[a] - self.half[a]),
+            std::array::from_fn(|a| self.mean[a] + self.half[a]),
+        )
+    }
+
     /// This splat's term of σ at `p`, zero beyond the cutoff.
     fn eval(&self, p: &Point3<f64>) -> f64 {
         let d = [p.x - self.mean[0], p.y - self.mean[1], p.z - self.mean[2]];
@@ -167,20 +176,18 @@ fn rotation_matrix(q: [f64; 4]) -> std::result::Result<[[f64; 3]; 3], String> {
     ])
 }
 
-/// A uniform grid over the bounding box listing, per cell, the splats whose truncated box
-/// overlaps it (CSR: cell c holds `items[start[c]..start[c + 1]]`).
+/// A uniform grid ([`CellGrid`]) over the bounding box listing, per cell, the splats whose
+/// truncated box overlaps it, plus the splats too large to copy into their cells.
 #[derive(Clone, Debug)]
 struct AccelGrid {
-    origin: [f64; 3],
-    cell: f64,
-    dims: [usize; 3],
-    start: Vec<u32>,
-    items: Vec<u32>,
-    /// Splats too large for the cells, tested by every query.
+    grid: CellGrid,
+    /// Splats overlapping more than [`MAX_CELLS_PER_SPLAT`] cells, tested by every query.
     large: Vec<u32>,
 }
 
 impl AccelGrid {
+    /// Cell edge [`ACCEL_CELL_PER_WIDTH`] × the median truncated-splat width, at most
+    /// [`MAX_ACCEL_CELLS`] cells.
     fn build(kernels: &[Kernel], bbox: &Aabb) -> std::result::Result<Self, String> {
         let ext = bbox.extent();
         let mut widths: Vec<f64> = kernels
@@ -189,86 +196,28 @@ impl AccelGrid {
             .collect();
         let mid = widths.len() / 2;
         let median = *widths.select_nth_unstable_by(mid, f64::total_cmp).1;
-        let mut cell = (ACCEL_CELL_PER_WIDTH * median).max(ext.max() / MAX_ACCEL_CELLS as f64);
-        let dims = loop {
-            let dims = [0, 1, 2].map(|a| ((ext[a] / cell).ceil() as usize).max(1));
-            if dims.iter().product::<usize>() <= MAX_ACCEL_CELLS {
-                break dims;
-            }
-            cell *= 1.25;
-        };
-        let mut grid = Self {
-            origin: [bbox.min.x, bbox.min.y, bbox.min.z],
-            cell,
-            dims,
-            start: vec![0; dims.iter().product::<usize>() + 1],
-            items: Vec::new(),
-            large: Vec::new(),
-        };
-        grid.fill(kernels)?;
-        Ok(grid)
-    }
-
-    /// Inclusive cell range covered by `[lo, hi]` along axis `a`.
-    fn range(&self, a: usize, lo: f64, hi: f64) -> (usize, usize) {
-        (self.coord(a, lo), self.coord(a, hi))
-    }
-
-    fn coord(&self, a: usize, x: f64) -> usize {
-        let c = ((x - self.origin[a]) / self.cell).floor();
-        (c.max(0.0) as usize).min(self.dims[a] - 1)
-    }
-
-    fn cells_of(&self, k: &Kernel) -> [(usize, usize); 3] {
-        [0, 1, 2].map(|a| self.range(a, k.mean[a] - k.half[a], k.mean[a] + k.half[a]))
-    }
-
-    fn for_each_cell(&self, r: &[(usize, usize); 3], mut f: impl FnMut(usize)) {
-        for z in r[2].0..=r[2].1 {
-            for y in r[1].0..=r[1].1 {
-                for x in r[0].0..=r[0].1 {
-                    f((z * self.dims[1] + y) * self.dims[0] + x);
-                }
-            }
-        }
-    }
-
-    /// Counting pass, prefix sum, filling pass.
-    fn fill(&mut self, kernels: &[Kernel]) -> std::result::Result<(), String> {
-        let ranges: Vec<_> = kernels.iter().map(|k| self.cells_of(k)).collect();
-        let overlap = |r: &[(usize, usize); 3]| r.iter().map(|(a, b)| b - a + 1).product::<usize>();
-        let mut counts = vec![0u32; self.start.len()];
-        for (i, r) in ranges.iter().enumerate() {
-            if overlap(r) > MAX_CELLS_PER_SPLAT {
-                self.large.push(i as u32);
-            } else {
-                self.for_each_cell(r, |c| counts[c + 1] += 1);
-            }
-        }
-        let mut total = 0u64;
-        for (s, c) in self.start.iter_mut().zip(&counts).skip(1) {
-            total += *c as u64;
-            *s = u32::try_from(total).map_err(|_| "too many splat-cell overlaps".to_string())?;
-        }
-        let mut next: Vec<u32> = self.start[..self.start.len() - 1].to_vec();
-        let mut items = vec![0; total as usize];
-        for (i, r) in ranges.iter().enumerate() {
-            if overlap(r) <= MAX_CELLS_PER_SPLAT {
-                self.for_each_cell(r, |c| {
-                    items[next[c] as usize] = i as u32;
-                    next[c] += 1;
-                });
-            }
-        }
-        self.items = items;
-        Ok(())
+        let cell = (ACCEL_CELL_PER_WIDTH * median).max(ext.max() / MAX_ACCEL_CELLS as f64);
+        let layout = CellLayout::new(bbox.min.into(), bbox.max.into(), cell, MAX_ACCEL_CELLS);
+        let is_large: Vec<bool> = kernels
+            .iter()
+            .map(|k| {
+                let (lo, hi) = k.bounds();
+                layout.overlap_count(lo, hi) > MAX_CELLS_PER_SPLAT
+            })
+            .collect();
+        let large = (0..kernels.len() as u32)
+            .filter(|&i| is_large[i as usize])
+            .collect();
+        let grid = CellGrid::from_boxes(layout, kernels.len(), |i| {
+            (!is_large[i]).then(|| kernels[i].bounds())
+        })
+        .map_err(|e| format!("too many splat-cell overlaps: {e}"))?;
+        Ok(Self { grid, large })
     }
 
     /// Splats that may be non-zero at `p` (inside the box).
     fn candidates(&self, p: &Point3<f64>) -> impl Iterator<Item = usize> + '_ {
-        let c = (self.coord(2, p.z) * self.dims[1] + self.coord(1, p.y)) * self.dims[0]
-            + self.coord(0, p.x);
-        let cell = &self.items[self.start[c] as usize..self.start[c + 1] as usize];
+        let cell = self.grid.items_at([p.x, p.y, p.z]);
         cell.iter().chain(&self.large).map(|&i| i as usize)
     }
 }
@@ -308,14 +257,7 @@ impl GaussianField {
                 splats.len()
             ));
         }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for k in &kernels {
-            for a in 0..3 {
-                lo[a] = lo[a].min(k.mean[a] - k.half[a]);
-                hi[a] = hi[a].max(k.mean[a] + k.half[a]);
-            }
-        }
+        let (lo, hi) = bounding_box(kernels.iter().map(Kernel::bounds)).unwrap_or_default();
         let bbox = Aabb::new(Point3::from(lo), Point3::from(hi));
         let accel = AccelGrid::build(&kernels, &bbox)?;
         Ok(Self {
@@ -517,7 +459,7 @@ mod tests {
             -2.0,
         ));
         let f = GaussianField::new(&splats).unwrap();
-        assert_eq!(f.accel.large.len(), 2, "cells {:?}", f.accel.dims);
+        assert_eq!(f.accel.large.len(), 2, "{:?}", f.accel.grid.layout());
         let b = f.bbox();
         for _ in 0..2000 {
             let p = Point3::new(

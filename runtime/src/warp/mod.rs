@@ -38,6 +38,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::field::Aabb;
+use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box};
 use crate::model::ReducedModel;
 use crate::model::state::State;
 
@@ -429,15 +430,13 @@ struct Candidate {
     radius2: f32,
 }
 
-/// Uniform grid over the deformed IPs (a perfect hash of the integer cell coordinates). Cell c
-/// lists every IP k whose own radius `r_k` reaches some point of the cell,
-/// `candidates[start[c]..start[c + 1]]`, so a query scans one contiguous list.
+/// Uniform grid over the deformed IPs ([`CellGrid`] from their search balls). Cell c lists
+/// every IP k whose own radius `r_k` reaches some point of the cell; `candidates` holds, per
+/// grid entry, that IP's position and radius, so a query scans one contiguous list.
 #[derive(Clone, Debug)]
 struct SpatialHash {
-    origin: [f64; 3],
-    cell: f64,
-    dims: [usize; 3],
-    start: Vec<u32>,
+    grid: CellGrid,
+    /// One per entry of `grid.items()`, in the same order.
     candidates: Vec<Candidate>,
     /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
     position: Vec<[f32; 3]>,
@@ -447,115 +446,43 @@ struct SpatialHash {
 }
 
 impl SpatialHash {
-    /// `radius[k]` is IP k's deformed-space radius; the grid is sized by the largest.
-    fn build(ips: &[DeformedIp], radii: Vec<f64>) -> Self {
+    /// `radius[k]` is IP k's deformed-space radius; the cells are sized by the largest
+    /// ([`CELLS_PER_RADIUS`] per radius, at most [`MAX_HASH_CELLS`]) over the IPs' box grown
+    /// by it.
+    fn build(ips: &[DeformedIp], radii: Vec<f64>) -> Result<Self> {
         let radius = radii.iter().copied().fold(f64::MIN_POSITIVE, f64::max);
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for ip in ips {
-            for a in 0..3 {
-                lo[a] = lo[a].min(ip.position[a] as f64);
-                hi[a] = hi[a].max(ip.position[a] as f64);
-            }
-        }
-        let origin = lo.map(|v| v - radius);
-        let span: [f64; 3] = std::array::from_fn(|a| hi[a] - lo[a] + 2.0 * radius);
-        let mut cell = radius / CELLS_PER_RADIUS;
-        let count = |cell: f64| span.map(|s| ((s / cell).ceil() as usize).max(1));
-        while count(cell).iter().product::<usize>() > MAX_HASH_CELLS {
-            cell *= 1.25;
-        }
-        let mut hash = SpatialHash {
-            origin,
-            cell,
-            dims: count(cell),
-            start: Vec::new(),
-            candidates: Vec::new(),
+        let centres: Vec<[f64; 3]> = ips.iter().map(|ip| ip.position.map(f64::from)).collect();
+        let balls = centres
+            .iter()
+            .map(|p| (p.map(|v| v - radius), p.map(|v| v + radius)));
+        let (lo, hi) = bounding_box(balls).unwrap_or_default();
+        let layout = CellLayout::new(lo, hi, radius / CELLS_PER_RADIUS, MAX_HASH_CELLS);
+        let grid = CellGrid::from_balls(layout, &centres, &radii)?;
+        let candidates = grid
+            .items()
+            .iter()
+            .map(|&k| Candidate {
+                position: ips[k as usize].position,
+                index: k,
+                radius2: (radii[k as usize] * radii[k as usize]) as f32,
+            })
+            .collect();
+        Ok(SpatialHash {
+            grid,
+            candidates,
             position: ips.iter().map(|ip| ip.position).collect(),
             radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),
-        };
-        hash.fill();
-        hash
-    }
-
-    /// Lists every IP in the cells its R-ball touches (counting pass, then filling pass).
-    fn fill(&mut self) {
-        let n_cells: usize = self.dims.iter().product();
-        let mut count = vec![0u32; n_cells + 1];
-        for k in 0..self.position.len() {
-            self.cells_near(k, self.radius[k], |c| count[c + 1] += 1);
-        }
-        for c in 0..n_cells {
-            count[c + 1] += count[c];
-        }
-        let mut next = count.clone();
-        let mut candidates = vec![Candidate::default(); count[n_cells] as usize];
-        for k in 0..self.position.len() {
-            let entry = Candidate {
-                position: self.position[k],
-                index: k as u32,
-                radius2: (self.radius[k] * self.radius[k]) as f32,
-            };
-            self.cells_near(k, self.radius[k], |c| {
-                candidates[next[c] as usize] = entry;
-                next[c] += 1;
-            });
-        }
-        self.start = count;
-        self.candidates = candidates;
-    }
-
-    /// Calls `f` with every cell whose box comes within `radius` of IP k.
-    fn cells_near(&self, k: usize, radius: f64, mut f: impl FnMut(usize)) {
-        let p = self.position[k].map(|v| v as f64);
-        let lo = self.coords(p.map(|v| v - radius));
-        let hi = self.coords(p.map(|v| v + radius));
-        let clamp = |c: isize, a: usize| c.clamp(0, self.dims[a] as isize - 1);
-        let r2 = radius * radius;
-        for z in clamp(lo[2], 2)..=clamp(hi[2], 2) {
-            for y in clamp(lo[1], 1)..=clamp(hi[1], 1) {
-                for x in clamp(lo[0], 0)..=clamp(hi[0], 0) {
-                    let c = [x, y, z];
-                    let d2: f64 = (0..3)
-                        .map(|a| {
-                            let lo = self.origin[a] + c[a] as f64 * self.cell;
-                            let gap = (lo - p[a]).max(p[a] - lo - self.cell).max(0.0);
-                            gap * gap
-                        })
-                        .sum();
-                    if d2 < r2 {
-                        f(self.cell_index(c));
-                    }
-                }
-            }
-        }
-    }
-
-    fn coords(&self, p: [f64; 3]) -> [isize; 3] {
-        std::array::from_fn(|a| {
-            let u = ((p[a] - self.origin[a]) / self.cell).floor();
-            (u.max(-1.0).min(self.dims[a] as f64)) as isize
         })
-    }
-
-    fn inside(&self, c: [isize; 3]) -> bool {
-        (0..3).all(|a| c[a] >= 0 && (c[a] as usize) < self.dims[a])
-    }
-
-    fn cell_index(&self, c: [isize; 3]) -> usize {
-        (c[2] as usize * self.dims[1] + c[1] as usize) * self.dims[0] + c[0] as usize
     }
 
     /// The (up to) `k` IPs nearest to `p` strictly within their own radius, nearest first, as
     /// (index into `ips`, squared distance); returns how many were found.
     fn nearest(&self, p: [f64; 3], k: usize, out: &mut [(u32, f64); 3]) -> usize {
-        let c = self.coords(p);
-        if !self.inside(c) {
+        let Some(c) = self.grid.layout().flat_of(p) else {
             return 0;
-        }
-        let c = self.cell_index(c);
-        let list = &self.candidates[self.start[c] as usize..self.start[c + 1] as usize];
+        };
+        let list = &self.candidates[self.grid.entries(c)];
         // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
         let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
@@ -648,11 +575,10 @@ impl Warp {
             .par_iter()
             .map(|ip| trust * max_stretch(&ip.f).max(f64::MIN_POSITIVE))
             .collect();
-        let hash = SpatialHash::build(ips, radii);
+        let hash = SpatialHash::build(ips, radii)?;
         let radius = hash.radius.iter().copied().fold(0.0, f64::max);
-        let hi: [f64; 3] =
-            std::array::from_fn(|a| hash.origin[a] + hash.dims[a] as f64 * hash.cell);
-        let bounds = Aabb::new(Point3::from(hash.origin), Point3::from(hi));
+        let layout = hash.grid.layout();
+        let bounds = Aabb::new(Point3::from(layout.origin()), Point3::from(layout.upper()));
         Ok(Warp {
             options,
             hash,
@@ -1066,12 +992,8 @@ mod tests {
             let hash = &warp.hash;
             let scanned: usize = samples[..10_000]
                 .iter()
-                .map(|x| hash.coords([x.x, x.y, x.z]))
-                .filter(|&c| hash.inside(c))
-                .map(|c| {
-                    let c = hash.cell_index(c);
-                    (hash.start[c + 1] - hash.start[c]) as usize
-                })
+                .filter_map(|x| hash.grid.layout().flat_of([x.x, x.y, x.z]))
+                .map(|c| hash.grid.entries(c).len())
                 .sum();
             eprintln!(
                 "{:9} {} IPs, {:.1} candidates/query: build {:.1} ms, {:.2} M points/s on {} threads ({hits} explained)",
