@@ -157,11 +157,10 @@ pub struct BuildReport {
 }
 
 impl BuildReport {
+    /// Natural frequencies in Hz, one per mode
+    /// ([`pienerf_runtime::model::frequencies_hz`]).
     pub fn frequencies_hz(&self) -> Vec<f64> {
-        self.eigenvalues
-            .iter()
-            .map(|l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
-            .collect()
+        pienerf_runtime::model::frequencies_hz(&self.eigenvalues)
     }
 
     pub fn to_json(&self) -> serde_json::Value {

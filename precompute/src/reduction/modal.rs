@@ -160,12 +160,10 @@ pub struct ModalResult {
 }
 
 impl ModalResult {
-    /// Natural frequencies `f = √max(λ, 0) / 2π` in Hz, one per mode.
+    /// Natural frequencies in Hz, one per mode
+    /// ([`pienerf_runtime::model::frequencies_hz`]).
     pub fn frequencies_hz(&self) -> Vec<f64> {
-        self.eigenvalues
-            .iter()
-            .map(|&l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
-            .collect()
+        pienerf_runtime::model::frequencies_hz(&self.eigenvalues)
     }
 }
 

@@ -86,13 +86,21 @@ impl ModeData {
         self.eigenvalues.len()
     }
 
-    /// Natural frequencies f = √λ / 2π in Hz (negative round-off clamped to 0).
+    /// Natural frequencies of the modes in Hz ([`frequencies_hz`]).
     pub fn frequencies_hz(&self) -> Vec<f64> {
-        self.eigenvalues
-            .iter()
-            .map(|&l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
-            .collect()
+        frequencies_hz(&self.eigenvalues)
     }
+}
+
+/// Natural frequency `f = √λ / 2π` in Hz of a generalised eigenvalue `λ = ω²` in (rad/s)²
+/// (negative round-off clamped to 0).
+pub fn frequency_hz(eigenvalue: f64) -> f64 {
+    eigenvalue.max(0.0).sqrt() / (2.0 * std::f64::consts::PI)
+}
+
+/// [`frequency_hz`] of each eigenvalue, in order.
+pub fn frequencies_hz(eigenvalues: &[f64]) -> Vec<f64> {
+    eigenvalues.iter().map(|&l| frequency_hz(l)).collect()
 }
 
 /// Cubature: a subset of IPs with non-negative weights that reproduces the reduced forces.
