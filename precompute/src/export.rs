@@ -117,12 +117,7 @@ pub fn reduced_model(
         scale,
         ips: IntegrationPointData {
             position: ips.position.iter().map(|p| p.map(|v| v / scale)).collect(),
-            volume: ips.volume.clone(),
-            extent: ips.extent.clone(),
-            mu: ips.mu.clone(),
-            lambda: ips.lambda.clone(),
-            density: ips.density.clone(),
-            pinned: ips.pinned.clone(),
+            ..ips.clone()
         },
         modes,
         cubature,

@@ -6,37 +6,15 @@ use std::time::Instant;
 
 use nalgebra::Point3;
 use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::model::IntegrationPointData;
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// Integration points, the output of sampling. All arrays have length N.
-#[derive(Clone, Debug, Default)]
-pub struct IntegrationPoints {
-    /// Rest positions, metres.
-    pub position: Vec<[f64; 3]>,
-    /// Volumes, m³.
-    pub volume: Vec<f64>,
-    /// Cuboid edge lengths along x, y, z, metres (axis-aligned cuboids).
-    pub extent: Vec<[f64; 3]>,
-    /// Lamé μ, Pa.
-    pub mu: Vec<f64>,
-    /// Lamé λ, Pa.
-    pub lambda: Vec<f64>,
-    /// Mass density ρ, kg/m³.
-    pub density: Vec<f64>,
-    /// Pinned flags.
-    pub pinned: Vec<bool>,
-}
-
-impl IntegrationPoints {
-    pub fn len(&self) -> usize {
-        self.position.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.position.is_empty()
-    }
-}
+/// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
+/// type from sampling to the exported model), holding rest positions in **metres** here; the
+/// export divides them by the scene scale. All arrays have length N.
+pub type IntegrationPoints = IntegrationPointData;
 
 /// An isotropic elastic material in SI units.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -38,9 +38,12 @@ pub struct Provenance {
 }
 
 /// Integration points (IPs): small cuboids of material that carry the energy and the mass.
+///
+/// The precompute builds its IPs in this type too (`pienerf_precompute::sampling`), with
+/// positions in metres until the export converts them to scene units.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IntegrationPointData {
-    /// Rest positions, scene units. `[N][3]`.
+    /// Rest positions, scene units (metres while the precompute holds them). `[N][3]`.
     pub position: Vec<[f64; 3]>,
     /// Volume, m³. `[N]`.
     pub volume: Vec<f64>,
