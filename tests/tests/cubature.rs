@@ -112,7 +112,6 @@ fn cubature_forces_on_held_back_poses_within_2_percent_of_all_ip_forces() {
 
 /// World positions (scene units) of every IP in `state`: `t + R (X + u/scale − c)`.
 fn world_positions(model: &ReducedModel, state: &State) -> Vec<[f64; 3]> {
-    let total = model.modes.count();
     let first = model.modes.rigid_modes;
     let rot = state.frame.rotation_matrix();
     let t = state.frame.translation_vector();
@@ -121,7 +120,7 @@ fn world_positions(model: &ReducedModel, state: &State) -> Vec<[f64; 3]> {
         .map(|k| {
             let mut u = nalgebra::Vector3::zeros();
             for (i, &zi) in state.z.iter().enumerate() {
-                let d = &model.modes.displacement[(k * total + first + i) * 3..][..3];
+                let d = model.modes.displacement(k, first + i);
                 u += nalgebra::Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64) * zi;
             }
             let x = nalgebra::Vector3::from(model.ips.position[k]) + u / model.scale - c;
@@ -136,13 +135,12 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 /// Elastic displacements (m, body frame) of every IP in `state`.
 fn elastic_displacements(model: &ReducedModel, state: &State) -> Vec<[f64; 3]> {
-    let total = model.modes.count();
     let first = model.modes.rigid_modes;
     (0..model.ips.len())
         .map(|k| {
             let mut u = [0.0; 3];
             for (i, &zi) in state.z.iter().enumerate() {
-                let d = &model.modes.displacement[(k * total + first + i) * 3..][..3];
+                let d = model.modes.displacement(k, first + i);
                 (0..3).for_each(|c| u[c] += d[c] as f64 * zi);
             }
             u
@@ -309,9 +307,8 @@ fn reduced_tip(
         Quadrature::AllIps,
     )
     .unwrap();
-    let total = model.modes.count();
     let first = model.modes.rigid_modes;
-    let u = |k: usize, m: usize| &model.modes.displacement[(k * total + first + m) * 3..][..3];
+    let u = |k: usize, m: usize| model.modes.displacement(k, first + m);
     let f: Vec<f64> = (0..r)
         .map(|m| {
             loads

@@ -46,7 +46,6 @@ fn reduced_gravity_sag_matches_the_full_space_linear_solve() {
         .sum::<f64>()
         / tip.len() as f64;
     let m = &b.model;
-    let total = m.modes.count();
     let mut errors = Vec::new();
     for r in [1, 4, 12, 24] {
         let forces =
@@ -56,7 +55,7 @@ fn reduced_gravity_sag_matches_the_full_space_linear_solve() {
             .iter()
             .map(|&k| {
                 (0..r)
-                    .map(|i| m.modes.displacement[(k * total + i) * 3 + 1] as f64 * z[i])
+                    .map(|i| m.modes.displacement(k, i)[1] as f64 * z[i])
                     .sum::<f64>()
             })
             .sum::<f64>()

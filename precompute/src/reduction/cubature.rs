@@ -225,14 +225,13 @@ fn poses(model: &ReducedModel, r: usize, count: usize, rng: &mut SplitMix64) -> 
 
 /// `max_k ‖Σ_m z_m G_{k,m}‖_F` over all IPs (z on the first elastic modes).
 pub fn max_gradient_norm(model: &ReducedModel, z: &[f64]) -> f64 {
-    let total = model.modes.count();
     let first = model.modes.rigid_modes;
     (0..model.ips.len())
         .into_par_iter()
         .map(|k| {
             let mut h = [0.0f64; 9];
             for (m, &zm) in z.iter().enumerate() {
-                let g = &model.modes.gradient[(k * total + first + m) * 9..][..9];
+                let g = model.modes.gradient(k, first + m);
                 h.iter_mut().zip(g).for_each(|(a, &b)| *a += zm * b as f64);
             }
             h.iter().map(|v| v * v).sum::<f64>().sqrt()

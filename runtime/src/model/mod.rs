@@ -17,6 +17,8 @@
 
 pub mod state;
 
+use std::ops::Range;
+
 use serde::{Deserialize, Serialize};
 
 /// The version of the model layout (HDF5 schema and `.pien` pack) that this build writes and reads.
@@ -87,6 +89,66 @@ impl ModeData {
     /// Number of modes r.
     pub fn count(&self) -> usize {
         self.eigenvalues.len()
+    }
+
+    /// Mode m's displacement at IP k, `u[c]` (m per unit modal coordinate): values
+    /// `(k·r + m)·3 ..` of [`ModeData::displacement`]. m counts all modes, rigid ones first.
+    /// Panics if k or m is out of range.
+    pub fn displacement(&self, k: usize, m: usize) -> &[f32; 3] {
+        self.mode_block(&self.displacement, k, m)
+    }
+
+    /// Mode m's displacement gradient at IP k, `G[c][j] = ∂u_c/∂X_j` at `3c + j`: values
+    /// `(k·r + m)·9 ..` of [`ModeData::gradient`]. Panics if k or m is out of range.
+    pub fn gradient(&self, k: usize, m: usize) -> &[f32; 9] {
+        self.mode_block(&self.gradient, k, m)
+    }
+
+    /// Mode m's displacement Hessian at IP k, `H[c][j][l] = ∂²u_c/∂X_j∂X_l` at
+    /// `9c + 3j + l` (1/m): values `(k·r + m)·27 ..` of [`ModeData::hessian`]. Panics if k or
+    /// m is out of range.
+    pub fn hessian(&self, k: usize, m: usize) -> &[f32; 27] {
+        self.mode_block(&self.hessian, k, m)
+    }
+
+    /// The displacements of the consecutive modes `modes` at IP k, contiguous: `[modes][3]`,
+    /// mode `modes.start + i` at `3i + c`. Panics if k or the range is out of range.
+    pub fn displacements(&self, k: usize, modes: Range<usize>) -> &[f32] {
+        self.ip_block(&self.displacement, 3, k, modes)
+    }
+
+    /// The gradients of the modes `modes` at IP k, contiguous: `[modes][3][3]`, mode
+    /// `modes.start + i` at `9i + 3c + j`. Panics if k or the range is out of range.
+    pub fn gradients(&self, k: usize, modes: Range<usize>) -> &[f32] {
+        self.ip_block(&self.gradient, 9, k, modes)
+    }
+
+    /// The Hessians of the modes `modes` at IP k, contiguous: `[modes][3][3][3]`, mode
+    /// `modes.start + i` at `27i + 9c + 3j + l`. Panics if k or the range is out of range.
+    pub fn hessians(&self, k: usize, modes: Range<usize>) -> &[f32] {
+        self.ip_block(&self.hessian, 27, k, modes)
+    }
+
+    /// The `W` values of mode m at IP k in an IP-major array of `W` values per (IP, mode).
+    fn mode_block<'a, const W: usize>(&self, data: &'a [f32], k: usize, m: usize) -> &'a [f32; W] {
+        let i = self.ip_block(data, W, k, m..m + 1);
+        i.try_into().expect("one block of W values")
+    }
+
+    /// The `width` values per mode of the modes `modes` at IP k, contiguous.
+    fn ip_block<'a>(
+        &self,
+        data: &'a [f32],
+        width: usize,
+        k: usize,
+        modes: Range<usize>,
+    ) -> &'a [f32] {
+        let r = self.count();
+        assert!(
+            modes.start <= modes.end && modes.end <= r,
+            "modes {modes:?} of {r}"
+        );
+        &data[(k * r + modes.start) * width..(k * r + modes.end) * width]
     }
 
     /// Natural frequencies of the modes in Hz ([`frequencies_hz`]).
@@ -281,5 +343,33 @@ mod tests {
         let mut m = testing::synthetic(20, 8, 1);
         m.modes.gradient[3] = f32::NAN;
         assert!(m.validate().is_err());
+    }
+
+    #[test]
+    fn mode_accessors_follow_the_ip_major_layout() {
+        let (n, r) = (5, 8);
+        let modes = testing::synthetic(n, r, 3).modes;
+        for k in 0..n {
+            for m in 0..r {
+                let row = k * r + m;
+                assert_eq!(
+                    modes.displacement(k, m)[..],
+                    modes.displacement[row * 3..][..3]
+                );
+                assert_eq!(modes.gradient(k, m)[..], modes.gradient[row * 9..][..9]);
+                assert_eq!(modes.hessian(k, m)[..], modes.hessian[row * 27..][..27]);
+            }
+            let elastic = modes.rigid_modes..r;
+            let u = modes.displacements(k, elastic.clone());
+            let g = modes.gradients(k, elastic.clone());
+            let h = modes.hessians(k, elastic.clone());
+            assert_eq!((u.len(), g.len(), h.len()), (6, 18, 54));
+            for (i, m) in elastic.enumerate() {
+                assert_eq!(u[3 * i..][..3], modes.displacement(k, m)[..]);
+                assert_eq!(g[9 * i..][..9], modes.gradient(k, m)[..]);
+                assert_eq!(h[27 * i..][..27], modes.hessian(k, m)[..]);
+            }
+        }
+        assert!(std::panic::catch_unwind(|| modes.displacement(0, r)[0]).is_err());
     }
 }

@@ -389,17 +389,16 @@ impl<'m> Simulator<'m> {
     }
 
     fn mode_displacement(&self, k: usize, m: usize) -> Vector3<f64> {
-        let total = self.model.modes.count();
-        let i = (k * total + self.first + m) * 3;
-        let d = &self.model.modes.displacement[i..i + 3];
+        let d = self.model.modes.displacement(k, self.first + m);
         Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64)
     }
 
     /// `U_k z` (m).
     fn displacement(&self, k: usize, z: &[f64]) -> Vector3<f64> {
-        let total = self.model.modes.count();
-        let i = (k * total + self.first) * 3;
-        let d = &self.model.modes.displacement[i..i + 3 * self.r];
+        let d = self
+            .model
+            .modes
+            .displacements(k, self.first..self.first + self.r);
         let mut u = Vector3::zeros();
         for (&zm, dm) in z.iter().zip(d.chunks_exact(3)) {
             u += Vector3::new(dm[0] as f64, dm[1] as f64, dm[2] as f64) * zm;
@@ -1133,14 +1132,12 @@ pub fn static_gravity_sag(
 ) -> Result<Vec<f64>, String> {
     let r = forces.coordinates();
     let first = model.modes.rigid_modes;
-    let total = model.modes.count();
     let g = Vector3::from(gravity);
     let mut f = vec![0.0; r];
     for k in 0..model.ips.len() {
         let w = model.ips.density[k] * model.ips.volume[k];
         for (m, fm) in f.iter_mut().enumerate() {
-            let i = (k * total + first + m) * 3;
-            let d = &model.modes.displacement[i..i + 3];
+            let d = model.modes.displacement(k, first + m);
             *fm += w * (d[0] as f64 * g.x + d[1] as f64 * g.y + d[2] as f64 * g.z);
         }
     }

@@ -154,11 +154,11 @@ impl<'m> ReducedForces<'m> {
     }
 
     fn modes_of(&self, k: usize) -> IpModes<'_> {
-        let total = self.model.modes.count();
-        let base = k * total + self.first;
+        let modes = &self.model.modes;
+        let used = self.first..self.first + self.r;
         IpModes {
-            g: &self.model.modes.gradient[base * 9..(base + self.r) * 9],
-            h: &self.model.modes.hessian[base * 27..(base + self.r) * 27],
+            g: modes.gradients(k, used.clone()),
+            h: modes.hessians(k, used),
         }
     }
 

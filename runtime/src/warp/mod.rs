@@ -162,15 +162,14 @@ impl<'a> Deformer<'a> {
         z: &[f64],
     ) -> ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]) {
         let modes = &self.model.modes;
-        let r = modes.count();
+        let used = first..first + z.len();
+        let du = modes.displacements(k, used.clone()).chunks_exact(3);
+        let dg = modes.gradients(k, used.clone()).chunks_exact(9);
+        let dh = modes.hessians(k, used).chunks_exact(27);
         let mut u = [0.0; 3];
         let mut g = [[0.0; 3]; 3];
         let mut h = [[[0.0; 3]; 3]; 3];
-        for (i, &zi) in z.iter().enumerate() {
-            let row = k * r + first + i;
-            let du = &modes.displacement[row * 3..row * 3 + 3];
-            let dg = &modes.gradient[row * 9..row * 9 + 9];
-            let dh = &modes.hessian[row * 27..row * 27 + 27];
+        for (((&zi, du), dg), dh) in z.iter().zip(du).zip(dg).zip(dh) {
             for c in 0..3 {
                 u[c] += zi * du[c] as f64;
                 for j in 0..3 {
@@ -916,13 +915,11 @@ mod tests {
         let ips = Deformer::new(&model).deform(&state).unwrap();
         let rot = q.to_rotation_matrix().into_inner();
         let k = 7;
-        let r = model.modes.count();
         let first = model.modes.rigid_modes;
-        let mode = |m: usize| k * r + first + m;
         let zs = &state.z;
         let u: Vector3<f64> = Vector3::from_fn(|c, _| {
             (0..zs.len())
-                .map(|m| zs[m] * model.modes.displacement[mode(m) * 3 + c] as f64)
+                .map(|m| zs[m] * model.modes.displacement(k, first + m)[c] as f64)
                 .sum()
         });
         let com = Vector3::from(model.rigid.center_of_mass);
@@ -938,7 +935,7 @@ mod tests {
                 rot[(c, a)]
                     * (0..zs.len())
                         .map(|m| {
-                            zs[m] * model.modes.hessian[mode(m) * 27 + 9 * a + 3 * j + l] as f64
+                            zs[m] * model.modes.hessian(k, first + m)[9 * a + 3 * j + l] as f64
                         })
                         .sum::<f64>()
             })
