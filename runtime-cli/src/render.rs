@@ -12,7 +12,8 @@ use pienerf_runtime::io::trajectory;
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::render::camera::{self, Camera};
 use pienerf_runtime::render::{self, Image, RenderOptions, output};
-use pienerf_runtime::warp::{Deformer, Warp, WarpKind, WarpOptions, ip_spacing};
+use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
+use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 use pienerf_runtime::{Error, ReducedModel};
 
 /// Default image size, pixels.

@@ -27,7 +27,8 @@ use pienerf_runtime::io::{h5, model_h5};
 use pienerf_runtime::math::sparse::CsrMatrix;
 use pienerf_runtime::render::camera;
 use pienerf_runtime::render::{self, Identity, Image, RenderOptions, RestMap};
-use pienerf_runtime::warp::{DeformedIp, Warp, WarpKind, WarpOptions, ip_spacing};
+use pienerf_runtime::warp::deformer::{DeformedIp, ip_spacing};
+use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};

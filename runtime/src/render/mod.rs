@@ -337,7 +337,8 @@ mod tests {
     use super::*;
     use crate::field::RadianceGrid;
     use crate::render::camera::{Camera, orbit};
-    use crate::warp::{DeformedIp, Warp, WarpKind, WarpOptions};
+    use crate::warp::deformer::DeformedIp;
+    use crate::warp::{Warp, WarpKind, WarpOptions};
 
     /// A 24³ grid holding a ball of radius 0.6 (σ = 200) with a colour gradient.
     fn ball_grid() -> RadianceGrid {

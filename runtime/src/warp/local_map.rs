@@ -1,0 +1,147 @@
+//! Each IP's local map from deformed to rest space (linear and quadratic, see
+//! [`crate::warp`]) and the small dense helpers it needs.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::MIN_DETERMINANT;
+use super::deformer::DeformedIp;
+
+/// Power iterations for the largest singular value of F (only bounds the search radius; 8
+/// steps on FᵀF overestimate nothing and underestimate by < 1% for the stretches seen here).
+const SINGULAR_VALUE_ITERATIONS: usize = 8;
+
+/// An IP as the warp stores it: deformed data plus `F⁻¹` and the j↔l-symmetrised ∇F.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct WarpIp {
+    pub(super) position: [f32; 3],
+    pub(super) displacement: [f32; 3],
+    f: [f32; 9],
+    /// F⁻¹ at `3c + j`; all zero when `det F ≤ MIN_DETERMINANT` (the IP explains nothing).
+    f_inv: [f32; 9],
+    /// `½(∇F[c][j][l] + ∇F[c][l][j])` at `9c + 3j + l`.
+    grad_f: [f32; 27],
+    pub(super) invertible: bool,
+}
+
+impl WarpIp {
+    pub(super) fn new(ip: &DeformedIp) -> Self {
+        let f = Matrix3::from_fn(|c, j| ip.f[3 * c + j] as f64);
+        let det = f.determinant();
+        let inv = (det > MIN_DETERMINANT).then(|| f.try_inverse()).flatten();
+        let mut grad_f = [0.0f32; 27];
+        for c in 0..3 {
+            for j in 0..3 {
+                for l in 0..3 {
+                    let a = ip.grad_f[9 * c + 3 * j + l] as f64;
+                    let b = ip.grad_f[9 * c + 3 * l + j] as f64;
+                    grad_f[9 * c + 3 * j + l] = (0.5 * (a + b)) as f32;
+                }
+            }
+        }
+        WarpIp {
+            position: ip.position,
+            displacement: ip.displacement,
+            f: ip.f,
+            f_inv: inv.map_or([0.0; 9], |m| {
+                std::array::from_fn(|i| m[(i / 3, i % 3)] as f32)
+            }),
+            grad_f,
+            invertible: inv.is_some(),
+        }
+    }
+
+    pub(super) fn linear(&self, d: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|c| (0..3).map(|j| self.f_inv[3 * c + j] as f64 * d[j]).sum())
+    }
+
+    /// `g(q) = F q + ½ (∇F·q) q − d` and its Jacobian `J[c][m]` (see the module docs).
+    pub(super) fn residual_and_jacobian(
+        &self,
+        q: [f64; 3],
+        d: [f64; 3],
+    ) -> ([f64; 3], [[f64; 3]; 3]) {
+        let mut g = [0.0; 3];
+        let mut jac = [[0.0; 3]; 3];
+        for c in 0..3 {
+            let mut gc = -d[c];
+            for j in 0..3 {
+                let s = &self.grad_f[9 * c + 3 * j..9 * c + 3 * j + 3];
+                let sq: f64 = (0..3).map(|l| s[l] as f64 * q[l]).sum();
+                let fcj = self.f[3 * c + j] as f64;
+                gc += (fcj + 0.5 * sq) * q[j];
+                jac[c][j] = fcj + sq;
+            }
+            g[c] = gc;
+        }
+        (g, jac)
+    }
+
+    /// Newton from the linear solution; `None` when it does not converge (see the fallback).
+    pub(super) fn quadratic(&self, d: [f64; 3], tol: f64, iterations: usize) -> Option<[f64; 3]> {
+        let mut q = self.linear(d);
+        for _ in 0..=iterations {
+            let (g, jac) = self.residual_and_jacobian(q, d);
+            if norm(g) <= tol {
+                return Some(q);
+            }
+            let step = solve3(&jac, g)?;
+            (0..3).for_each(|c| q[c] -= step[c]);
+            if !q.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+        }
+        None
+    }
+}
+
+pub(super) fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// Solves `a s = b` by the adjugate; `None` when `|det a| ≤` [`MIN_DETERMINANT`].
+pub(super) fn solve3(a: &[[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
+    let c0 = [
+        a[1][1] * a[2][2] - a[1][2] * a[2][1],
+        a[1][2] * a[2][0] - a[1][0] * a[2][2],
+        a[1][0] * a[2][1] - a[1][1] * a[2][0],
+    ];
+    let det = a[0][0] * c0[0] + a[0][1] * c0[1] + a[0][2] * c0[2];
+    if det.is_nan() || det.abs() <= MIN_DETERMINANT {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let c1 = [
+        a[0][2] * a[2][1] - a[0][1] * a[2][2],
+        a[0][0] * a[2][2] - a[0][2] * a[2][0],
+        a[0][1] * a[2][0] - a[0][0] * a[2][1],
+    ];
+    let c2 = [
+        a[0][1] * a[1][2] - a[0][2] * a[1][1],
+        a[0][2] * a[1][0] - a[0][0] * a[1][2],
+        a[0][0] * a[1][1] - a[0][1] * a[1][0],
+    ];
+    // (a⁻¹)[i][j] = cofactor[j][i] / det.
+    Some(std::array::from_fn(|i| {
+        (c0[i] * b[0] + c1[i] * b[1] + c2[i] * b[2]) * inv
+    }))
+}
+
+/// Largest singular value of F by power iteration on FᵀF.
+pub(super) fn max_stretch(f: &[f32; 9]) -> f64 {
+    let m = Matrix3::from_fn(|c, j| f[3 * c + j] as f64);
+    let mtm = m.transpose() * m;
+    let mut v = Vector3::new(1.0, 0.7, 0.4).normalize();
+    let mut lambda = 0.0;
+    for _ in 0..SINGULAR_VALUE_ITERATIONS {
+        let w = mtm * v;
+        lambda = w.norm();
+        if lambda == 0.0 {
+            return 0.0;
+        }
+        v = w / lambda;
+    }
+    // The Frobenius norm bounds σ_max from above; never report less than a sure lower bound.
+    lambda
+        .sqrt()
+        .max(m.column_iter().map(|c| c.norm()).fold(0.0, f64::max))
+}
