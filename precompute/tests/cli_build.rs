@@ -5,7 +5,8 @@ use std::path::Path;
 use std::process::Command;
 
 use pienerf_precompute::import::mesh::TriangleMesh;
-use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType, write_ply};
+use pienerf_runtime::io::ply::write::write_ply;
+use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType};
 
 fn precompute(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-precompute"))

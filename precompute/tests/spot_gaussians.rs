@@ -11,7 +11,8 @@ use std::path::PathBuf;
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use pienerf_runtime::field::RadianceField;
 use pienerf_runtime::field::gaussians::{GaussianField, SH_C0};
-use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType, write_ply};
+use pienerf_runtime::io::ply::write::write_ply;
+use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType};
 
 /// Number of splats.
 const SPLATS: usize = 40_000;

@@ -18,7 +18,8 @@
 
 use std::path::Path;
 
-use pienerf_runtime::io::ply::{PlyHeader, read_header, read_ply_filtered};
+use pienerf_runtime::io::ply::header::{PlyHeader, read_header};
+use pienerf_runtime::io::ply::read::read_ply_filtered;
 
 use crate::error::{Error, Result};
 use crate::import::mesh::ply::FACE_INDEX_PROPERTIES;
@@ -147,7 +148,8 @@ pub fn read_point_cloud(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType, write_ply};
+    use pienerf_runtime::io::ply::write::write_ply;
+    use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType};
 
     const N: usize = 4;
 

@@ -26,7 +26,7 @@ use nalgebra::Point3;
 
 use super::{Aabb, RadianceField};
 use crate::error::{Error, Result};
-use crate::io::ply::read_ply_filtered;
+use crate::io::ply::read::read_ply_filtered;
 use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box};
 
 /// Degree-0 real spherical-harmonic constant, 1/(2√π).
@@ -352,7 +352,8 @@ pub fn read_splats(path: &Path) -> Result<Vec<Splat>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::ply::{Element, PlyFormat, ScalarType, write_ply};
+    use crate::io::ply::write::write_ply;
+    use crate::io::ply::{Element, PlyFormat, ScalarType};
     use crate::math::rng::SplitMix64;
 
     fn splat(

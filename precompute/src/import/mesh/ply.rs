@@ -8,7 +8,8 @@
 
 use std::path::Path;
 
-use pienerf_runtime::io::ply::{Ply, PropertyKind, ScalarType, read_ply_filtered};
+use pienerf_runtime::io::ply::read::read_ply_filtered;
+use pienerf_runtime::io::ply::{Ply, PropertyKind, ScalarType};
 
 use crate::error::{Error, Result};
 use crate::import::mesh::TriangleMesh;
@@ -125,7 +126,8 @@ fn read_triangles(ply: &Ply, n_vertices: usize) -> Result<Vec<[u32; 3]>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pienerf_runtime::io::ply::{Element, PlyFormat, write_ply};
+    use pienerf_runtime::io::ply::write::write_ply;
+    use pienerf_runtime::io::ply::{Element, PlyFormat};
 
     fn write_mesh(
         path: &Path,
