@@ -38,9 +38,10 @@ impl Lcg {
 #[ignore]
 fn write_spot_gaussians() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mesh =
-        pienerf_precompute::import::mesh::read_obj(&root.join("data/spot/spot_triangulated.obj"))
-            .expect("read Spot");
+    let mesh = pienerf_precompute::import::mesh::obj::read_obj(
+        &root.join("data/spot/spot_triangulated.obj"),
+    )
+    .expect("read Spot");
     let out = std::env::var_os("SPOT_3DGS")
         .map(PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join("spot_3dgs.ply"));

@@ -62,8 +62,12 @@ pub fn load(path: &Path) -> Result<Scene> {
         "h5" | "hdf5" => Ok(Scene::Field(Box::new(
             pienerf_runtime::io::grid_h5::read_grid(path)?,
         ))),
-        "obj" => Ok(Scene::Mesh(Box::new(crate::import::mesh::read_obj(path)?))),
-        "off" => Ok(Scene::Mesh(Box::new(crate::import::mesh::read_off(path)?))),
+        "obj" => Ok(Scene::Mesh(Box::new(crate::import::mesh::obj::read_obj(
+            path,
+        )?))),
+        "off" => Ok(Scene::Mesh(Box::new(crate::import::mesh::off::read_off(
+            path,
+        )?))),
         "ply" => load_ply(path),
         other => Err(Error::input(
             path,

@@ -438,8 +438,9 @@ fn near_occupied(frame: &Frame, density: &[f32], c: [usize; 3]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::import::mesh::obj::read_obj;
     use crate::import::mesh::tests::{barycentric, box_mesh, spot_path};
-    use crate::import::mesh::{cross, read_obj, sub};
+    use crate::import::mesh::{cross, sub};
     use pienerf_runtime::math::rng::SplitMix64;
 
     /// Σ density · cell volume / INSIDE_DENSITY: the volume the grid encloses.

@@ -519,7 +519,7 @@ fn closest_on_edges(t: &[[f64; 3]; 3], q: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::import::mesh::read_obj;
+    use crate::import::mesh::obj::read_obj;
     use crate::import::mesh::tests::{barycentric, box_mesh, sphere_mesh, spot_path};
     use pienerf_runtime::math::rng::SplitMix64;
 
