@@ -56,10 +56,13 @@ pub struct CellLayout {
 impl CellLayout {
     /// Cells of edge at least `cell` (same unit as the coordinates) covering the closed box
     /// `[lo, hi]` from `lo`, at most `max_cells` of them (at least one cell is always made).
-    /// `lo ≤ hi` and both finite are the caller's to ensure.
+    /// An axis with `hi < lo` or a non-finite extent gets one cell.
     pub fn new(lo: [f64; 3], hi: [f64; 3], cell: f64, max_cells: usize) -> Self {
-        let extent: [f64; 3] = std::array::from_fn(|a| (hi[a] - lo[a]).max(0.0));
-        let dims_of = |cell: f64| extent.map(|e| (e / cell).floor() as usize + 1);
+        let extent: [f64; 3] = std::array::from_fn(|a| {
+            let e = hi[a] - lo[a];
+            if e.is_finite() { e.max(0.0) } else { 0.0 }
+        });
+        let dims_of = |cell: f64| extent.map(|e| ((e / cell).floor() as usize).saturating_add(1));
         let count = |dims: [usize; 3]| {
             dims.iter()
                 .fold(1usize, |acc, &d| acc.saturating_mul(d.max(1)))
@@ -162,7 +165,7 @@ impl CellLayout {
             .sum()
     }
 
-    /// Calls `f(flat)` for every cell in the per-axis ranges `r`, x fastest.
+    /// Calls `f(coords, flat)` for every cell in the per-axis ranges `r`, x fastest.
     fn for_each_cell(&self, r: &[RangeInclusive<usize>; 3], mut f: impl FnMut([usize; 3], usize)) {
         for k in r[2].clone() {
             for j in r[1].clone() {
@@ -389,6 +392,8 @@ mod tests {
         assert!(capped.cell_count() <= 64, "{capped:?}");
         assert!(CellLayout::new([0.0; 3], [1.0; 3], 1e-3, 0).cell_count() == 1);
         assert_eq!(CellLayout::new([0.0; 3], [1.0; 3], 0.0, 8).cell(), 1.0);
+        let unbounded = CellLayout::new([0.0; 3], [f64::INFINITY, 1.0, 1.0], 0.5, 100);
+        assert_eq!(unbounded.dims(), [1, 3, 3]);
     }
 
     #[test]
