@@ -6,37 +6,15 @@ use std::time::Instant;
 
 use nalgebra::Point3;
 use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::model::IntegrationPointData;
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// Integration points, the output of sampling. All arrays have length N.
-#[derive(Clone, Debug, Default)]
-pub struct IntegrationPoints {
-    /// Rest positions, metres.
-    pub position: Vec<[f64; 3]>,
-    /// Volumes, m³.
-    pub volume: Vec<f64>,
-    /// Cuboid edge lengths along x, y, z, metres (axis-aligned cuboids).
-    pub extent: Vec<[f64; 3]>,
-    /// Lamé μ, Pa.
-    pub mu: Vec<f64>,
-    /// Lamé λ, Pa.
-    pub lambda: Vec<f64>,
-    /// Mass density ρ, kg/m³.
-    pub density: Vec<f64>,
-    /// Pinned flags.
-    pub pinned: Vec<bool>,
-}
-
-impl IntegrationPoints {
-    pub fn len(&self) -> usize {
-        self.position.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.position.is_empty()
-    }
-}
+/// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
+/// type from sampling to the exported model), holding rest positions in **metres** here; the
+/// export divides them by the scene scale. All arrays have length N.
+pub type IntegrationPoints = IntegrationPointData;
 
 /// An isotropic elastic material in SI units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -911,13 +889,8 @@ mod tests {
     #[ignore]
     fn gaussian_scene_sampling_speed() {
         use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP, Splat};
-        let mut state = 1u64;
-        let mut r = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = pienerf_runtime::math::rng::SplitMix64::new(1);
+        let mut r = || rng.uniform();
         // 200k small splats filling a ball of radius 1.
         let splats: Vec<Splat> = (0..200_000)
             .map(|_| {

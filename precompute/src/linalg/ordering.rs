@@ -23,7 +23,7 @@ pub fn block_ordering(
 ) -> Option<(Vec<usize>, Vec<usize>)> {
     let b = ORDERING_BLOCKS
         .into_iter()
-        .find(|&b| n % b == 0 && n > b && has_block_pattern(indptr, indices, n, b))?;
+        .find(|&b| n.is_multiple_of(b) && n > b && has_block_pattern(indptr, indices, n, b))?;
     let nb = n / b;
     let mut bptr = Vec::with_capacity(nb + 1);
     let mut bidx = Vec::new();
@@ -61,7 +61,7 @@ pub fn block_ordering(
 fn has_block_pattern(indptr: &[usize], indices: &[usize], n: usize, b: usize) -> bool {
     (0..n / b).all(|p| {
         let first = &indices[indptr[p * b]..indptr[p * b + 1]];
-        first.len() % b == 0
+        first.len().is_multiple_of(b)
             && first
                 .chunks_exact(b)
                 .all(|c| c[0] % b == 0 && c.windows(2).all(|w| w[1] == w[0] + 1))

@@ -4,6 +4,7 @@
 use faer::linalg::matmul::matmul;
 use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, MatMut, MatRef, Side};
+use pienerf_runtime::math::rng::SplitMix64;
 use pienerf_runtime::math::sparse::CsrMatrix;
 
 use super::{DROP_TOLERANCE, RIGID_RESIDUAL_LIMIT};
@@ -132,25 +133,11 @@ pub(super) fn svqb(w: &mut Mat<f64>, mw: &mut Mat<f64>, drop2: f64) -> Result<(M
     Ok((bmat, rank))
 }
 
-/// Splitmix64 pseudo-random numbers, uniform in `[-1, 1)`.
-pub(super) struct Rng(pub(super) u64);
-
-impl Rng {
-    pub(super) fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-    }
-}
-
 /// M-orthonormalises blocks against a growing basis `V` (with `MV` stored) and the rigid modes.
 pub(super) struct Orthogonalizer<'a> {
     pub(super) m: &'a CsrMatrix,
     pub(super) deflation: &'a Deflation,
-    pub(super) rng: Rng,
+    pub(super) rng: SplitMix64,
 }
 
 impl Orthogonalizer<'_> {
@@ -216,7 +203,7 @@ impl Orthogonalizer<'_> {
         rank: usize,
     ) -> Result<()> {
         let (n, d) = (w.nrows(), w.ncols() - rank);
-        let mut x = Mat::from_fn(n, d, |_, _| self.rng.next());
+        let mut x = Mat::from_fn(n, d, |_, _| self.rng.symmetric());
         for _pass in 0..2 {
             self.project(v, mv, x.as_mut(), None);
             self.project(w.subcols(0, rank), mw.subcols(0, rank), x.as_mut(), None);

@@ -6,7 +6,7 @@ use std::time::Instant;
 use faer::{Mat, MatRef, Side};
 use pienerf_runtime::math::sparse::CsrMatrix;
 
-use super::deflation::{Deflation, Orthogonalizer, Rng, max_norm2, svqb};
+use super::deflation::{Deflation, Orthogonalizer, max_norm2, svqb};
 use super::pencil::factorize_pencil;
 use super::{
     DROP_TOLERANCE, EXPANSION_FACTOR, INNER_TOLERANCE_FLOOR, INNER_TOLERANCE_INITIAL,
@@ -16,6 +16,7 @@ use super::{
 use crate::linalg::cholesky::ShiftedCholesky;
 use crate::linalg::csr::csr_mul_mat;
 use crate::{Error, Result};
+use pienerf_runtime::math::rng::SplitMix64;
 
 /// Basis sizes of the block Krylov–Schur iteration.
 #[derive(Clone, Copy, Debug)]
@@ -122,7 +123,7 @@ impl<'a> Lanczos<'a> {
             ortho: Orthogonalizer {
                 m,
                 deflation,
-                rng: Rng(opts.seed),
+                rng: SplitMix64::new(opts.seed),
             },
             sizes,
             k_norm,
@@ -248,7 +249,7 @@ impl<'a> Lanczos<'a> {
     ) -> Result<ElasticModes> {
         let (n, b, nev) = (self.v.nrows(), self.sizes.b, self.sizes.nev);
         let q = self.ortho.deflation.count();
-        let init = Mat::from_fn(n, b, |_, _| self.ortho.rng.next());
+        let init = Mat::from_fn(n, b, |_, _| self.ortho.rng.symmetric());
         self.start(init)?;
         let mut inner = INNER_TOLERANCE_INITIAL * self.tolerance;
         let mut reshift_pending = reshift_allowed;

@@ -4,9 +4,9 @@ use std::collections::BTreeMap;
 
 use faer::{Par, Side};
 
-use super::deflation::Rng;
 use super::*;
 use crate::Error;
+use pienerf_runtime::math::rng::SplitMix64;
 
 /// Assembles a CSR matrix from (row, col, value) triplets, summing duplicates.
 fn csr(n: usize, triplets: &[(usize, usize, f64)]) -> CsrMatrix {
@@ -193,10 +193,10 @@ fn spring_network(dims: [usize; 3]) -> (CsrMatrix, CsrMatrix, Mat<f64>) {
             (i / (nx * ny)) as f64,
         ]
     };
-    let mut rng = Rng(7);
+    let mut rng = SplitMix64::new(7);
     let (mut kt, mut mt) = (vec![], vec![]);
     for i in 0..nodes {
-        let mass = 1.0 + 0.5 * rng.next();
+        let mass = 1.0 + 0.5 * rng.symmetric();
         for c in 0..3 {
             mt.push((3 * i + c, 3 * i + c, mass));
         }
@@ -222,8 +222,8 @@ fn spring_network(dims: [usize; 3]) -> (CsrMatrix, CsrMatrix, Mat<f64>) {
                     let (pi, pj) = (pos(i), pos(j));
                     let d: Vec<f64> = (0..3).map(|c| pj[c] - pi[c]).collect();
                     let len = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-                    let stiffness = 1.5 + rng.next();
-                    let edge_mass = 0.2 * (1.0 + 0.5 * rng.next());
+                    let stiffness = 1.5 + rng.symmetric();
+                    let edge_mass = 0.2 * (1.0 + 0.5 * rng.symmetric());
                     for a in 0..3 {
                         for c in 0..3 {
                             let kv = stiffness * d[a] * d[c] / (len * len);
@@ -312,16 +312,16 @@ fn free_body_without_rigid_modes_still_converges() {
 
 /// A random sparse diagonally dominant SPD pencil with a non-diagonal M on K's pattern.
 fn random_pencil(n: usize, per_row: usize, seed: u64) -> (CsrMatrix, CsrMatrix) {
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix64::new(seed);
     let (mut kt, mut mt) = (vec![], vec![]);
     let (mut kd, mut md) = (vec![0.0; n], vec![0.0; n]);
     for i in 0..n {
         for _ in 0..per_row {
-            let j = ((rng.next() + 1.0) * 0.5 * n as f64) as usize % n;
+            let j = ((rng.symmetric() + 1.0) * 0.5 * n as f64) as usize % n;
             if j == i {
                 continue;
             }
-            let (kv, mv) = (rng.next(), 0.1 * rng.next());
+            let (kv, mv) = (rng.symmetric(), 0.1 * rng.symmetric());
             for (t, d, v) in [(&mut kt, &mut kd, kv), (&mut mt, &mut md, mv)] {
                 t.push((i, j, v));
                 t.push((j, i, v));
@@ -331,8 +331,8 @@ fn random_pencil(n: usize, per_row: usize, seed: u64) -> (CsrMatrix, CsrMatrix) 
         }
     }
     for i in 0..n {
-        kt.push((i, i, kd[i] + 0.55 + 0.45 * rng.next()));
-        mt.push((i, i, md[i] + 1.0 + 0.5 * rng.next()));
+        kt.push((i, i, kd[i] + 0.55 + 0.45 * rng.symmetric()));
+        mt.push((i, i, md[i] + 1.0 + 0.5 * rng.symmetric()));
     }
     (csr(n, &kt), csr(n, &mt))
 }
@@ -470,9 +470,9 @@ fn non_convergence_is_reported() {
 /// SPD `dofs × dofs`): dense blocks like Q-GMLS kernels, spectrum `{λ_L μ_(S,T)}` known.
 fn kronecker_pencil(dims: [usize; 3], dofs: usize) -> (CsrMatrix, CsrMatrix, Vec<f64>) {
     let (l, _) = laplacian_pencil(dims, |_| 1.0);
-    let mut rng = Rng(3);
-    let spd = |rng: &mut Rng, shift: f64| {
-        let a = Mat::from_fn(dofs, dofs, |_, _| rng.next());
+    let mut rng = SplitMix64::new(3);
+    let spd = |rng: &mut SplitMix64, shift: f64| {
+        let a = Mat::from_fn(dofs, dofs, |_, _| rng.symmetric());
         let mut s = a.transpose() * &a * faer::Scale(1.0 / dofs as f64);
         for i in 0..dofs {
             s[(i, i)] += shift;

@@ -19,14 +19,12 @@ pub fn static_gravity_sag(
 ) -> Result<Vec<f64>, String> {
     let r = forces.coordinates();
     let first = model.modes.rigid_modes;
-    let total = model.modes.count();
     let g = Vector3::from(gravity);
     let mut f = vec![0.0; r];
     for k in 0..model.ips.len() {
         let w = model.ips.density[k] * model.ips.volume[k];
         for (m, fm) in f.iter_mut().enumerate() {
-            let i = (k * total + first + m) * 3;
-            let d = &model.modes.displacement[i..i + 3];
+            let d = model.modes.displacement(k, first + m);
             *fm += w * (d[0] as f64 * g.x + d[1] as f64 * g.y + d[2] as f64 * g.z);
         }
     }
