@@ -1,5 +1,12 @@
-//! Shared fixtures for the end-to-end tests and benchmarks.
+//! Shared fixtures for the end-to-end tests and the `studies` bench.
 
+pub mod beams;
+pub mod cubature_fixtures;
+
+use std::path::PathBuf;
+
+use pienerf_precompute::meshless::kernels::{self, KernelOptions, Kernels};
+use pienerf_precompute::meshless::qgmls::{self, Basis, ShapeFunctions};
 use pienerf_precompute::sampling::{IntegrationPoints, Material};
 
 /// Steel, as in the FEM references (REFERENCE §3): E = 210 GPa, ν = 0.3, ρ = 7850 kg/m³.
@@ -8,6 +15,11 @@ pub const STEEL: Material = Material {
     poisson: 0.3,
     density: 7850.0,
 };
+
+/// The bundled Spot mesh (`data/spot/spot_triangulated.obj`).
+pub fn spot_obj() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj")
+}
 
 /// IPs at the cell centres of a regular grid filling the box `[min, max]` (metres) with cells of
 /// edge ≈ `spacing` (the count per axis is rounded so cells tile the box exactly). IPs whose
@@ -42,6 +54,21 @@ pub fn box_ips(
     ips
 }
 
+/// `n_kernels` kernels placed on the IPs and the shape functions of `basis` at the IPs.
+pub fn discretise(
+    ips: &IntegrationPoints,
+    n_kernels: usize,
+    basis: Basis,
+) -> (Kernels, ShapeFunctions) {
+    let opts = KernelOptions {
+        target_count: n_kernels,
+        ..KernelOptions::default()
+    };
+    let k = kernels::place_kernels(&ips.position, &ips.volume, &opts).unwrap();
+    let (sf, _) = qgmls::shape_functions(&k, &ips.position, basis).unwrap();
+    (k, sf)
+}
+
 /// Writes an axis-aligned box `[min, max]` as an OBJ triangle mesh (outward normals).
 pub fn write_box_obj(path: &std::path::Path, min: [f64; 3], max: [f64; 3]) {
     pienerf_precompute::import::mesh::TriangleMesh::cuboid(min, max)
@@ -62,8 +89,8 @@ pub fn max_relative_error(computed: &[f64], reference: &[f64]) -> f64 {
 /// model of its lowest modes (what `build` would write, without files).
 pub struct BoxModel {
     pub ips: IntegrationPoints,
-    pub kernels: pienerf_precompute::meshless::kernels::Kernels,
-    pub shapes: pienerf_precompute::meshless::qgmls::ShapeFunctions,
+    pub kernels: Kernels,
+    pub shapes: ShapeFunctions,
     pub stiffness: pienerf_runtime::math::sparse::CsrMatrix,
     pub mass: pienerf_runtime::math::sparse::CsrMatrix,
     pub model: pienerf_runtime::ReducedModel,
@@ -82,23 +109,16 @@ pub fn box_model(
 ) -> BoxModel {
     use pienerf_precompute::export;
     use pienerf_precompute::mechanics::assembly;
-    use pienerf_precompute::meshless::{kernels as kern, qgmls};
     use pienerf_precompute::reduction::modal;
     let ips = box_ips(min, max, spacing, material, pinned);
-    let opts = kern::KernelOptions {
-        target_count: kernels,
-        ..kern::KernelOptions::default()
-    };
-    let kernels = kern::place_kernels(&ips.position, &ips.volume, &opts).expect("kernels");
-    let (shapes, _) = qgmls::shape_functions(&kernels, &ips.position, qgmls::Basis::Quadratic)
-        .expect("shape functions");
+    let (kernels, shapes) = discretise(&ips, kernels, Basis::Quadratic);
     let stiffness = assembly::assemble(assembly::Operator::Stiffness, &ips, &kernels, &shapes);
     let mass = assembly::assemble(assembly::Operator::Mass, &ips, &kernels, &shapes);
     let free = !ips.pinned.iter().any(|&p| p);
     let dofs = stiffness.nrows;
     let rigid = free.then(|| {
         let (_, com, _) = export::rigid_properties(&ips);
-        let flat = assembly::rigid_modes(&kernels, qgmls::Basis::Quadratic.slots(), com);
+        let flat = assembly::rigid_modes(&kernels, Basis::Quadratic.slots(), com);
         faer::Mat::<f64>::from_fn(dofs, 6, |i, j| flat[j * dofs + i])
     });
     let modal_opts = modal::ModalOptions {
@@ -113,26 +133,12 @@ pub fn box_model(
         None,
     )
     .expect("modal analysis");
-    let r = result.eigenvalues.len();
-    let vectors: Vec<f64> = (0..r)
-        .flat_map(|j| (0..dofs).map(move |i| (i, j)))
-        .map(|(i, j)| result.vectors[(i, j)])
-        .collect();
-    let data = export::mode_data(
-        &shapes,
-        &export::Modes {
-            eigenvalues: &result.eigenvalues,
-            rigid_modes: result.rigid_modes,
-            vectors: &vectors,
-            dofs,
-        },
-    );
-    let model = export::reduced_model(
+    let model = model_of_basis(
         &ips,
-        data,
-        1.0,
-        pienerf_runtime::model::Provenance::default(),
-        pienerf_runtime::model::Cubature::default(),
+        &shapes,
+        &result.vectors,
+        &result.eigenvalues,
+        result.rigid_modes,
     );
     BoxModel {
         ips,
@@ -142,4 +148,38 @@ pub fn box_model(
         mass,
         model,
     }
+}
+
+/// The reduced model of the IPs `ips` with shape functions `shapes` on a basis in kernel-DOF
+/// space: `vectors` n × (rigid + r), column j for `eigenvalues[j]`, the first `rigid` of them
+/// rigid modes.
+pub fn model_of_basis(
+    ips: &IntegrationPoints,
+    shapes: &ShapeFunctions,
+    vectors: &faer::Mat<f64>,
+    eigenvalues: &[f64],
+    rigid: usize,
+) -> pienerf_runtime::ReducedModel {
+    use pienerf_precompute::export;
+    let dofs = vectors.nrows();
+    let flat: Vec<f64> = (0..vectors.ncols())
+        .flat_map(|j| (0..dofs).map(move |i| (i, j)))
+        .map(|(i, j)| vectors[(i, j)])
+        .collect();
+    let data = export::mode_data(
+        shapes,
+        &export::Modes {
+            eigenvalues,
+            rigid_modes: rigid,
+            vectors: &flat,
+            dofs,
+        },
+    );
+    export::reduced_model(
+        ips,
+        data,
+        1.0,
+        pienerf_runtime::model::Provenance::default(),
+        pienerf_runtime::model::Cubature::default(),
+    )
 }

@@ -676,42 +676,4 @@ mod tests {
         assert!(field_err < 1e-6, "exact field colour off by {field_err}");
         assert!(mae < 0.08, "grid colour error {mae}");
     }
-
-    /// Timing: Spot at 128³ (`cargo test --release -p pienerf-precompute --lib voxelize -- --ignored --nocapture`).
-    #[test]
-    #[ignore]
-    fn spot_voxelize_speed() {
-        let mesh = read_obj(&spot_path()).unwrap();
-        let start = std::time::Instant::now();
-        let grid = voxelize(&mesh, 128).unwrap();
-        let t = start.elapsed();
-        let v = grid_volume(&grid);
-        println!(
-            "Spot voxelized at 128 ({:?} cells) in {t:?} on {} threads; volume {v:.4} (mesh {:.4})",
-            grid.dims,
-            rayon::current_num_threads(),
-            mesh.signed_volume()
-        );
-        let bvh = TriangleBvh::new(&mesh);
-        let frame = Frame::new(&mesh.bbox(), 128);
-        let counter = SliceCounter {
-            done: AtomicUsize::new(0),
-            total: 0,
-            progress: None,
-        };
-        let start = std::time::Instant::now();
-        let surface = surface_cells(&mesh, &bvh, &frame);
-        let t_surface = start.elapsed();
-        let density = densities(&bvh, &frame, &surface, mesh.is_closed(), &counter);
-        let t_density = start.elapsed() - t_surface;
-        let _ = colours(&mesh, &bvh, &frame, &density, &counter);
-        let t_colour = start.elapsed() - t_surface - t_density;
-        let marked = surface.iter().filter(|&&s| s).count();
-        let coloured = (0..frame.cell_count())
-            .filter(|&i| near_occupied(&frame, &density, frame.cell(i)))
-            .count();
-        println!(
-            "passes: surface marks {t_surface:?} ({marked} cells subsampled), density {t_density:?}, colour {t_colour:?} ({coloured} cells)"
-        );
-    }
 }

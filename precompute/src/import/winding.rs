@@ -702,33 +702,4 @@ mod tests {
         assert_eq!(closest_on_triangle(&point, [0.0; 3]).0, [1.0; 3]);
         assert_eq!(solid_angle(&point, [0.0; 3]), 0.0);
     }
-
-    /// Timing: 128³ winding-number queries on Spot's bbox grid (`--ignored --nocapture`).
-    #[test]
-    #[ignore]
-    fn spot_winding_speed() {
-        let mesh = read_obj(&spot_path()).unwrap();
-        let start = std::time::Instant::now();
-        let bvh = TriangleBvh::new(&mesh);
-        let build = start.elapsed();
-        let b = mesh.bbox();
-        let n = 128;
-        let points: Vec<[f64; 3]> = (0..n * n * n)
-            .map(|i| {
-                let c = [i % n, (i / n) % n, i / (n * n)];
-                std::array::from_fn(|k| {
-                    b.min[k] + (c[k] as f64 + 0.5) / n as f64 * (b.max[k] - b.min[k])
-                })
-            })
-            .collect();
-        let start = std::time::Instant::now();
-        let w = bvh.winding_numbers(&points);
-        let t = start.elapsed();
-        let inside = w.iter().filter(|&&x| x >= INSIDE_THRESHOLD).count();
-        println!(
-            "Spot BVH build {build:?}; {} winding queries in {t:?} on {} threads ({inside} inside)",
-            points.len(),
-            rayon::current_num_threads()
-        );
-    }
 }

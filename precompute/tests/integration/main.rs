@@ -3,4 +3,3 @@
 mod cli_build;
 mod cli_deform_bench;
 mod cli_inspect;
-mod spot_gaussians;

@@ -36,11 +36,13 @@
 //! deformed-space radius (σ_max the largest singular value of F_k).
 //!
 //! Files: [`deformer`] (step 1), `search` (the grid and nearest-IP selection), `local_map`
-//! (each IP's map and its Newton solve), this module (options and [`Warp`]), `tests`.
+//! (each IP's map and its Newton solve), this module (options and [`Warp`]), [`testing`]
+//! (analytic deformations for tests and benchmarks), `tests`.
 
 pub mod deformer;
 mod local_map;
 mod search;
+pub mod testing;
 #[cfg(test)]
 mod tests;
 
@@ -245,6 +247,12 @@ impl Warp {
                 x.z + sum[2] / sum_w,
             )
         })
+    }
+
+    /// How many IPs a warp of `x` scans: the candidate list of its cell in the spatial hash (0
+    /// outside it). The scan dominates a warp's cost, so this is its cost measure for profiling.
+    pub fn candidate_count(&self, x: &Point3<f64>) -> usize {
+        self.hash.candidate_count([x.x, x.y, x.z])
     }
 
     /// Warps many points (sequentially; parallelise over batches).

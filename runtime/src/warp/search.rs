@@ -71,6 +71,14 @@ impl SpatialHash {
         })
     }
 
+    /// The length of the candidate list that a query at `p` scans (0 outside the grid).
+    pub(super) fn candidate_count(&self, p: [f64; 3]) -> usize {
+        self.grid
+            .layout()
+            .flat_of(p)
+            .map_or(0, |c| self.grid.entries(c).len())
+    }
+
     /// The (up to) `k` IPs nearest to `p` strictly within their own radius, nearest first, as
     /// (index into `ips`, squared distance); returns how many were found.
     pub(super) fn nearest(&self, p: [f64; 3], k: usize, out: &mut [(u32, f64); 3]) -> usize {

@@ -1,76 +1,15 @@
 //! Tests of the warp: round trips through analytic deformations, the local maps, the
-//! candidate search against brute force, the deformer's layout, and the throughput bench.
+//! candidate search against brute force and the deformer's layout.
 
 use nalgebra::Vector3;
 
 use super::deformer::{Deformer, rest_ips};
 use super::local_map::solve3;
+use super::testing::{Jet, Map, ball_lattice, deformed_ips, twist};
 use super::*;
 use crate::math::fd::{approximate_jacobian, relative_error};
 use crate::model::state::State;
 use crate::model::testing::synthetic;
-
-/// Position, F[c][j] and ∇F[c][j][l] of a deformation at one rest point.
-type Jet = ([f64; 3], [[f64; 3]; 3], [[[f64; 3]; 3]; 3]);
-/// An analytic deformation: its jet at rest point X.
-type Map = dyn Fn([f64; 3]) -> Jet;
-
-/// IPs on a regular lattice of spacing h filling the unit ball.
-fn ball_lattice(h: f64) -> Vec<[f64; 3]> {
-    let n = (1.0 / h).ceil() as i32;
-    let mut out = Vec::new();
-    for i in -n..=n {
-        for j in -n..=n {
-            for k in -n..=n {
-                let p = [i as f64 * h, j as f64 * h, k as f64 * h];
-                if p.iter().map(|v| v * v).sum::<f64>() <= 1.0 {
-                    out.push(p);
-                }
-            }
-        }
-    }
-    out
-}
-
-fn deform(points: &[[f64; 3]], map: &Map) -> Vec<DeformedIp> {
-    points
-        .iter()
-        .map(|&p| {
-            let (x, f, gf) = map(p);
-            DeformedIp::new(x, p, &f, &gf)
-        })
-        .collect()
-}
-
-/// Twist about the y axis by `rate` radians per unit height: smooth, not polynomial.
-fn twist(rate: f64) -> impl Fn([f64; 3]) -> Jet {
-    move |p: [f64; 3]| {
-        let [x, y, z] = p;
-        let (s, c) = (rate * y).sin_cos();
-        let pos = [c * x + s * z, y, -s * x + c * z];
-        // ∂/∂y of (c, s) = rate (−s, c).
-        let f = [
-            [c, rate * (-s * x + c * z), s],
-            [0.0, 1.0, 0.0],
-            [-s, rate * (-c * x - s * z), c],
-        ];
-        let r2 = rate * rate;
-        let mut g = [[[0.0; 3]; 3]; 3];
-        // Row 0: F00 = c, F01 = rate(−s x + c z), F02 = s.
-        g[0][0][1] = -rate * s;
-        g[0][1][0] = -rate * s;
-        g[0][1][1] = r2 * (-c * x - s * z);
-        g[0][1][2] = rate * c;
-        g[0][2][1] = rate * c;
-        // Row 2: F20 = −s, F21 = rate(−c x − s z), F22 = c.
-        g[2][0][1] = -rate * c;
-        g[2][1][0] = -rate * c;
-        g[2][1][1] = r2 * (s * x - c * z);
-        g[2][1][2] = -rate * s;
-        g[2][2][1] = -rate * s;
-        (pos, f, g)
-    }
-}
 
 /// A quadratic map x = X + A X + ½ B(X, X), with a B not symmetric in (c, j).
 fn quadratic_map(p: [f64; 3]) -> Jet {
@@ -100,7 +39,7 @@ fn quadratic_map(p: [f64; 3]) -> Jet {
 fn round_trip_error(map: &Map, kind: WarpKind, grad_transform: Option<fn(&mut DeformedIp)>) -> f64 {
     let h = 0.08;
     let pts = ball_lattice(h);
-    let mut ips = deform(&pts, map);
+    let mut ips = deformed_ips(&pts, map);
     if let Some(t) = grad_transform {
         ips.iter_mut().for_each(t);
     }
@@ -195,7 +134,7 @@ fn newton_jacobian_matches_finite_differences() {
 fn rest_state_maps_every_kind_to_the_identity_and_far_points_to_empty() {
     let pts = ball_lattice(0.1);
     let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let ips = deform(&pts, &move |p| (p, eye, [[[0.0; 3]; 3]; 3]));
+    let ips = deformed_ips(&pts, &move |p| (p, eye, [[[0.0; 3]; 3]; 3]));
     for kind in WarpKind::ALL {
         let warp = Warp::new(&ips, 0.1, WarpOptions::with_kind(kind)).unwrap();
         for p in [[0.1234, -0.5, 0.3], [0.0, 0.0, 0.0], [0.7, 0.1, 0.66]] {
@@ -205,6 +144,7 @@ fn rest_state_maps_every_kind_to_the_identity_and_far_points_to_empty() {
         // Beyond reach of every IP: empty, never the origin.
         assert_eq!(warp.warp(&Point3::new(1.3, 0.0, 0.0)), None);
         assert_eq!(warp.warp(&Point3::new(50.0, 0.0, 0.0)), None);
+        assert_eq!(warp.candidate_count(&Point3::new(50.0, 0.0, 0.0)), 0);
     }
 }
 
@@ -212,7 +152,7 @@ fn rest_state_maps_every_kind_to_the_identity_and_far_points_to_empty() {
 fn nearest_search_agrees_with_brute_force() {
     let pts = ball_lattice(0.13);
     let tw = twist(1.0);
-    let ips = deform(&pts, &tw);
+    let ips = deformed_ips(&pts, &tw);
     let warp = Warp::new(&ips, 0.13, WarpOptions::default()).unwrap();
     let hash = &warp.hash;
     for i in 0..200 {
@@ -238,6 +178,7 @@ fn nearest_search_agrees_with_brute_force() {
         let got: Vec<f64> = near[..n].iter().map(|v| v.1).collect();
         // Selection runs in f32: equal up to f32 rounding of the squared distances.
         assert_eq!(got.len(), brute.len(), "at {p:?}");
+        assert!(warp.candidate_count(&Point3::from(p)) >= n);
         for (g, b) in got.iter().zip(&brute) {
             assert!(
                 (g - b).abs() <= 1e-6 * r * r,
@@ -287,63 +228,6 @@ fn deformer_matches_the_model_layout_and_the_rigid_frame() {
     // Too many coordinates is an error, not a panic.
     state.z = vec![0.0; elastic + 1];
     assert!(Deformer::new(&model).deform(&state).is_err());
-}
-
-/// Throughput of each warp on a Spot-sized problem (≈14k IPs in a ball, twist 60° over the
-/// height, samples inside the object), all threads. Run with
-/// `cargo test --release -p pienerf-runtime --lib bench_warp_throughput -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn bench_warp_throughput() {
-    let h = 0.066;
-    let pts = ball_lattice(h);
-    let tw = twist(std::f64::consts::FRAC_PI_3 / 2.0);
-    let ips = deform(&pts, &tw);
-    // Samples along parallel rays through the deformed ball, as a renderer takes them
-    // (step h/8, ray spacing h/2), kept where they are inside the object.
-    let mut samples: Vec<Point3<f64>> = Vec::new();
-    let n = (2.0 / (0.5 * h)) as i32;
-    for i in 0..n {
-        for j in 0..n {
-            let (x, y) = (
-                -1.0 + (i as f64 + 0.5) * 0.5 * h,
-                -1.0 + (j as f64 + 0.5) * 0.5 * h,
-            );
-            let mut z = -1.0;
-            while z < 1.0 {
-                if x * x + y * y + z * z < 0.95 {
-                    samples.push(Point3::new(x, y, z));
-                }
-                z += h / 8.0;
-            }
-        }
-    }
-    for kind in WarpKind::ALL {
-        let t = std::time::Instant::now();
-        let warp = Warp::new(&ips, h, WarpOptions::with_kind(kind)).unwrap();
-        let build = t.elapsed().as_secs_f64();
-        let t = std::time::Instant::now();
-        let hits: usize = samples
-            .par_chunks(4096)
-            .map(|c| c.iter().filter(|x| warp.warp(x).is_some()).count())
-            .sum();
-        let secs = t.elapsed().as_secs_f64();
-        let hash = &warp.hash;
-        let scanned: usize = samples[..10_000]
-            .iter()
-            .filter_map(|x| hash.grid.layout().flat_of([x.x, x.y, x.z]))
-            .map(|c| hash.grid.entries(c).len())
-            .sum();
-        eprintln!(
-            "{:9} {} IPs, {:.1} candidates/query: build {:.1} ms, {:.2} M points/s on {} threads ({hits} explained)",
-            kind.name(),
-            ips.len(),
-            scanned as f64 / 1e4,
-            build * 1e3,
-            samples.len() as f64 / secs / 1e6,
-            rayon::current_num_threads()
-        );
-    }
 }
 
 #[test]

@@ -5,7 +5,7 @@ use pienerf_precompute::meshless::kernels::KernelOptions;
 use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::pipeline::{self, BuildOptions, BuildReport};
 use pienerf_precompute::sampling::PinBox;
-use pienerf_tests::{STEEL, max_relative_error, write_box_obj};
+use pienerf_tests::{STEEL, max_relative_error, spot_obj, write_box_obj};
 
 fn build(scene: &std::path::Path, modes: usize, pins: Vec<PinBox>) -> BuildReport {
     let out = tempfile::tempdir().unwrap();
@@ -86,9 +86,7 @@ fn free_box_first_six_elastic_frequencies_within_2_percent_and_six_rigid_modes()
 
 #[test]
 fn spot_first_six_elastic_frequencies_within_2_percent() {
-    let scene =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/spot/spot_triangulated.obj");
-    let r = build(&scene, 12, Vec::new());
+    let r = build(&spot_obj(), 12, Vec::new());
     assert_eq!(r.rigid_modes, 6);
     let volume_error = (r.total_volume - 0.7183).abs() / 0.7183;
     assert!(volume_error < 0.01, "IP volume {} m³", r.total_volume);

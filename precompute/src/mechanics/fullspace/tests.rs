@@ -1,5 +1,6 @@
 //! Tests of the full-space model: derivatives against finite differences, the tangent at rest
-//! against K, statics against the linear solve, energy behaviour of the integrators.
+//! against K, statics against the linear solve. The heavy studies (a large load, the energy of
+//! the implicit integrators) are in the `studies` bench of `pienerf-tests`.
 
 use super::*;
 use crate::mechanics::assembly::Operator;
@@ -8,7 +9,6 @@ use crate::meshless::kernels::{self, KernelOptions};
 use crate::meshless::qgmls::{self, Basis};
 use crate::sampling::Material;
 use pienerf_runtime::math::fd::{approximate_gradient, approximate_jacobian, relative_error};
-use pienerf_runtime::sim::dynamics::Integrator;
 
 /// Steel: E = 210 GPa, ν = 0.3, ρ = 7850 kg/m³.
 pub(crate) const STEEL: Material = Material {
@@ -196,98 +196,6 @@ fn small_load_matches_the_linear_solve() {
     );
     assert!(rel <= 1e-3, "nonlinear vs linear {rel:e}");
     assert!(sol.relative_residual <= opts.newton.tolerance);
-}
-
-/// Heavy (about 26 Newton iterations, 15 s on 2 busy cores; measured: 34% tip deflection,
-/// residual 1.6e-11). Run with `cargo test --release -p pienerf-precompute --lib
-/// fullspace -- --ignored`.
-#[test]
-#[ignore]
-fn large_load_converges_to_the_tolerance() {
-    let (ips, kernels, sf) = bar(0.02, 32);
-    let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
-    let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
-    let f = tip_load(&ips, &sf, nl.dofs(), 100.0);
-    let tip = tip_deflection(&ips, &sf, &statics::solve(&k, &f).unwrap());
-    // A load whose linear tip deflection is 40% of the length.
-    let scale = 0.4 * LENGTH / tip;
-    let big: Vec<f64> = f.iter().map(|x| x * scale).collect();
-    let opts = StaticOptions {
-        load_steps: 4,
-        ..StaticOptions::default()
-    };
-    let sol = nl.solve_static(&big, &opts).unwrap();
-    let tip_nl = tip_deflection(&ips, &sf, &sol.q);
-    let residual = norm(
-        &nl.force(&sol.q)
-            .iter()
-            .zip(&big)
-            .map(|(a, b)| a - b)
-            .collect::<Vec<_>>(),
-    ) / norm(&big);
-    eprintln!(
-        "large load: tip {tip_nl:.4} m ({:.1}% of L), {} increments, {} iterations, \
-         residual {residual:.2e}",
-        100.0 * tip_nl / LENGTH,
-        sol.solved_increments(),
-        sol.iterations()
-    );
-    assert!(residual <= opts.newton.tolerance, "residual {residual:e}");
-    assert!(tip_nl >= 0.2 * LENGTH, "tip deflection {tip_nl}");
-    // Geometric stiffening: less than the linear 40%.
-    assert!(tip_nl < 0.4 * LENGTH);
-}
-
-/// Heavy (20 implicit steps, 15 s on 2 busy cores; measured: Newmark drift 1.6e-3, backward
-/// Euler keeps 3.9% of the energy). Run with `--ignored` as above.
-#[test]
-#[ignore]
-fn newmark_conserves_and_backward_euler_dissipates_energy() {
-    let (ips, kernels, sf) = bar(0.02, 32);
-    let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
-    let k = assembly::assemble(Operator::Stiffness, &ips, &kernels, &sf);
-    let m = assembly::assemble(Operator::Mass, &ips, &kernels, &sf);
-    let f = tip_load(&ips, &sf, nl.dofs(), 2e4);
-    let q0 = statics::solve(&k, &f).unwrap();
-    let zero = vec![0.0; nl.dofs()];
-    let total = |s: &DynamicState| {
-        let mv = m.mul_vec(&s.v);
-        0.5 * s.v.iter().zip(&mv).map(|(a, b)| a * b).sum::<f64>() + nl.energy(&s.q)
-    };
-    // First bending period ≈ 1.2 ms; 10 steps of 0.1 ms cover most of one.
-    let dt = 1e-4;
-    let opts = NEWTON_OPTIONS;
-    for integrator in [Integrator::Newmark, Integrator::BackwardEuler] {
-        let a = nl.initial_acceleration(&m, &q0, &zero).unwrap();
-        let mut s = DynamicState {
-            q: q0.clone(),
-            v: zero.clone(),
-            a,
-        };
-        let e0 = total(&s);
-        let mut energies = vec![e0];
-        for _ in 0..10 {
-            let (next, report) = nl
-                .step_implicit(&m, &s, dt, &zero, integrator, &opts)
-                .unwrap();
-            assert!(report.relative_residual <= opts.tolerance);
-            s = next;
-            energies.push(total(&s));
-        }
-        let drift = energies.iter().map(|e| (e - e0).abs()).fold(0.0, f64::max) / e0;
-        eprintln!(
-            "{integrator:?}: max |E − E0|/E0 = {drift:.2e}, final {:.4}",
-            energies[10] / e0
-        );
-        match integrator {
-            // Exact conservation holds for linear systems; measured 1.6e-3 here.
-            Integrator::Newmark => assert!(drift < 1e-2, "Newmark drift {drift:e}"),
-            Integrator::BackwardEuler => {
-                assert!(energies.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-9)));
-                assert!(energies[10] < 0.9 * e0);
-            }
-        }
-    }
 }
 
 #[test]

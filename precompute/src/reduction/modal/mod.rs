@@ -50,6 +50,7 @@ use pencil::{factorize_pencil, initial_shift, norm_1, validate_options, validate
 mod deflation;
 mod lanczos;
 mod pencil;
+pub mod testing;
 #[cfg(test)]
 mod tests;
 

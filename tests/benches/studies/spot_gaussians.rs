@@ -1,9 +1,6 @@
 //! A 3DGS capture of Spot for the renderer check (the repository has no real capture): splats
 //! sampled on Spot's surface, area-weighted, with the texture colour, flattened along the
-//! surface normal, written in the Inria PLY layout (REFERENCE §4).
-//!
-//! `SPOT_3DGS=/tmp/warp/spot_3dgs.ply cargo test --release -p pienerf-precompute --test
-//! spot_gaussians -- --ignored` writes the file; render it with
+//! surface normal, written in the Inria PLY layout (REFERENCE §4). Render it with
 //! `pienerf-runtime render MODEL --scene spot_3dgs.ply --orbit 4 -o DIR`.
 
 use std::path::PathBuf;
@@ -13,6 +10,7 @@ use pienerf_runtime::field::RadianceField;
 use pienerf_runtime::field::gaussians::{GaussianField, SH_C0};
 use pienerf_runtime::io::ply::write::write_ply;
 use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType};
+use pienerf_tests::spot_obj;
 
 /// Number of splats.
 const SPLATS: usize = 40_000;
@@ -23,6 +21,7 @@ const FLATNESS: f64 = 0.3;
 /// Splat opacity.
 const OPACITY: f64 = 0.95;
 
+/// The generator's random numbers, uniform in [0, 1).
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
@@ -34,14 +33,10 @@ impl Lcg {
     }
 }
 
-#[test]
-#[ignore]
-fn write_spot_gaussians() {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mesh = pienerf_precompute::import::mesh::obj::read_obj(
-        &root.join("data/spot/spot_triangulated.obj"),
-    )
-    .expect("read Spot");
+/// Writes 40,000 splats on Spot's surface to `$SPOT_3DGS` (default `spot_3dgs.ply` in the
+/// temporary folder) and reads them back.
+pub fn spot_gaussians() {
+    let mesh = pienerf_precompute::import::mesh::obj::read_obj(&spot_obj()).expect("read Spot");
     let out = std::env::var_os("SPOT_3DGS")
         .map(PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join("spot_3dgs.ply"));
@@ -121,5 +116,5 @@ fn write_spot_gaussians() {
     assert_eq!(field.len(), SPLATS);
     let b = field.bbox();
     assert!(b.extent().x > 0.9 && b.extent().y > 1.6, "{b:?}");
-    eprintln!("wrote {} ({SPLATS} splats, σ = {sigma:.4})", out.display());
+    println!("wrote {} ({SPLATS} splats, σ = {sigma:.4})", out.display());
 }
