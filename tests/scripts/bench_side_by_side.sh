@@ -24,12 +24,16 @@ poke() { # label bin_dir model
 }
 
 # Builds alternate so that drifts in machine load hit both.
-build old "$old"
-build new "$new"
-build old2 "$old"
-build new2 "$new"
-# One cubature model (written by the new build) for both runtimes.
-"$new/pienerf-precompute" build "$mesh" -o "$out/spot_cub.h5" --modes 66 --cubature 300 \
+if [ -z "${SKIP_BUILDS:-}" ]; then
+  build old "$old"
+  build new "$new"
+  build old2 "$old"
+  build new2 "$new"
+fi
+# One cubature model for both runtimes, written by the old build: files written by
+# libhdf5 are read by both, while an hdf5-metno (libhdf5 1.10) runtime does not read the string
+# attributes that rust-hdf5 0.7.16 writes (h5py and h5dump do).
+"$old/pienerf-precompute" build "$mesh" -o "$out/spot_cub.h5" --modes 66 --cubature 300 \
   --json >"$out/build_cub.json"
 for i in 1 2; do
   poke "old$i" "$old" "$out/spot_cub.h5"

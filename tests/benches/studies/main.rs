@@ -9,14 +9,9 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
-// The crate root is `studies.rs`, so its modules' files are named: `tests/benches/studies/`.
-#[path = "studies/mechanics.rs"]
 mod mechanics;
-#[path = "studies/reduced.rs"]
 mod reduced;
-#[path = "studies/spot_gaussians.rs"]
 mod spot_gaussians;
-#[path = "studies/stages.rs"]
 mod stages;
 
 use std::process::ExitCode;
