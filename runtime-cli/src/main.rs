@@ -12,6 +12,7 @@ mod simulate;
 use pienerf_runtime::io::{model_h5, pack};
 use pienerf_runtime::{Error, ReducedModel};
 
+mod contact_sheet;
 mod render;
 
 #[derive(Parser)]

@@ -11,6 +11,7 @@ use pienerf_runtime::io::grid_h5;
 use pienerf_runtime::io::trajectory;
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::render::camera::{self, Camera};
+use pienerf_runtime::render::modes;
 use pienerf_runtime::render::{self, Image, RenderOptions, output};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
@@ -28,36 +29,63 @@ pub struct RenderArgs {
     /// The radiance field to draw: a radiance grid .h5 (from `pienerf-precompute voxelize`) or
     /// a 3D Gaussian splatting .ply (Inria layout). Meshes and point clouds need the precompute.
     #[arg(long)]
-    scene: PathBuf,
+    pub scene: PathBuf,
     /// A trajectory .h5 from `simulate`: one frame per state (default: the rest state only).
     #[arg(long)]
-    trajectory: Option<PathBuf>,
+    pub trajectory: Option<PathBuf>,
+    /// Animate mode K oscillating (modes count the rigid ones first: a free body's first
+    /// elastic mode is 6), or `all`: a contact sheet PNG with one tile per elastic mode at its
+    /// peak, labelled with its frequency.
+    #[arg(long, conflicts_with = "trajectory", value_parser = parse_mode)]
+    pub mode: Option<ModeArg>,
+    /// Peak displacement of a mode, as a fraction of the object size.
+    #[arg(long, default_value_t = modes::DEFAULT_AMPLITUDE, requires = "mode")]
+    pub amplitude: f64,
+    /// Oscillation cycles of a mode animation (16 frames each, from rest back to rest).
+    #[arg(long, default_value_t = 1, requires = "mode")]
+    pub cycles: usize,
     /// Cameras from a NeRF transforms.json (camera_angle_x, frames[].transform_matrix).
     #[arg(long, conflicts_with = "orbit")]
-    camera: Option<PathBuf>,
+    pub camera: Option<PathBuf>,
     /// N cameras on an orbit around the object [default: 1].
     #[arg(long)]
-    orbit: Option<usize>,
+    pub orbit: Option<usize>,
     /// Image width and height in pixels.
     #[arg(long, num_args = 2, value_names = ["W", "H"], default_values_t = [DEFAULT_SIZE, DEFAULT_SIZE])]
-    size: Vec<usize>,
+    pub size: Vec<usize>,
     /// How rays are warped into rest space.
     #[arg(long, default_value = "quadratic", value_parser = parse_warp)]
-    warp: WarpKind,
+    pub warp: WarpKind,
     /// Output: a directory of PNGs (frame_FFFF_view_VVV.png), or an animated .gif.
     #[arg(short, long)]
-    output: PathBuf,
+    pub output: PathBuf,
     /// Print a JSON summary on standard output.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 fn parse_warp(s: &str) -> Result<WarpKind, String> {
     s.parse()
 }
 
+/// `--mode K` or `--mode all`.
+#[derive(Clone, Copy, Debug)]
+pub enum ModeArg {
+    One(usize),
+    All,
+}
+
+fn parse_mode(s: &str) -> Result<ModeArg, String> {
+    if s == "all" {
+        return Ok(ModeArg::All);
+    }
+    s.parse()
+        .map(ModeArg::One)
+        .map_err(|_| format!("{s:?} is neither a mode index nor `all`"))
+}
+
 /// Loads a scene the runtime can read without the precompute, with its density multiplier.
-fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
+pub fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("h5") => Ok((Box::new(grid_h5::read_grid(path)?), 1.0)),
         Some("ply") => {
@@ -74,7 +102,7 @@ fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
     }
 }
 
-fn cameras(
+pub fn cameras(
     args: &RenderArgs,
     field: &dyn RadianceField,
     w: usize,
@@ -92,6 +120,15 @@ fn cameras(
 }
 
 fn states(args: &RenderArgs, model: &ReducedModel) -> Result<Vec<State>, Error> {
+    if let Some(ModeArg::One(k)) = args.mode {
+        return modes::oscillation(
+            model,
+            k,
+            args.amplitude,
+            modes::DEFAULT_FRAMES_PER_CYCLE,
+            args.cycles,
+        );
+    }
     match &args.trajectory {
         Some(p) => {
             let t = trajectory::read(p)?;
@@ -128,6 +165,9 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     let [w, h] = [args.size[0], args.size[1]];
     if !(1..=MAX_SIZE).contains(&w) || !(1..=MAX_SIZE).contains(&h) {
         return Err(Error::Other(format!("--size {w} {h}: each must be in 1..={MAX_SIZE}")).into());
+    }
+    if let Some(ModeArg::All) = args.mode {
+        return crate::contact_sheet::run(args, model);
     }
     let gif = args.output.extension().and_then(|e| e.to_str()) == Some("gif");
     check_output(&args.output, gif)?;

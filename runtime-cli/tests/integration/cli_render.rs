@@ -188,3 +188,79 @@ fn render_rejects_bad_input_with_one_line_and_exit_2() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn render_mode_animates_one_mode_and_all_makes_a_contact_sheet() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (model, grid) = fixtures(dir.path());
+    let frames = dir.path().join("mode6");
+    let o = runtime(&[
+        "render",
+        &model,
+        "--scene",
+        &grid,
+        "--mode",
+        "6",
+        "--cycles",
+        "2",
+        "--size",
+        "24",
+        "16",
+        "-o",
+        frames.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        v["frames"], 33,
+        "16 frames per cycle, two cycles, back to rest"
+    );
+    let sheet = dir.path().join("sheet.png");
+    let o = runtime(&[
+        "render",
+        &model,
+        "--scene",
+        &grid,
+        "--mode",
+        "all",
+        "--size",
+        "24",
+        "16",
+        "-o",
+        sheet.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        v["modes"], 2,
+        "the synthetic model has 8 modes, 6 of them rigid"
+    );
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&sheet).unwrap(),
+    ));
+    let info = decoder.read_info().unwrap().info().clone();
+    assert_eq!((info.width, info.height), (2 * 24, 16 + 22));
+    let out = dir.path().join("x.gif");
+    let out = out.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["--mode", "3"], "rigid"),
+        (vec!["--mode", "8"], "elastic modes are 6..=7"),
+        (vec!["--mode", "6", "--amplitude=-1"], "--amplitude"),
+    ] {
+        let mut all = vec!["render", &model, "--scene", &grid, "-o", out];
+        all.extend(args.iter().copied());
+        let o = runtime(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    let o = runtime(&[
+        "render", &model, "--scene", &grid, "--mode", "all", "-o", out,
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains(".png contact sheet"));
+}

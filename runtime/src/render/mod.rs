@@ -15,6 +15,7 @@
 //! Images are row-major from the top row, `rgb[(j·W + i)·3 + c]` in [0, 1].
 
 pub mod camera;
+pub mod modes;
 
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;

@@ -5,3 +5,4 @@ mod cubature;
 mod dynamics;
 mod frequencies;
 mod h5_interop;
+mod mode_shapes;
