@@ -102,3 +102,108 @@ fn usage_errors_exit_2() {
     let o = precompute(&["no-such-command"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// Decodes a PNG into (width, height, RGB bytes).
+fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
+    let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf)
+}
+
+/// Distinct pixel values inside the rectangle `[x0, x1) × [y0, y1)`.
+fn distinct_colours(rgb: &[u8], width: u32, (x0, y0, x1, y1): (u32, u32, u32, u32)) -> usize {
+    let mut seen = std::collections::HashSet::new();
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let i = 3 * (y * width + x) as usize;
+            seen.insert([rgb[i], rgb[i + 1], rgb[i + 2]]);
+        }
+    }
+    seen.len()
+}
+
+fn assert_plot_has_its_panels(png_path: &Path) {
+    use pienerf_precompute::inspect::plot::{HEIGHT, PANELS, WIDTH};
+    let (w, h, rgb) = decode_png(png_path);
+    assert_eq!((w, h), (WIDTH, HEIGHT));
+    assert!(
+        distinct_colours(&rgb, w, (0, 0, w, h)) > 10,
+        "background is one colour"
+    );
+    for (name, x0, y0, x1, y1) in PANELS {
+        let n = distinct_colours(&rgb, w, (x0, y0, x1, y1));
+        assert!(n > 5, "panel {name} is (nearly) uniform: {n} colours");
+    }
+}
+
+#[test]
+fn inspect_plot_writes_a_png_with_its_panels() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    // A real model (kernels in the file) from a small box.
+    let obj = dir.path().join("box.obj");
+    pienerf_precompute::import::mesh::TriangleMesh::cuboid([0.0; 3], [0.4, 0.3, 0.2])
+        .write_obj(&obj)
+        .unwrap();
+    let model = dir.path().join("box.h5");
+    let o = precompute(&[
+        "build",
+        obj.to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+        "--ip-spacing",
+        "0.04",
+        "--kernels",
+        "20",
+        "--modes",
+        "9",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("box.png");
+    let o = precompute(&[
+        "inspect",
+        model.to_str().unwrap(),
+        "--plot",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains(&format!("wrote {}", out.display())), "{text}");
+    assert_plot_has_its_panels(&out);
+    if let Ok(keep) = std::env::var("PIENERF_KEEP_PLOT") {
+        std::fs::copy(&out, keep).unwrap();
+    }
+
+    // A model without full-space data (no kernels): IPs only, JSON names the plot.
+    let bare = dir.path().join("bare.h5");
+    model_h5::write_model(&bare, &synthetic(40, 9, 6), None).unwrap();
+    let out = dir.path().join("bare.png");
+    let o = precompute(&[
+        "inspect",
+        bare.to_str().unwrap(),
+        "--json",
+        "--plot",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["plot"], out.to_str().unwrap());
+    assert_plot_has_its_panels(&out);
+
+    // A directory as the output: one line, exit 2, nothing left behind.
+    let o = precompute(&[
+        "inspect",
+        bare.to_str().unwrap(),
+        "--plot",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(err.contains(dir.path().to_str().unwrap()), "{err}");
+}

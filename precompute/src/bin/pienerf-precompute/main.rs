@@ -49,6 +49,10 @@ enum Command {
         /// Print a machine-readable JSON summary instead of text.
         #[arg(long)]
         json: bool,
+        /// Also draw the model into a PNG: spectrum, counts, and three views of the IPs
+        /// coloured by volume with the kernels and their supports.
+        #[arg(long, value_name = "OUT.png")]
+        plot: Option<PathBuf>,
     },
     /// Warp-fidelity benchmark: an analytic deformation projected onto the model's Q-GMLS
     /// space, rendered with a warp, scored against the analytic inverse map.
@@ -217,12 +221,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {} ({x}×{y}×{z} cells)", output.display());
         }
         Command::DeformBench(args) => deform_bench::run_cli(&args)?,
-        Command::Inspect { model, json } => {
+        Command::Inspect { model, json, plot } => {
             let summary = inspect::load(&model)?;
+            if let Some(out) = &plot {
+                inspect::plot::write_png(&summary, None, out)?;
+            }
             if json {
-                println!("{}", serde_json::to_string_pretty(&summary.to_json())?);
+                let mut v = summary.to_json();
+                if let Some(out) = &plot {
+                    v["plot"] = serde_json::json!(out.display().to_string());
+                }
+                println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 print!("{}", summary.to_text());
+                if let Some(out) = &plot {
+                    println!("wrote {}", out.display());
+                }
             }
         }
     }

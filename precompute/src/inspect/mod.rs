@@ -1,5 +1,7 @@
 //! `inspect`: a readable (or JSON) summary of a model file.
 
+pub mod plot;
+
 use std::path::Path;
 
 use pienerf_runtime::ReducedModel;
