@@ -80,7 +80,11 @@ pub fn read_grid(path: &Path) -> Result<RadianceGrid> {
 }
 
 /// Reads any numeric dataset (f32, f64 as numpy writes by default, integers) as f32.
+/// f32 data (what `write_grid` stores) is read directly; other types go through f64.
 fn read_as_f32(path: &Path, ds: &H5Dataset, name: &str) -> Result<Vec<f32>> {
+    if let Ok(values) = ds.read_numeric_as::<f32>() {
+        return Ok(values);
+    }
     let values = ds
         .read_numeric_as::<f64>()
         .map_err(|e| Error::format(path, format!("/{name}: {}", one_line(&e))))?;
