@@ -3,7 +3,7 @@
 //! `info` reads a model from either file form (`.h5` or the `.pien` pack) and summarises it;
 //! `pack` converts a `model.h5` into the compact `.pien` pack read by builds without HDF5.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -47,13 +47,6 @@ enum Command {
     Render(render::RenderArgs),
 }
 
-fn load(path: &Path) -> Result<ReducedModel, Error> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("pien") => pack::read(path),
-        _ => model_h5::read_model(path),
-    }
-}
-
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -75,7 +68,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Info { model, json } => {
-            let m = load(&model)?;
+            let m = ReducedModel::load(&model)?;
             let bytes =
                 4 * (m.modes.displacement.len() + m.modes.gradient.len() + m.modes.hessian.len());
             if json {
@@ -110,15 +103,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Simulate(args) => {
-            let m = load(&args.model)?;
-            simulate::run(args, &m)?;
+            let m = ReducedModel::load(&args.model)?;
+            simulate::run(args, m)?;
         }
         Command::Pack { model, output } => {
             let m = model_h5::read_model(&model)?;
             pack::write(&output, &m)?;
             println!("wrote {}", output.display());
         }
-        Command::Render(args) => render::run(&args, &load(&args.model)?)?,
+        Command::Render(args) => render::run(&args, &ReducedModel::load(&args.model)?)?,
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `pienerf-runtime simulate`: step a reduced model and write its trajectory.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
@@ -165,19 +166,22 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
             reuse_tangent: !args.exact_newton,
             ..NewtonOptions::default()
         },
+        ..SimulationOptions::default()
     })
 }
 
 /// Runs the command on a loaded model.
-pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
-    let opts = options(&args, model)?;
+pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
+    let opts = options(&args, &model)?;
     let integrator = opts.integrator;
-    let mut sim = Simulator::new(model, opts).map_err(|e| bad(&args.model, e))?;
+    let mut sim =
+        Simulator::new(Arc::new(model), opts).map_err(|e| bad(&args.model, e.to_string()))?;
     sim.set_rigid(
         vec3(&args.position),
         vec3(&args.velocity).unwrap_or([0.0; 3]),
         vec3(&args.spin).unwrap_or([0.0; 3]),
-    );
+    )
+    .map_err(|e| bad(&args.model, e.to_string()))?;
     let mut traj = Trajectory {
         model: args.model.display().to_string(),
         integrator: integrator.name().into(),

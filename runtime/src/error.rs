@@ -1,4 +1,4 @@
-//! Errors of the runtime library.
+//! Errors of the runtime library: one enum, [`Error`], for every fallible call.
 
 use std::path::PathBuf;
 
@@ -28,6 +28,21 @@ pub enum Error {
         #[source]
         source: rust_hdf5::Hdf5Error,
     },
+    /// A model whose arrays or values are inconsistent (see `ReducedModel::validate`).
+    #[error("invalid model: {0}")]
+    InvalidModel(String),
+    /// A simulation or rendering setting out of its range.
+    #[error("invalid option: {0}")]
+    InvalidOption(String),
+    /// A solver that did not converge.
+    #[error("numerical failure: {0}")]
+    Numerical(String),
+    /// A load or query at a point that is not a finite position.
+    #[error("invalid point {0:?}: not finite")]
+    InvalidPoint([f64; 3]),
+    /// A grab handle that does not name a current grab.
+    #[error("no grab with id {0}")]
+    UnknownGrab(u64),
     #[error("{0}")]
     Other(String),
 }

@@ -57,7 +57,7 @@ pub struct FullSpace {
 /// Writes `model` (and, when given, the full-space data) to `path` atomically.
 pub fn write_model(path: &Path, model: &ReducedModel, full: Option<&FullSpace>) -> Result<()> {
     model
-        .validate()
+        .check()
         .map_err(|reason| Error::invalid(path, reason))?;
     h5::write_atomically(path, |file| {
         write_contents(file, model, full).map_err(h5err(path))
@@ -397,7 +397,7 @@ pub fn read_model(path: &Path) -> Result<ReducedModel> {
         rigid,
     };
     model
-        .validate()
+        .check()
         .map_err(|reason| Error::invalid(path, reason))?;
     Ok(model)
 }

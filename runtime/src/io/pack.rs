@@ -59,7 +59,7 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<ReducedModel> {
         return Err(Error::invalid(path, "header and body versions differ"));
     }
     model
-        .validate()
+        .check()
         .map_err(|reason| Error::invalid(path, reason))?;
     Ok(model)
 }
@@ -67,7 +67,7 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<ReducedModel> {
 /// Writes a pack to `path` atomically (temporary sibling + rename).
 pub fn write(path: &Path, model: &ReducedModel) -> Result<()> {
     model
-        .validate()
+        .check()
         .map_err(|reason| Error::invalid(path, reason))?;
     let bytes = to_bytes(model)?;
     crate::io::atomic::write_bytes(path, &bytes).map_err(|e| Error::io(path, e))

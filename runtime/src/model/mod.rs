@@ -21,6 +21,8 @@ use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
+
 /// The version of the model layout (HDF5 schema and `.pien` pack) that this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 
@@ -205,8 +207,34 @@ pub struct ReducedModel {
 }
 
 impl ReducedModel {
-    /// Checks that every array has the length its counts imply and that values are finite.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Reads a model by the file's extension: `.pien` (the compact pack, always available) or
+    /// `.h5` (needs the `hdf5` feature). Errors name the path.
+    pub fn load(path: impl AsRef<std::path::Path>) -> Result<ReducedModel> {
+        let path = path.as_ref();
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("pien") => crate::io::pack::read(path),
+            #[cfg(feature = "hdf5")]
+            Some("h5") => crate::io::model_h5::read_model(path),
+            #[cfg(not(feature = "hdf5"))]
+            Some("h5") => Err(Error::invalid(
+                path,
+                "this build reads no HDF5 (built without the `hdf5` feature): use the .pien pack",
+            )),
+            _ => Err(Error::invalid(
+                path,
+                "unknown model file: expected a .pien pack or a model .h5",
+            )),
+        }
+    }
+
+    /// Checks that every array has the length its counts imply and that values are finite
+    /// ([`Error::InvalidModel`] naming the first problem).
+    pub fn validate(&self) -> Result<()> {
+        self.check().map_err(Error::InvalidModel)
+    }
+
+    /// [`ReducedModel::validate`]'s check, with the bare reason (readers prefix the path).
+    pub(crate) fn check(&self) -> std::result::Result<(), String> {
         let n = self.ips.len();
         let r = self.modes.count();
         let ips = &self.ips;
@@ -339,7 +367,7 @@ mod tests {
         let mut m = testing::synthetic(20, 8, 1);
         m.validate().unwrap();
         m.ips.volume.pop();
-        assert!(m.validate().unwrap_err().contains("ips/volume"));
+        assert!(m.validate().unwrap_err().to_string().contains("ips/volume"));
         let mut m = testing::synthetic(20, 8, 1);
         m.modes.gradient[3] = f32::NAN;
         assert!(m.validate().is_err());

@@ -27,7 +27,8 @@
 use nalgebra::{Const, DMatrix, DVector, Dyn, Matrix3, OMatrix, SMatrix};
 use rayon::prelude::*;
 
-use crate::model::ReducedModel;
+use crate::error::{Error, Result};
+use crate::model::{ModeData, ReducedModel};
 use crate::sim::material::{
     CuboidPoint, LocalKinematics, MaterialModel, cofactor_derivative, flatten, local_response,
     quadratic_gradient_coefficient, triple_product_matrix, unflatten,
@@ -42,6 +43,14 @@ const TANGENT_CHUNK: usize = 64;
 /// IPs per parallel task of the force evaluation.
 const FORCE_CHUNK: usize = 256;
 
+/// The ranges `[c·len, min((c+1)·len, n))` as a parallel iterator in order: sums over them
+/// collected and added in order are deterministic whatever the thread count.
+fn chunks(n: usize, len: usize) -> impl IndexedParallelIterator<Item = std::ops::Range<usize>> {
+    (0..n.div_ceil(len))
+        .into_par_iter()
+        .map(move |c| c * len..((c + 1) * len).min(n))
+}
+
 /// Which IPs carry the nonlinear energy.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Quadrature {
@@ -52,8 +61,11 @@ pub enum Quadrature {
 }
 
 /// The reduced internal-force evaluator of one model and material.
-pub struct ReducedForces<'m> {
-    model: &'m ReducedModel,
+pub struct ReducedForces {
+    /// Number of IPs of the model.
+    ips: usize,
+    /// Whether the quadrature points are all the model's IPs in order (weight 1).
+    all_ips: bool,
     material: MaterialModel,
     /// Number of elastic coordinates r.
     r: usize,
@@ -87,28 +99,34 @@ struct IpModes<'a> {
     h: &'a [f32],
 }
 
-impl<'m> ReducedForces<'m> {
+impl ReducedForces {
     /// Sets up the forces on the first `r` elastic modes of `model` (all of them when `None`).
+    /// The evaluator copies what it needs (the quadrature points' mode data, packed) and keeps
+    /// no reference to the model.
     pub fn new(
-        model: &'m ReducedModel,
+        model: &ReducedModel,
         material: MaterialModel,
         r: Option<usize>,
         quadrature: Quadrature,
-    ) -> Result<Self, String> {
+    ) -> Result<Self> {
         let first = model.modes.rigid_modes;
         let elastic = model.modes.count() - first;
         let r = r.unwrap_or(elastic);
         if r == 0 || r > elastic {
-            return Err(format!(
+            return Err(Error::InvalidOption(format!(
                 "{r} elastic modes requested, the model has {elastic}"
-            ));
+            )));
         }
         let n = model.ips.len();
+        let all_ips = matches!(quadrature, Quadrature::AllIps);
         let (points, weights) = match quadrature {
             Quadrature::AllIps => ((0..n as u32).collect(), vec![1.0; n]),
             Quadrature::Weighted { ips, weights } => {
-                if ips.len() != weights.len() || ips.iter().any(|&i| i as usize >= n) {
-                    return Err("cubature indices and weights do not match the model".into());
+                let valid = weights.iter().all(|w| w.is_finite() && *w >= 0.0);
+                if ips.len() != weights.len() || ips.iter().any(|&i| i as usize >= n) || !valid {
+                    return Err(Error::InvalidOption(
+                        "cubature indices and weights do not match the model".into(),
+                    ));
                 }
                 (ips, weights)
             }
@@ -123,7 +141,8 @@ impl<'m> ReducedForces<'m> {
             })
             .collect();
         let mut forces = ReducedForces {
-            model,
+            ips: n,
+            all_ips,
             material,
             r,
             first,
@@ -133,8 +152,8 @@ impl<'m> ReducedForces<'m> {
             packed: Vec::new(),
             k_d: DMatrix::zeros(r, r),
         };
-        forces.k_d = forces.quadratic_part();
-        forces.packed = forces.pack();
+        forces.k_d = forces.quadratic_part(&model.modes);
+        forces.packed = forces.pack(&model.modes);
         Ok(forces)
     }
 
@@ -153,8 +172,7 @@ impl<'m> ReducedForces<'m> {
         self.material
     }
 
-    fn modes_of(&self, k: usize) -> IpModes<'_> {
-        let modes = &self.model.modes;
+    fn modes_of<'a>(&self, modes: &'a ModeData, k: usize) -> IpModes<'a> {
         let used = self.first..self.first + self.r;
         IpModes {
             g: modes.gradients(k, used.clone()),
@@ -162,10 +180,10 @@ impl<'m> ReducedForces<'m> {
         }
     }
 
-    fn pack(&self) -> Vec<f32> {
+    fn pack(&self, modes: &ModeData) -> Vec<f32> {
         let mut out = Vec::with_capacity(self.points.len() * self.r * PACKED);
         for &k in &self.points {
-            let m = self.modes_of(k as usize);
+            let m = self.modes_of(modes, k as usize);
             for (g, h) in m.g.chunks_exact(9).zip(m.h.chunks_exact(27)) {
                 out.extend_from_slice(g);
                 out.extend_from_slice(h);
@@ -181,32 +199,30 @@ impl<'m> ReducedForces<'m> {
     }
 
     /// `K_D = Σ_k c_D Σ_l h_l² H_{·,l}ᵀ H_{·,l}` over all IPs.
-    fn quadratic_part(&self) -> DMatrix<f64> {
+    fn quadratic_part(&self, modes: &ModeData) -> DMatrix<f64> {
         let r = self.r;
-        let n = self.model.ips.len();
-        (0..n)
-            .into_par_iter()
-            .fold(
-                || DMatrix::<f64>::zeros(r, r),
-                |mut acc, k| {
+        let partial: Vec<DMatrix<f64>> = chunks(self.ips, FORCE_CHUNK)
+            .map(|chunk| {
+                let mut acc = DMatrix::<f64>::zeros(r, r);
+                // Rows: the 9 entries D_l[c][j] of every mode.
+                let mut hl = DMatrix::<f64>::zeros(9, r);
+                for k in chunk {
                     let p = &self.cuboids[k];
                     let cd = quadratic_gradient_coefficient(self.material, p);
-                    let m = self.modes_of(k);
+                    let m = self.modes_of(modes, k);
                     for l in 0..3 {
-                        let w = cd * p.extent_sq[l];
-                        // Rows: the 9 entries D_l[c][j] of every mode.
-                        let mut hl = DMatrix::<f64>::zeros(9, r);
                         for mode in 0..r {
                             for cj in 0..9 {
                                 hl[(cj, mode)] = m.h[mode * 27 + 3 * cj + l] as f64;
                             }
                         }
-                        acc.gemm_tr(w, &hl, &hl, 1.0);
+                        acc.gemm_tr(cd * p.extent_sq[l], &hl, &hl, 1.0);
                     }
-                    acc
-                },
-            )
-            .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
+                }
+                acc
+            })
+            .collect();
+        partial.iter().fold(DMatrix::zeros(r, r), |a, b| a + b)
     }
 
     /// `H = F − I` and the D_l at quadrature point i.
@@ -221,16 +237,19 @@ impl<'m> ReducedForces<'m> {
     /// Energy only (for line searches).
     pub fn energy(&self, z: &[f64]) -> f64 {
         self.check(z);
-        let nonlinear: f64 = (0..self.points.len())
-            .into_par_iter()
-            .with_min_len(FORCE_CHUNK)
-            .map(|i| {
-                let (k, w) = (self.points[i] as usize, self.weights[i]);
-                let (h, d) = self.kinematics(i, z);
-                let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
-                w * local_response(self.material, &self.cuboids[k], &kin, false).energy
+        let partial: Vec<f64> = chunks(self.points.len(), FORCE_CHUNK)
+            .map(|chunk| {
+                chunk
+                    .map(|i| {
+                        let (k, w) = (self.points[i] as usize, self.weights[i]);
+                        let (h, d) = self.kinematics(i, z);
+                        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
+                        w * local_response(self.material, &self.cuboids[k], &kin, false).energy
+                    })
+                    .sum()
             })
-            .sum();
+            .collect();
+        let nonlinear: f64 = partial.iter().sum();
         let zv = DVector::from_column_slice(z);
         nonlinear + 0.5 * zv.dot(&(&self.k_d * &zv))
     }
@@ -261,24 +280,23 @@ impl<'m> ReducedForces<'m> {
 
     fn nonlinear_force(&self, z: &[f64]) -> (f64, Vec<f64>) {
         let r = self.r;
-        let idx: Vec<usize> = (0..self.points.len()).collect();
-        idx.par_chunks(FORCE_CHUNK)
+        let partial: Vec<(f64, Vec<f64>)> = chunks(self.points.len(), FORCE_CHUNK)
             .map(|chunk| {
                 let mut force = vec![0.0; r];
                 let mut energy = 0.0;
-                for &i in chunk {
+                for i in chunk {
                     let w = self.weights[i];
                     energy += w * self.accumulate_force(i, z, w, &mut force);
                 }
                 (energy, force)
             })
-            .reduce(
-                || (0.0, vec![0.0; r]),
-                |(ea, mut fa), (eb, fb)| {
-                    fa.iter_mut().zip(&fb).for_each(|(a, b)| *a += b);
-                    (ea + eb, fa)
-                },
-            )
+            .collect();
+        let mut total = (0.0, vec![0.0; r]);
+        for (e, f) in &partial {
+            total.0 += e;
+            total.1.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+        }
+        total
     }
 
     /// Adds quadrature point i's weighted force to `force`, returns its (unweighted) energy W.
@@ -310,12 +328,14 @@ impl<'m> ReducedForces<'m> {
     }
 
     /// IP k's own (unweighted) nonlinear energy `W_k` (J) and its force `∂W_k/∂z` (`[r]`), for
-    /// any model IP `k < n` whether or not it is a quadrature point; the quadratic `K_D` part is
-    /// not included. Summed over all IPs and added to [`ReducedForces::quadratic_force`] it gives
-    /// the all-IP force (the per-IP columns a cubature is fitted to).
+    /// any model IP `k < n`; the quadratic `K_D` part is not included. Summed over all IPs and
+    /// added to [`ReducedForces::quadratic_force`] it gives the all-IP force (the per-IP
+    /// columns a cubature is fitted to). Needs an evaluator set up with
+    /// [`Quadrature::AllIps`] (the only one holding every IP's mode data); panics otherwise.
     pub fn ip_force(&self, k: usize, z: &[f64]) -> (f64, DVector<f64>) {
         self.check(z);
-        assert!(k < self.model.ips.len(), "IP index {k} out of range");
+        assert!(self.all_ips, "ip_force needs an all-IP evaluator");
+        assert!(k < self.ips, "IP index {k} out of range");
         let mut force = vec![0.0; self.r];
         let energy = self.accumulate_force(k, z, 1.0, &mut force);
         (energy, DVector::from_vec(force))
@@ -334,22 +354,22 @@ impl<'m> ReducedForces<'m> {
 
     fn nonlinear_tangent(&self, z: &[f64]) -> DMatrix<f64> {
         let r = self.r;
-        let idx: Vec<usize> = (0..self.points.len()).collect();
-        idx.par_chunks(TANGENT_CHUNK)
+        let partial: Vec<DMatrix<f64>> = chunks(self.points.len(), TANGENT_CHUNK)
             .map(|chunk| {
                 let rows = LOCAL_VARS * chunk.len();
                 // bt: r × rows (column = one local variable of one IP, over modes);
                 // tb: rows × r (T·B of each IP, weighted).
                 let mut bt = DMatrix::<f64>::zeros(r, rows);
                 let mut tb = DMatrix::<f64>::zeros(rows, r);
-                for (slot, &i) in chunk.iter().enumerate() {
+                for (slot, i) in chunk.enumerate() {
                     self.local_tangent(i, z, self.weights[i], slot * LOCAL_VARS, &mut bt, &mut tb);
                 }
                 let mut acc = DMatrix::<f64>::zeros(r, r);
                 acc.gemm(1.0, &bt, &tb, 0.0);
                 acc
             })
-            .reduce(|| DMatrix::zeros(r, r), |a, b| a + b)
+            .collect();
+        partial.iter().fold(DMatrix::zeros(r, r), |a, b| a + b)
     }
 
     /// Writes quadrature point i's `B` (transposed, into columns `col..col+LOCAL_VARS` of `bt`)
@@ -616,7 +636,7 @@ mod tests {
             let (hm, d) = f.kinematics(k, &z);
             let fm = hm + Matrix3::identity();
             let h36 = material::hessian(MaterialModel::NeoHookean, &f.cuboids[k], &fm, &d);
-            let modes = f.modes_of(k);
+            let modes = f.modes_of(&m.modes, k);
             let mut b = DMatrix::<f64>::zeros(36, r);
             for mode in 0..r {
                 for i in 0..9 {

@@ -204,8 +204,9 @@ fn steps_per_second(
         quadrature,
         ..Default::default()
     };
-    let mut sim = Simulator::new(model, opts).unwrap();
-    sim.set_rigid(Some([c[0], c[1] + 0.3, c[2]]), [0.0; 3], [0.0, 0.0, 1.0]);
+    let mut sim = Simulator::new(std::sync::Arc::new(model.clone()), opts).unwrap();
+    sim.set_rigid(Some([c[0], c[1] + 0.3, c[2]]), [0.0; 3], [0.0, 0.0, 1.0])
+        .unwrap();
     for _ in 0..10 {
         sim.step();
     }

@@ -153,9 +153,10 @@ fn drop_and_poke(model: &ReducedModel, quadrature: Quadrature) -> Run {
         quadrature,
         ..Default::default()
     };
-    let mut sim = Simulator::new(model, opts).unwrap();
+    let mut sim = Simulator::new(std::sync::Arc::new(model.clone()), opts).unwrap();
     // Dropped from 0.5 m, tilted and spinning slowly.
-    sim.set_rigid(Some([0.2, 0.55, 0.05]), [0.2, 0.0, 0.0], [0.0, 0.0, 1.0]);
+    sim.set_rigid(Some([0.2, 0.55, 0.05]), [0.2, 0.0, 0.0], [0.0, 0.0, 1.0])
+        .unwrap();
     let mut run = Run {
         world: vec![world_positions(model, &sim.state())],
         elastic: vec![elastic_displacements(model, &sim.state())],

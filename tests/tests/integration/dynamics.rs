@@ -88,7 +88,7 @@ fn undamped_newmark_conserves_energy_over_ten_thousand_steps() {
         integrator: Integrator::Newmark,
         ..Default::default()
     };
-    let mut sim = Simulator::new(m, opts).unwrap();
+    let mut sim = Simulator::new(std::sync::Arc::new(m.clone()), opts).unwrap();
     let r = sim.coordinates();
     // An excitation of the first elastic modes: about 1 cm of motion on a 0.4 m bar, well
     // into the nonlinear range (the energy is 2.5 J, against 0.06 J at a tenth of it).
@@ -96,7 +96,7 @@ fn undamped_newmark_conserves_energy_over_ten_thousand_steps() {
     z[0] = 0.01;
     z[1] = -0.0075;
     z[3] = 0.005;
-    sim.set_elastic(&z, &vec![0.0; r]);
+    sim.set_elastic(&z, &vec![0.0; r]).unwrap();
     let e0 = sim.kinetic_energy() + sim.elastic_energy();
     let mut worst: f64 = 0.0;
     for step in 0..10_000 {
@@ -150,9 +150,10 @@ fn a_drop_onto_the_ground_and_large_pokes_at_dt_one_thirtieth_stay_finite() {
             rayleigh: (0.0, 0.002),
             ..Default::default()
         };
-        let mut sim = Simulator::new(m, opts).unwrap();
+        let mut sim = Simulator::new(std::sync::Arc::new(m.clone()), opts).unwrap();
         // Dropped from 1 m above the ground, tumbling.
-        sim.set_rigid(Some([0.2, 1.05, 0.05]), [0.5, 0.0, 0.0], [0.0, 0.0, 2.0]);
+        sim.set_rigid(Some([0.2, 1.05, 0.05]), [0.5, 0.0, 0.0], [0.0, 0.0, 2.0])
+            .unwrap();
         let mut contacts = 0;
         let mut lowest = f64::INFINITY;
         for _ in 0..90 {
@@ -199,7 +200,7 @@ fn a_huge_poke_stays_finite() {
         }],
         ..Default::default()
     };
-    let mut sim = Simulator::new(&b.model, opts).unwrap();
+    let mut sim = Simulator::new(std::sync::Arc::new(b.model.clone()), opts).unwrap();
     for _ in 0..6 {
         sim.step();
         assert!(finite(&sim));

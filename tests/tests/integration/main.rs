@@ -5,4 +5,5 @@ mod cubature;
 mod dynamics;
 mod frequencies;
 mod h5_interop;
+mod live;
 mod mode_shapes;

@@ -5,6 +5,7 @@ use nalgebra::{DVector, Matrix3, Vector3};
 
 use super::step::StepFrame;
 use super::{CONTACT_MARGIN, POKE_IPS, Simulator};
+use crate::error::{Error, Result};
 
 /// A poke resolved to IPs.
 #[derive(Clone, Debug)]
@@ -13,11 +14,13 @@ pub(super) struct ResolvedPoke {
     pub(super) force: Vector3<f64>,
     pub(super) t0: f64,
     pub(super) t1: f64,
+    /// A live force of [`Simulator::apply_force_at`] (always active, removed by
+    /// [`Simulator::clear_forces`]) rather than a poke of the options.
+    pub(super) live: bool,
 }
 
-impl Simulator<'_> {
-    pub(super) fn resolve_pokes(&self) -> Result<Vec<ResolvedPoke>, String> {
-        let ips = &self.model.ips;
+impl Simulator {
+    pub(super) fn resolve_pokes(&self) -> Result<Vec<ResolvedPoke>> {
         self.opts
             .pokes
             .iter()
@@ -27,28 +30,44 @@ impl Simulator<'_> {
                     || p.t1.is_nan()
                     || p.force.iter().chain(&p.point).any(|v| !v.is_finite())
                 {
-                    return Err(format!(
+                    return Err(Error::InvalidOption(format!(
                         "poke at {:?}: needs finite values and T1 > T0",
                         p.point
-                    ));
+                    )));
                 }
-                let target = Vector3::from(p.point);
-                let mut order: Vec<(f64, usize)> = ips
-                    .position
-                    .iter()
-                    .enumerate()
-                    .map(|(k, x)| ((Vector3::from(*x) - target).norm_squared(), k))
-                    .collect();
-                order.sort_by(|a, b| a.0.total_cmp(&b.0));
-                let chosen: Vec<usize> = order.iter().take(POKE_IPS).map(|&(_, k)| k).collect();
-                let total: f64 = chosen.iter().map(|&k| ips.volume[k]).sum();
                 Ok(ResolvedPoke {
-                    ips: chosen.iter().map(|&k| (k, ips.volume[k] / total)).collect(),
+                    ips: self.material_point(p.point),
                     force: Vector3::from(p.force),
                     t0: p.t0,
                     t1: p.t1,
+                    live: false,
                 })
             })
+            .collect()
+    }
+
+    /// The [`POKE_IPS`] IPs nearest to the rest point `point` (scene units) with weights
+    /// proportional to their volumes, summing to 1: the material point a load acts on.
+    /// O(n) in the IPs (a selection, not a sort).
+    pub(super) fn material_point(&self, point: [f64; 3]) -> Vec<(usize, f64)> {
+        let ips = &self.model.ips;
+        let target = Vector3::from(point);
+        let mut order: Vec<(f64, usize)> = ips
+            .position
+            .iter()
+            .enumerate()
+            .map(|(k, x)| ((Vector3::from(*x) - target).norm_squared(), k))
+            .collect();
+        let take = POKE_IPS.min(order.len());
+        if take < order.len() {
+            order.select_nth_unstable_by(take, |a, b| a.0.total_cmp(&b.0));
+        }
+        order.truncate(take);
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let total: f64 = order.iter().map(|&(_, k)| ips.volume[k]).sum();
+        order
+            .iter()
+            .map(|&(_, k)| (k, ips.volume[k] / total))
             .collect()
     }
 

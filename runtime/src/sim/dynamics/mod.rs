@@ -54,23 +54,42 @@
 //! [`EIGEN_FLOOR`]: crate::sim::newton::EIGEN_FLOOR
 //! [`REUSE_CONTRACTION`]: crate::sim::newton::REUSE_CONTRACTION
 //!
+//! # Live loads
+//! Between steps a host may change the loads ([`Simulator::apply_force_at`],
+//! [`Simulator::grab`] / [`Simulator::move_grab`] / [`Simulator::release`],
+//! [`Simulator::set_gravity`], [`Simulator::set_ground`], [`Simulator::set_damping`]); each
+//! takes effect at the next step. A grab is a stiff, damped spring from a material point (the
+//! volume-weighted centroid `x̄` of the [`POKE_IPS`] IPs nearest to the grabbed rest point) to
+//! a target: it adds `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²` to Φ (`x̄_n` at the step's start;
+//! the second term is the implicit form of a dashpot `c ẋ̄`).
+//!
 //! # Layout
 //! The step (Φ, its minimisation, sub-steps) is in `step.rs`, the rigid frame and the IP
-//! positions in `rigid.rs`, pokes and ground contact in `loads.rs`; [`statics`] solves the
-//! reduced equilibrium under a load.
+//! positions in `rigid.rs`, pokes and ground contact in `loads.rs`, the live loads in
+//! `live.rs`, position queries in `query.rs`; [`statics`] solves the reduced equilibrium under
+//! a load.
 
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use std::sync::Arc;
 
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+use crate::error::{Error, Result};
 use crate::model::ReducedModel;
 use crate::model::state::{RigidFrame, State};
 use crate::sim::forces::{Quadrature, ReducedForces};
 use crate::sim::material::MaterialModel;
 use crate::sim::newton::{DenseFactor, NewtonOptions};
 
+use live::Grab;
 use loads::ResolvedPoke;
 use rigid::Rigid;
 
+pub use live::GrabId;
+pub use query::{DeformedPoint, PointBinding};
+
+mod live;
 mod loads;
+mod query;
 mod rigid;
 pub mod statics;
 mod step;
@@ -90,6 +109,13 @@ pub const POKE_IPS: usize = 8;
 pub const ENERGY_GROWTH_LIMIT: f64 = 0.01;
 /// Most halvings of a time step whose Newton iteration fails (2⁴ = 16 sub-steps).
 pub const MAX_SUBSTEP_DEPTH: usize = 4;
+/// Default grab stiffness as a multiple of `m ω₁²` (m the body's mass, ω₁ its lowest elastic
+/// angular frequency): 100 makes the spring's own frequency with the whole mass 10 ω₁, so the
+/// grabbed point follows the target closely while the body deforms.
+pub const GRAB_STIFFNESS: f64 = 100.0;
+/// Damping ratio of a grab's dashpot relative to the spring and the body's mass,
+/// `c = 2 ζ √(k m)`.
+pub const GRAB_DAMPING_RATIO: f64 = 1.0;
 
 /// Time integrator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -164,6 +190,50 @@ pub struct SimulationOptions {
     /// Newton settings of the step's minimisation (tolerance relative to
     /// `max(‖∇Φ(predictor)‖, force scale)`).
     pub newton: NewtonOptions,
+    /// Worker threads of the simulator's own pool; `None` runs in the caller's rayon pool
+    /// (the global one unless the caller installs another).
+    pub threads: Option<usize>,
+    /// Grab spring stiffness, N/m (`None`: [`GRAB_STIFFNESS`] `· m ω₁²`).
+    pub grab_stiffness: Option<f64>,
+}
+
+impl SimulationOptions {
+    /// Checks every setting ([`Error::InvalidOption`] naming the first bad one). Pokes are
+    /// checked against the model by [`Simulator::new`].
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::InvalidOption(what));
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return bad(format!("time step {} is not a positive number", self.dt));
+        }
+        if !self.gravity.iter().all(|g| g.is_finite()) {
+            return bad(format!("gravity {:?} is not finite", self.gravity));
+        }
+        if self.ground.is_some_and(|g| !g.is_finite()) {
+            return bad(format!("ground height {:?} is not finite", self.ground));
+        }
+        let (alpha, beta) = self.rayleigh;
+        if !(alpha.is_finite() && beta.is_finite() && alpha >= 0.0 && beta >= 0.0) {
+            return bad(format!(
+                "damping ({alpha}, {beta}) must be finite and non-negative"
+            ));
+        }
+        if self.modes == Some(0) {
+            return bad("at least one elastic mode is needed".into());
+        }
+        if self.threads == Some(0) {
+            return bad("the thread count must be at least 1".into());
+        }
+        if let Some(k) = self.grab_stiffness
+            && !(k.is_finite() && k > 0.0)
+        {
+            return bad(format!("grab stiffness {k} is not a positive number"));
+        }
+        let n = &self.newton;
+        if !(n.tolerance.is_finite() && n.tolerance > 0.0) || n.max_iterations == 0 {
+            return bad("Newton tolerance must be positive and iterations at least 1".into());
+        }
+        Ok(())
+    }
 }
 
 impl Default for SimulationOptions {
@@ -179,6 +249,8 @@ impl Default for SimulationOptions {
             modes: None,
             quadrature: Quadrature::AllIps,
             newton: NewtonOptions::default(),
+            threads: None,
+            grab_stiffness: None,
         }
     }
 }
@@ -201,15 +273,20 @@ pub struct StepReport {
     pub energy_rejections: usize,
 }
 
-/// The simulator: owns the dynamic state of one model.
-pub struct Simulator<'m> {
-    model: &'m ReducedModel,
-    forces: ReducedForces<'m>,
+/// The simulator: owns the dynamic state of one model, shared through an [`Arc`] so that a
+/// host can keep the model and the simulator side by side (or several simulators of one model).
+pub struct Simulator {
+    model: Arc<ReducedModel>,
+    forces: ReducedForces,
     opts: SimulationOptions,
+    /// The simulator's own worker pool when [`SimulationOptions::threads`] is set.
+    pool: Option<rayon::ThreadPool>,
     free: bool,
     r: usize,
     first: usize,
-    /// Reduced rest tangent K₀ (r×r) and the damping matrix C.
+    /// Reduced rest tangent K₀ (r×r), kept to rebuild the damping matrix.
+    k0: DMatrix<f64>,
+    /// The damping matrix C = α I + β K₀.
     damping: DMatrix<f64>,
     z: DVector<f64>,
     v: DVector<f64>,
@@ -229,27 +306,53 @@ pub struct Simulator<'m> {
     mass_moments: Vec<Vector3<f64>>,
     /// Elastic energy at the current z (J), kept from the last evaluation.
     elastic_energy: f64,
+    /// The options' pokes, then the live forces of [`Simulator::apply_force_at`].
     pokes: Vec<ResolvedPoke>,
+    grabs: Vec<Grab>,
+    next_grab: u64,
+    /// Grab spring stiffness (N/m) and dashpot (N·s/m).
+    grab_stiffness: f64,
+    grab_damping: f64,
     /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
     factor: DenseFactor,
     time: f64,
     steps: usize,
 }
 
-impl<'m> Simulator<'m> {
-    /// Sets up a simulation of `model` at rest.
-    pub fn new(model: &'m ReducedModel, opts: SimulationOptions) -> Result<Self, String> {
-        if !(opts.dt.is_finite() && opts.dt > 0.0) {
-            return Err(format!("time step {} is not a positive number", opts.dt));
-        }
-        let forces = ReducedForces::new(model, opts.material, opts.modes, opts.quadrature.clone())?;
+impl Simulator {
+    /// Sets up a simulation of `model` at rest. Validates the options
+    /// ([`SimulationOptions::validate`]) and the pokes against the model; with
+    /// [`SimulationOptions::threads`] set, builds the simulator's own thread pool.
+    pub fn new(model: Arc<ReducedModel>, opts: SimulationOptions) -> Result<Self> {
+        opts.validate()?;
+        let pool = match opts.threads {
+            Some(n) => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| Error::Other(format!("cannot start {n} threads: {e}")))?,
+            ),
+            None => None,
+        };
+        let setup = || Self::setup(model, opts);
+        let mut sim = match &pool {
+            Some(p) => p.install(setup)?,
+            None => setup()?,
+        };
+        sim.pool = pool;
+        Ok(sim)
+    }
+
+    fn setup(model: Arc<ReducedModel>, opts: SimulationOptions) -> Result<Self> {
+        let forces =
+            ReducedForces::new(&model, opts.material, opts.modes, opts.quadrature.clone())?;
         let r = forces.coordinates();
         let first = model.modes.rigid_modes;
         let free = first == 6;
-        let k0 = forces
-            .evaluate(&vec![0.0; r], true)
-            .tangent
-            .expect("tangent");
+        if free && model.rigid.mass <= 0.0 {
+            return Err(Error::InvalidModel("free body with zero mass".into()));
+        }
+        let k0 = forces.tangent(&vec![0.0; r]);
         let damping = DMatrix::identity(r, r) * opts.rayleigh.0 + &k0 * opts.rayleigh.1;
         let s = model.scale;
         let com = Vector3::from(model.rigid.center_of_mass);
@@ -266,23 +369,19 @@ impl<'m> Simulator<'m> {
                 GROUND_STIFFNESS * (2.0 * ips.mu[k] + ips.lambda[k]) * ips.volume[k].cbrt()
             })
             .collect();
+        let (grab_stiffness, grab_damping) = grab_spring(&model, &k0, opts.grab_stiffness);
         let mut sim = Simulator {
-            model,
             forces,
+            pool: None,
             free,
             r,
             first,
+            k0,
             damping,
             z: DVector::zeros(r),
             v: DVector::zeros(r),
             a: DVector::zeros(r),
-            rigid: Rigid {
-                c: com * s,
-                v: Vector3::zeros(),
-                a: Vector3::zeros(),
-                rotation: UnitQuaternion::identity(),
-                momentum: Vector3::zeros(),
-            },
+            rigid: Rigid::at_rest(com * s),
             body_inertia: Matrix3::from_fn(|i, j| model.rigid.inertia[i][j]),
             offsets,
             ground_stiffness,
@@ -291,14 +390,19 @@ impl<'m> Simulator<'m> {
             mass_moments: Vec::new(),
             elastic_energy: 0.0,
             pokes: Vec::new(),
+            grabs: Vec::new(),
+            next_grab: 0,
+            grab_stiffness,
+            grab_damping,
             factor: DenseFactor::default(),
             time: 0.0,
             steps: 0,
             opts,
+            model,
         };
         sim.mode_reach = (0..r)
             .map(|m| {
-                (0..model.ips.len())
+                (0..sim.model.ips.len())
                     .map(|k| sim.mode_displacement(k, m).norm())
                     .fold(0.0, f64::max)
             })
@@ -306,21 +410,31 @@ impl<'m> Simulator<'m> {
         sim.pokes = sim.resolve_pokes()?;
         sim.mass_moments = (0..r)
             .map(|m| {
-                (0..model.ips.len())
-                    .map(|k| {
-                        sim.mode_displacement(k, m) * (model.ips.density[k] * model.ips.volume[k])
-                    })
+                let ips = &sim.model.ips;
+                (0..ips.len())
+                    .map(|k| sim.mode_displacement(k, m) * (ips.density[k] * ips.volume[k]))
                     .sum()
             })
             .collect();
-        sim.a = sim.acceleration_now();
-        if sim.free {
-            sim.rigid.a = Vector3::from(sim.opts.gravity);
-        }
-        if sim.free && sim.model.rigid.mass <= 0.0 {
-            return Err("free body with zero mass".into());
-        }
+        sim.restart();
         Ok(sim)
+    }
+
+    /// Sets the accelerations consistent with the current state (after setup or a reset).
+    fn restart(&mut self) {
+        self.a = DVector::zeros(self.r);
+        self.a = self.acceleration_now();
+        self.rigid.a = if self.free {
+            Vector3::from(self.opts.gravity)
+        } else {
+            Vector3::zeros()
+        };
+        self.factor.clear();
+    }
+
+    /// The model being simulated.
+    pub fn model(&self) -> &Arc<ReducedModel> {
+        &self.model
     }
 
     fn mode_displacement(&self, k: usize, m: usize) -> Vector3<f64> {
@@ -369,27 +483,52 @@ impl<'m> Simulator<'m> {
         }
     }
 
-    /// Sets the elastic coordinates and velocities (e.g. an initial excitation).
-    pub fn set_elastic(&mut self, z: &[f64], v: &[f64]) {
-        assert!(z.len() == self.r && v.len() == self.r);
+    /// Sets the elastic coordinates and velocities (e.g. an initial excitation); both must
+    /// have [`Simulator::coordinates`] finite values.
+    pub fn set_elastic(&mut self, z: &[f64], v: &[f64]) -> Result<()> {
+        if z.len() != self.r || v.len() != self.r {
+            return Err(Error::InvalidOption(format!(
+                "{} and {} elastic values given, the simulation has {} coordinates",
+                z.len(),
+                v.len(),
+                self.r
+            )));
+        }
+        if !z.iter().chain(v).all(|x| x.is_finite()) {
+            return Err(Error::InvalidOption("elastic state is not finite".into()));
+        }
         self.z = DVector::from_column_slice(z);
         self.v = DVector::from_column_slice(v);
         self.a = DVector::zeros(self.r);
         self.a = self.acceleration_now();
         self.elastic_energy = self.forces.energy(z);
+        self.factor.clear();
+        Ok(())
     }
 
     /// Sets the rigid velocity (m/s) and angular velocity (rad/s), world axes; also places
     /// the centre of mass at `position` (scene units) when given.
-    pub fn set_rigid(&mut self, position: Option<[f64; 3]>, velocity: [f64; 3], angular: [f64; 3]) {
+    /// Ignored for a pinned body; values must be finite.
+    pub fn set_rigid(
+        &mut self,
+        position: Option<[f64; 3]>,
+        velocity: [f64; 3],
+        angular: [f64; 3],
+    ) -> Result<()> {
+        let values = position.iter().flatten().chain(&velocity).chain(&angular);
+        if !values.copied().all(f64::is_finite) {
+            return Err(Error::InvalidOption("rigid state is not finite".into()));
+        }
         if !self.free {
-            return;
+            return Ok(());
         }
         if let Some(p) = position {
             self.rigid.c = Vector3::from(p) * self.model.scale;
         }
         self.rigid.v = Vector3::from(velocity);
         self.rigid.momentum = self.world_inertia() * Vector3::from(angular);
+        self.factor.clear();
+        Ok(())
     }
 
     /// Elastic acceleration from the current z, v under gravity alone: `f_g − C v − f_int`.
@@ -453,7 +592,21 @@ impl<'m> Simulator<'m> {
     }
 
     /// The reduced internal forces in use.
-    pub fn forces(&self) -> &ReducedForces<'m> {
+    pub fn forces(&self) -> &ReducedForces {
         &self.forces
     }
+}
+
+/// The default grab spring `(k, c)`: `k` = [`GRAB_STIFFNESS`] `· m ω₁²` (or the one given),
+/// `c = 2` [`GRAB_DAMPING_RATIO`] `√(k m)`. ω₁² is the smallest diagonal entry of the reduced
+/// rest tangent (the modes are mass-orthonormal); m is the body's mass.
+fn grab_spring(model: &ReducedModel, k0: &DMatrix<f64>, given: Option<f64>) -> (f64, f64) {
+    let mass = model.rigid.mass.max(f64::MIN_POSITIVE);
+    let omega2 = (0..k0.nrows())
+        .map(|i| k0[(i, i)])
+        .filter(|v| *v > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let omega2 = if omega2.is_finite() { omega2 } else { 1.0 };
+    let k = given.unwrap_or(GRAB_STIFFNESS * mass * omega2);
+    (k, 2.0 * GRAB_DAMPING_RATIO * (k * mass).sqrt())
 }

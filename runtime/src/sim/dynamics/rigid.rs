@@ -18,6 +18,19 @@ pub(super) struct Rigid {
     pub(super) momentum: Vector3<f64>,
 }
 
+impl Rigid {
+    /// At rest with the centre of mass at `c` (m).
+    pub(super) fn at_rest(c: Vector3<f64>) -> Self {
+        Rigid {
+            c,
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            rotation: UnitQuaternion::identity(),
+            momentum: Vector3::zeros(),
+        }
+    }
+}
+
 /// Skew-symmetric cross-product matrix `[a]×`.
 fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
@@ -35,7 +48,7 @@ fn left_jacobian(theta: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * a + k * k * b
 }
 
-impl Simulator<'_> {
+impl Simulator {
     pub(super) fn world_inertia(&self) -> Matrix3<f64> {
         let r = self.rigid.rotation.to_rotation_matrix().into_inner();
         r * self.body_inertia * r.transpose()

@@ -3,6 +3,7 @@
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
+use crate::error::{Error, Result};
 use crate::model::ReducedModel;
 use crate::sim::forces::ReducedForces;
 use crate::sim::newton::{
@@ -16,7 +17,7 @@ pub fn static_gravity_sag(
     model: &ReducedModel,
     gravity: [f64; 3],
     tolerance: f64,
-) -> Result<Vec<f64>, String> {
+) -> Result<Vec<f64>> {
     let r = forces.coordinates();
     let first = model.modes.rigid_modes;
     let g = Vector3::from(gravity);
@@ -43,13 +44,13 @@ pub fn static_solve(
     load: &[f64],
     load_steps: usize,
     tolerance: f64,
-) -> Result<Vec<f64>, String> {
+) -> Result<Vec<f64>> {
     let r = forces.coordinates();
     if load.len() != r || load_steps == 0 || !load.iter().all(|v| v.is_finite()) {
-        return Err(format!(
+        return Err(Error::InvalidOption(format!(
             "static solve: {} load values for {r} coordinates, {load_steps} load steps",
             load.len()
-        ));
+        )));
     }
     let full = DVector::from_column_slice(load);
     let fnorm = full.norm();
@@ -74,10 +75,10 @@ pub fn static_solve(
         let (solution, report) =
             newton::minimise(&mut objective, z, ResidualScale::Fixed(fnorm), &options);
         if !report.converged() {
-            return Err(format!(
+            return Err(Error::Numerical(format!(
                 "static solve did not converge at load step {step} of {load_steps}: {}",
                 report.stop
-            ));
+            )));
         }
         z = solution;
     }
@@ -97,8 +98,8 @@ pub const STATIC_LINE_SEARCH: LineSearch = LineSearch {
 };
 
 /// `Π(z) = U(z) − fᵀz` of [`static_solve`] for the reduced forces, with the dense tangent.
-struct StaticObjective<'a, 'm> {
-    forces: &'a ReducedForces<'m>,
+struct StaticObjective<'a> {
+    forces: &'a ReducedForces,
     /// The load f of the increment (`[r]`).
     load: &'a DVector<f64>,
     /// The tangent `∂²U/∂z²` at the point of the last gradient, kept for the factorisation.
@@ -106,7 +107,7 @@ struct StaticObjective<'a, 'm> {
     factor: DenseFactor,
 }
 
-impl Objective for StaticObjective<'_, '_> {
+impl Objective for StaticObjective<'_> {
     fn value(&mut self, z: &DVector<f64>) -> Value {
         let value = self.forces.energy(z.as_slice()) - self.load.dot(z);
         Value {

@@ -23,9 +23,11 @@ pub(super) struct StepFrame {
     pub(super) pokes: Vec<usize>,
     /// IPs that may reach the ground during the step (see [`Simulator::contact_candidates`]).
     pub(super) contact_candidates: Vec<usize>,
+    /// Each grab's material point `x̄_n` (m, world) at the start of the step.
+    pub(super) grab_start: Vec<Vector3<f64>>,
 }
 
-impl Simulator<'_> {
+impl Simulator {
     /// The current state as step unknowns (θ = 0) with the frame it refers to.
     /// Only the frame rotation and (with `contacts`) the contact candidates of the returned
     /// frame are meaningful: it serves position and energy queries, not a step.
@@ -47,6 +49,7 @@ impl Simulator<'_> {
             } else {
                 Vec::new()
             },
+            grab_start: Vec::new(),
         };
         let mut y = DVector::zeros(self.dims());
         y.rows_mut(0, self.r).copy_from(&self.z);
@@ -66,7 +69,7 @@ impl Simulator<'_> {
         } else {
             0.0
         } - self.gravity_load().dot(&self.z);
-        let positive = self.kinetic_energy() + self.elastic_energy() + ground;
+        let positive = self.kinetic_energy() + self.elastic_energy() + ground + self.grab_energy();
         (positive + gravity, positive.max(f64::MIN_POSITIVE))
     }
 
@@ -106,6 +109,7 @@ impl Simulator<'_> {
             linear_load,
             pokes,
             contact_candidates: self.contact_candidates(dt),
+            grab_start: self.grab_positions(),
         }
     }
 
@@ -170,6 +174,7 @@ impl Simulator<'_> {
                 }
             }
         }
+        phi += self.grab_terms(y, sf, &mut grad, &mut hess, derivatives);
         let mut contacts = 0;
         if let Some(ground) = self.may_touch_ground(y) {
             for &k in &sf.contact_candidates {
@@ -197,7 +202,20 @@ impl Simulator<'_> {
     /// that still fails keeps its best configuration but drops the elastic velocity (a state
     /// that is not finite is rolled back instead), and is reported as unconverged: a failure
     /// can only remove energy, and the simulation never produces NaN.
+    ///
+    /// With [`SimulationOptions::threads`](super::SimulationOptions::threads) set, the step
+    /// runs in the simulator's own pool.
     pub fn step(&mut self) -> StepReport {
+        let pool = self.pool.take();
+        let report = match &pool {
+            Some(p) => p.install(|| self.step_here()),
+            None => self.step_here(),
+        };
+        self.pool = pool;
+        report
+    }
+
+    fn step_here(&mut self) -> StepReport {
         let dt = self.opts.dt;
         let mut rep = self.step_adaptive(dt, 0);
         if self.opts.dt != dt {
@@ -355,8 +373,8 @@ impl Simulator<'_> {
 /// Φ of one time step (module docs) over the step unknowns y, for [`newton::minimise`]. The
 /// elastic evaluation (energy and force) made for a value is reused by the gradient at the same
 /// point; the factorised Newton matrix is handed in and back so that it can outlive the step.
-struct StepObjective<'s, 'm> {
-    sim: &'s Simulator<'m>,
+struct StepObjective<'s> {
+    sim: &'s Simulator,
     frame: &'s StepFrame,
     factor: DenseFactor,
     /// The elastic evaluation at the last value's point.
@@ -369,8 +387,8 @@ struct StepObjective<'s, 'm> {
     contacts: usize,
 }
 
-impl<'s, 'm> StepObjective<'s, 'm> {
-    fn new(sim: &'s Simulator<'m>, frame: &'s StepFrame, factor: DenseFactor) -> Self {
+impl<'s> StepObjective<'s> {
+    fn new(sim: &'s Simulator, frame: &'s StepFrame, factor: DenseFactor) -> Self {
         StepObjective {
             sim,
             frame,
@@ -402,7 +420,7 @@ impl<'s, 'm> StepObjective<'s, 'm> {
     }
 }
 
-impl Objective for StepObjective<'_, '_> {
+impl Objective for StepObjective<'_> {
     fn value(&mut self, y: &DVector<f64>) -> Value {
         let ev = self.elastic(y);
         let value = self.sim.objective(y, self.frame, false).0 + ev.energy;

@@ -1,0 +1,216 @@
+//! Loads a host changes while the simulation runs: persistent forces, grabs (the mouse drag),
+//! gravity, the ground, damping, and a reset. Each takes effect at the next step.
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use super::Simulator;
+use super::loads::ResolvedPoke;
+use super::rigid::Rigid;
+use super::step::StepFrame;
+use crate::error::{Error, Result};
+
+/// Handle of a grab, returned by [`Simulator::grab`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct GrabId(pub u64);
+
+/// A grab: a spring from a material point to a moving target.
+#[derive(Clone, Debug)]
+pub(super) struct Grab {
+    id: GrabId,
+    /// The material point: IPs and weights summing to 1 (see [`Simulator::material_point`]).
+    ips: Vec<(usize, f64)>,
+    /// Target, m, world.
+    target: Vector3<f64>,
+}
+
+fn finite(p: &[f64; 3]) -> Result<()> {
+    if p.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::InvalidPoint(*p))
+    }
+}
+
+impl Simulator {
+    /// Applies `force` (N, world axes) at the material point nearest the rest point
+    /// `rest_point` (scene units) from the next step on, until [`Simulator::clear_forces`].
+    pub fn apply_force_at(&mut self, rest_point: [f64; 3], force: [f64; 3]) -> Result<()> {
+        finite(&rest_point)?;
+        finite(&force)?;
+        self.pokes.push(ResolvedPoke {
+            ips: self.material_point(rest_point),
+            force: Vector3::from(force),
+            t0: f64::NEG_INFINITY,
+            t1: f64::INFINITY,
+            live: true,
+        });
+        Ok(())
+    }
+
+    /// Removes every force of [`Simulator::apply_force_at`] (the options' timed pokes stay).
+    pub fn clear_forces(&mut self) {
+        self.pokes.retain(|p| !p.live);
+    }
+
+    /// Grabs the material point nearest the rest point `rest_point` (scene units): a spring
+    /// of stiffness [`SimulationOptions::grab_stiffness`](super::SimulationOptions) with a
+    /// dashpot (module documentation) pulls it toward a target, initially where the point is
+    /// now, so grabbing alone exerts no force. Move the target with [`Simulator::move_grab`].
+    pub fn grab(&mut self, rest_point: [f64; 3]) -> Result<GrabId> {
+        finite(&rest_point)?;
+        let ips = self.material_point(rest_point);
+        let target = self.centroid_now(&ips);
+        let id = GrabId(self.next_grab);
+        self.next_grab += 1;
+        self.grabs.push(Grab { id, ips, target });
+        self.factor.clear();
+        Ok(id)
+    }
+
+    /// Moves a grab's target to `world_target` (scene units, world axes).
+    pub fn move_grab(&mut self, id: GrabId, world_target: [f64; 3]) -> Result<()> {
+        finite(&world_target)?;
+        let scale = self.model.scale;
+        let grab = self.grab_mut(id)?;
+        grab.target = Vector3::from(world_target) * scale;
+        Ok(())
+    }
+
+    /// Lets go of a grab.
+    pub fn release(&mut self, id: GrabId) -> Result<()> {
+        let before = self.grabs.len();
+        self.grabs.retain(|g| g.id != id);
+        if self.grabs.len() == before {
+            return Err(Error::UnknownGrab(id.0));
+        }
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// The grabbed material point's current world position and the grab's target, scene units.
+    pub fn grab_point(&self, id: GrabId) -> Result<([f64; 3], [f64; 3])> {
+        let g = self
+            .grabs
+            .iter()
+            .find(|g| g.id == id)
+            .ok_or(Error::UnknownGrab(id.0))?;
+        let s = self.model.scale;
+        Ok((
+            (self.centroid_now(&g.ips) / s).into(),
+            (g.target / s).into(),
+        ))
+    }
+
+    /// Sets gravity, m/s², world axes.
+    pub fn set_gravity(&mut self, gravity: [f64; 3]) -> Result<()> {
+        finite(&gravity)?;
+        self.opts.gravity = gravity;
+        Ok(())
+    }
+
+    /// Sets or removes the ground plane `y = height` (scene units).
+    pub fn set_ground(&mut self, height: Option<f64>) -> Result<()> {
+        if height.is_some_and(|h| !h.is_finite()) {
+            return Err(Error::InvalidOption(format!(
+                "ground height {height:?} is not finite"
+            )));
+        }
+        self.opts.ground = height;
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// Sets the Rayleigh damping `C = α M + β K₀` (α in 1/s, β in s; both ≥ 0).
+    pub fn set_damping(&mut self, alpha: f64, beta: f64) -> Result<()> {
+        if !(alpha.is_finite() && beta.is_finite() && alpha >= 0.0 && beta >= 0.0) {
+            return Err(Error::InvalidOption(format!(
+                "damping ({alpha}, {beta}) must be finite and non-negative"
+            )));
+        }
+        self.opts.rayleigh = (alpha, beta);
+        self.damping = DMatrix::identity(self.r, self.r) * alpha + &self.k0 * beta;
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// Back to the rest state at t = 0: no deformation or motion, no live forces, no grabs
+    /// (gravity, ground and damping keep their current settings).
+    pub fn reset(&mut self) {
+        self.z.fill(0.0);
+        self.v.fill(0.0);
+        self.rigid =
+            Rigid::at_rest(Vector3::from(self.model.rigid.center_of_mass) * self.model.scale);
+        self.time = 0.0;
+        self.steps = 0;
+        self.elastic_energy = 0.0;
+        self.clear_forces();
+        self.grabs.clear();
+        self.restart();
+    }
+
+    fn grab_mut(&mut self, id: GrabId) -> Result<&mut Grab> {
+        self.grabs
+            .iter_mut()
+            .find(|g| g.id == id)
+            .ok_or(Error::UnknownGrab(id.0))
+    }
+
+    /// World position (m) of a weighted set of IPs at the current state.
+    fn centroid_now(&self, ips: &[(usize, f64)]) -> Vector3<f64> {
+        let (y, sf) = self.current_unknowns(false);
+        ips.iter()
+            .map(|&(k, w)| self.ip_position(k, &y, &sf, false).0 * w)
+            .sum()
+    }
+
+    /// Every grab's material point at the current state (m, world).
+    pub(super) fn grab_positions(&self) -> Vec<Vector3<f64>> {
+        self.grabs
+            .iter()
+            .map(|g| self.centroid_now(&g.ips))
+            .collect()
+    }
+
+    /// The grab springs' energy at the current state, J.
+    pub(super) fn grab_energy(&self) -> f64 {
+        self.grabs
+            .iter()
+            .map(|g| {
+                0.5 * self.grab_stiffness * (self.centroid_now(&g.ips) - g.target).norm_squared()
+            })
+            .sum()
+    }
+
+    /// Adds the grabs' gradient and Gauss–Newton matrix at the step unknowns `y` (when
+    /// `derivatives`) and returns their part of Φ: `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²`.
+    pub(super) fn grab_terms(
+        &self,
+        y: &DVector<f64>,
+        sf: &StepFrame,
+        grad: &mut DVector<f64>,
+        hess: &mut DMatrix<f64>,
+        derivatives: bool,
+    ) -> f64 {
+        let (k, cdt) = (self.grab_stiffness, self.grab_damping / self.opts.dt);
+        let mut phi = 0.0;
+        for (g, start) in self.grabs.iter().zip(&sf.grab_start) {
+            let mut x = Vector3::zeros();
+            let mut jac = derivatives.then(|| DMatrix::zeros(3, self.dims()));
+            for &(ip, w) in &g.ips {
+                let (xi, ji) = self.ip_position(ip, y, sf, derivatives);
+                x += xi * w;
+                if let (Some(j), Some(ji)) = (jac.as_mut(), ji) {
+                    *j += ji * w;
+                }
+            }
+            let (stretch, moved) = (x - g.target, x - start);
+            phi += 0.5 * k * stretch.norm_squared() + 0.5 * cdt * moved.norm_squared();
+            if let Some(j) = jac {
+                let f = stretch * k + moved * cdt;
+                *grad += j.transpose() * DVector::from_column_slice(f.as_slice());
+                hess.gemm_tr(k + cdt, &j, &j, 1.0);
+            }
+        }
+        phi
+    }
+}

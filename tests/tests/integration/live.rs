@@ -1,0 +1,73 @@
+//! The live runtime API on a real Q-GMLS model: a rubber cantilever grabbed at its tip, lifted,
+//! released, swinging back and settling.
+
+use std::sync::Arc;
+
+use pienerf_precompute::sampling::Material;
+use pienerf_runtime::sim::dynamics::{SimulationOptions, Simulator};
+use pienerf_tests::box_model;
+
+const RUBBER: Material = Material {
+    young: 1.0e6,
+    poisson: 0.45,
+    density: 1100.0,
+};
+
+#[test]
+fn a_grabbed_tip_follows_the_target_then_swings_back_and_settles() {
+    // 0.4 m cantilever along x, clamped on a 0.02 m stub (first bending mode ≈ 3 Hz).
+    let b = box_model(
+        [-0.02, 0.0, 0.0],
+        [0.4, 0.1, 0.1],
+        0.025,
+        RUBBER,
+        |p| p[0] < 0.0,
+        40,
+        10,
+    );
+    let opts = SimulationOptions {
+        dt: 1.0 / 240.0,
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(Arc::new(b.model.clone()), opts).unwrap();
+    sim.set_damping(3.0, 0.0).unwrap();
+    let id = sim.grab([0.4, 0.05, 0.05]).unwrap();
+    let (rest, _) = sim.grab_point(id).unwrap();
+    let lift = 0.04;
+    // Raise the target over 0.25 s, then hold it for 0.25 s.
+    for i in 0..120 {
+        let t = ((i + 1) as f64 / 60.0).min(1.0);
+        sim.move_grab(id, [rest[0], rest[1] + lift * t, rest[2]])
+            .unwrap();
+        assert!(sim.step().converged);
+    }
+    let (held, target) = sim.grab_point(id).unwrap();
+    let rise = held[1] - rest[1];
+    assert!(
+        rise > 0.8 * lift && rise < 1.05 * lift,
+        "tip lifted {rise:.4} m toward {:.4} m",
+        target[1] - rest[1]
+    );
+    sim.release(id).unwrap();
+    // Follow the same material point after release.
+    let point = sim.point([0.4, 0.05, 0.05]).unwrap().position;
+    let offset = point[1] - held[1];
+    let mut heights = Vec::new();
+    for _ in 0..(3 * 240) {
+        sim.step();
+        heights.push(sim.point([0.4, 0.05, 0.05]).unwrap().position[1] - offset - rest[1]);
+    }
+    let lowest = heights.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(
+        lowest < -0.2 * rise,
+        "the tip overshoots below its rest height ({lowest:.4} m)"
+    );
+    let late = heights[heights.len() - 120..]
+        .iter()
+        .fold(0.0f64, |a, h| a.max(h.abs()));
+    assert!(
+        late < 0.15 * rise,
+        "the swing decays: last 0.5 s within {late:.5} m of rest (lift {rise:.4} m)"
+    );
+    eprintln!("grab: lifted {rise:.4} m, overshoot {lowest:.4} m, final amplitude {late:.5} m");
+}
