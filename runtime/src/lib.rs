@@ -9,6 +9,8 @@
 //! Built with `default-features = false` it is an embeddable core with no HDF5 dependency;
 //! it then loads models from the compact `.pien` pack ([`io::pack`]).
 
+#[cfg(feature = "capi")]
+pub mod capi;
 pub mod error;
 pub mod field;
 pub mod io;

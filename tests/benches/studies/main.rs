@@ -9,6 +9,7 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
+mod embedding;
 mod mechanics;
 mod reduced;
 mod spot_gaussians;
@@ -81,6 +82,11 @@ const STUDIES: &[Study] = &[
         about: "timing: runtime steps/s on Spot, r = 10, 30, 60, cubature vs all IPs \
                 (RAYON_NUM_THREADS=1)",
         run: reduced::spot_steps_per_second,
+    },
+    Study {
+        name: "embed_costs",
+        about: "timing: µs per call of the live API (step, grab, queries) on $PIENERF_SPOT_MODEL",
+        run: embedding::embed_costs,
     },
     Study {
         name: "spot_gaussians",
