@@ -52,13 +52,22 @@ pub fn embed_costs() {
     sim.clear_forces();
     let id = sim.grab(ear).unwrap();
     let mut i = 0;
+    let (mut iterations, mut substeps, mut rejections) = (0, 0, 0);
     let dragging = per_call(2000, || {
         i += 1;
         let t = i as f64 / 240.0;
         sim.move_grab(id, [ear[0], ear[1] + 0.2 * (3.0 * t).sin(), ear[2]])
             .unwrap();
-        sim.step();
+        let rep = sim.step();
+        iterations += rep.newton_iterations;
+        substeps += rep.substeps;
+        rejections += rep.energy_rejections;
     });
+    println!(
+        "dragging: {:.2} Newton iterations, {:.2} sub-steps, {rejections} energy rejections per 2000 steps",
+        iterations as f64 / 2000.0,
+        substeps as f64 / 2000.0
+    );
     let moving = per_call(100_000, || {
         sim.move_grab(id, ear).unwrap();
     });
@@ -92,4 +101,53 @@ pub fn embed_costs() {
         rest.len(),
         us(deform)
     );
+}
+
+/// The drop scene of issue 18 on `$PIENERF_SPOT_MODEL` (cubature forces, all modes): Spot
+/// falls onto a floor at y = −1 and rests there; every `$PIENERF_SOAK_EVERY` (default 250) of
+/// `$PIENERF_SOAK_STEPS` (default 5000) steps it prints the rate and the Newton statistics.
+pub fn contact_soak() {
+    let path = std::env::var("PIENERF_SPOT_MODEL").expect("set PIENERF_SPOT_MODEL to a model");
+    let env = |k: &str, d: usize| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let (steps, every) = (env("PIENERF_SOAK_STEPS", 5000), env("PIENERF_SOAK_EVERY", 250));
+    let model = Arc::new(ReducedModel::load(&path).unwrap());
+    let opts = SimulationOptions {
+        dt: 0.005,
+        gravity: [0.0, -9.8, 0.0],
+        ground: Some(-1.0),
+        quadrature: Quadrature::Weighted {
+            ips: model.cubature.ip_index.clone(),
+            weights: model.cubature.weight.clone(),
+        },
+        ..SimulationOptions::default()
+    };
+    let mut sim = Simulator::new(model, opts).unwrap();
+    let mut t = Instant::now();
+    let (mut it, mut sub, mut rej, mut unconv, mut contacts) = (0, 0, 0, 0, 0);
+    for step in 1..=steps {
+        let rep = sim.step();
+        it += rep.newton_iterations;
+        sub += rep.substeps;
+        rej += rep.energy_rejections;
+        unconv += usize::from(!rep.converged);
+        contacts = rep.contacts;
+        if step % every == 0 {
+            let s = t.elapsed().as_secs_f64();
+            println!(
+                "steps {:5}..{step:5}: {:8.1} steps/s, {:.2} iterations, {:.2} sub-steps, {rej} energy rejections, {unconv} unconverged, {contacts} contacts, KE {:.3e} J",
+                step + 1 - every,
+                every as f64 / s,
+                it as f64 / every as f64,
+                sub as f64 / every as f64,
+                sim.kinetic_energy()
+            );
+            (it, sub, rej, unconv) = (0, 0, 0, 0);
+            t = Instant::now();
+        }
+    }
 }

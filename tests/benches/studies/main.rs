@@ -89,6 +89,11 @@ const STUDIES: &[Study] = &[
         run: embedding::embed_costs,
     },
     Study {
+        name: "contact_soak",
+        about: "timing: issue 18's drop scene on $PIENERF_SPOT_MODEL, rate and Newton stats over time",
+        run: embedding::contact_soak,
+    },
+    Study {
         name: "spot_gaussians",
         about: "generator: write a 40k-splat 3DGS capture of Spot to $SPOT_3DGS",
         run: spot_gaussians::spot_gaussians,
