@@ -105,7 +105,8 @@ pub fn embed_costs() {
 
 /// The drop scene of issue 18 on `$PIENERF_SPOT_MODEL` (cubature forces, all modes): Spot
 /// falls onto a floor at y = −1 and rests there; every `$PIENERF_SOAK_EVERY` (default 250) of
-/// `$PIENERF_SOAK_STEPS` (default 5000) steps it prints the rate and the Newton statistics.
+/// `$PIENERF_SOAK_STEPS` (default 5000) steps it prints the rate and the Newton statistics;
+/// `$PIENERF_SOAK_DAMPING` sets the mass-proportional damping α (1/s, default 0).
 pub fn contact_soak() {
     let path = std::env::var("PIENERF_SPOT_MODEL").expect("set PIENERF_SPOT_MODEL to a model");
     let env = |k: &str, d: usize| {
@@ -114,12 +115,20 @@ pub fn contact_soak() {
             .and_then(|v| v.parse().ok())
             .unwrap_or(d)
     };
-    let (steps, every) = (env("PIENERF_SOAK_STEPS", 5000), env("PIENERF_SOAK_EVERY", 250));
+    let (steps, every) = (
+        env("PIENERF_SOAK_STEPS", 5000),
+        env("PIENERF_SOAK_EVERY", 250),
+    );
+    let damping: f64 = std::env::var("PIENERF_SOAK_DAMPING")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
     let model = Arc::new(ReducedModel::load(&path).unwrap());
     let opts = SimulationOptions {
         dt: 0.005,
         gravity: [0.0, -9.8, 0.0],
         ground: Some(-1.0),
+        rayleigh: (damping, 0.0),
         quadrature: Quadrature::Weighted {
             ips: model.cubature.ip_index.clone(),
             weights: model.cubature.weight.clone(),

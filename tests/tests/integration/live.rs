@@ -71,3 +71,70 @@ fn a_grabbed_tip_follows_the_target_then_swings_back_and_settles() {
     );
     eprintln!("grab: lifted {rise:.4} m, overshoot {lowest:.4} m, final amplitude {late:.5} m");
 }
+
+/// Issue 18's stall: once a body rests on the ground its Newton steps must stay cheap. A free
+/// rubber box dropped onto a floor with damping comes to rest, then rests for 10⁵ steps (500 s
+/// of simulated time); the cost per step (Newton iterations, sub-steps) stays what it was when
+/// it first settled, and every step converges.
+#[test]
+fn a_body_resting_on_the_ground_for_1e5_steps_keeps_a_steady_cost() {
+    let b = box_model(
+        [0.0, 0.0, 0.0],
+        [0.2, 0.1, 0.1],
+        0.025,
+        RUBBER,
+        |_| false,
+        20,
+        12,
+    );
+    let opts = SimulationOptions {
+        dt: 0.005,
+        gravity: [0.0, -9.81, 0.0],
+        ground: Some(-0.002),
+        rayleigh: (4.0, 0.0),
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(Arc::new(b.model.clone()), opts).unwrap();
+    let windows = 10;
+    let per_window = 10_000;
+    let mut iterations = Vec::new();
+    for w in 0..windows {
+        let (mut it, mut substeps, mut unconverged) = (0, 0, 0);
+        for _ in 0..per_window {
+            let rep = sim.step();
+            it += rep.newton_iterations;
+            substeps += rep.substeps;
+            unconverged += usize::from(!rep.converged);
+        }
+        let mean = it as f64 / per_window as f64;
+        eprintln!(
+            "window {w}: {mean:.2} iterations/step, {substeps} sub-steps, {unconverged} unconverged, KE {:.3e} J",
+            sim.kinetic_energy()
+        );
+        if w > 0 {
+            assert_eq!(unconverged, 0, "window {w}: unconverged steps at rest");
+            assert_eq!(substeps, per_window, "window {w}: steps were split");
+        }
+        iterations.push(mean);
+    }
+    assert!(
+        sim.kinetic_energy() < 1e-8,
+        "at rest: KE {:.3e} J",
+        sim.kinetic_energy()
+    );
+    let settled = iterations[1];
+    let worst = iterations[1..].iter().copied().fold(0.0, f64::max);
+    assert!(
+        worst <= 1.25 * settled + 0.5,
+        "iterations per step grew from {settled:.2} to {worst:.2}"
+    );
+    // Contact acts on the IPs (cell centres, 0.0125 m inside the surface): the lowest rests
+    // on the floor, pressed in by far less than a millimetre.
+    let mut xyz = vec![[0.0; 3]; sim.ip_count()];
+    sim.ip_positions(&mut xyz).unwrap();
+    let lowest = xyz.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+    assert!(
+        (lowest + 0.002).abs() < 1e-3,
+        "the lowest IP rests on the floor at y = -0.002 (at {lowest:.5})"
+    );
+}

@@ -337,11 +337,27 @@ impl Simulator {
         }
     }
 
-    /// A force scale for the convergence test when the initial residual is tiny: the inertial
-    /// force of a 10⁻⁶ change of a coordinate within one step.
+    /// The floor of the convergence test's residual scale, for steps whose predictor is already
+    /// (nearly) stationary: the largest of the inertial force of a 10⁻⁶ change of a coordinate
+    /// within one step, the body's weight `m|g|` and the norm of the elastic gravity load (both
+    /// when the body is free or pinned), and the applied forces. A body resting on the ground
+    /// balances its weight against contact forces of the same size, so the residual cannot be
+    /// computed more accurately than about `ε·m|g|`: a floor below that (the inertial term
+    /// alone, 4·10⁻² N at dt = 5 ms against 7.7 kN for Spot) asks Newton for an accuracy that
+    /// rounding forbids, and once the body is at rest every step then fails, is halved down to
+    /// 16 sub-steps and takes ~20× longer (the stall of issue 18).
     fn force_scale(&self) -> f64 {
         let dt = self.opts.dt;
-        1e-6 * (1.0 / (dt * dt)).max(1.0)
+        let inertial = 1e-6 * (1.0 / (dt * dt)).max(1.0);
+        let g = Vector3::from(self.opts.gravity).norm();
+        let weight = self.model.rigid.mass * g;
+        let elastic: f64 = self
+            .mass_moments
+            .iter()
+            .map(|m| (m.norm() * g).powi(2))
+            .sum();
+        let applied: f64 = self.pokes.iter().map(|p| p.force.norm()).sum();
+        inertial.max(weight).max(elastic.sqrt()).max(applied)
     }
 
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
