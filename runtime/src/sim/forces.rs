@@ -23,8 +23,16 @@
 //!
 //! Cubature (a weighted subset of IPs) scales each selected IP's `W` by its weight; the
 //! quadratic `K_D` part is always exact.
+//!
+//! # Buffers and determinism
+//! The `*_in` evaluations ([`ReducedForces::energy_in`], [`ReducedForces::force_in`],
+//! [`ReducedForces::tangent_in`]) write into a [`ForceWorkspace`] made once per evaluator: one
+//! partial sum per fixed chunk of quadrature points (the tangent: per fixed group of chunks, with
+//! its own scratch), filled in parallel or serially and then added in chunk order, so the result
+//! does not depend on the thread count, and nothing is allocated. [`ReducedForces::energy`],
+//! [`ReducedForces::evaluate`] and [`ReducedForces::tangent`] make a workspace per call.
 
-use nalgebra::{Const, DMatrix, DVector, Dyn, Matrix3, OMatrix, SMatrix};
+use nalgebra::{Const, DMatrix, DVector, DVectorView, Dyn, Matrix3, OMatrix, SMatrix};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -42,6 +50,8 @@ const PACKED: usize = 36;
 const TANGENT_CHUNK: usize = 64;
 /// IPs per parallel task of the force evaluation.
 const FORCE_CHUNK: usize = 256;
+/// Most groups of tangent chunks (each group has its own `r × 42·TANGENT_CHUNK` scratch).
+const TANGENT_GROUPS: usize = 8;
 
 /// The ranges `[c·len, min((c+1)·len, n))` as a parallel iterator in order: sums over them
 /// collected and added in order are deterministic whatever the thread count.
@@ -91,6 +101,61 @@ pub struct Evaluation {
     pub force: DVector<f64>,
     /// `∂²U/∂z²`, r×r, when requested.
     pub tangent: Option<DMatrix<f64>>,
+}
+
+/// The buffers of one evaluator's in-place evaluations (module docs), made by
+/// [`ReducedForces::workspace`]. Whether the chunks run in parallel (in the current rayon
+/// pool) or serially on the calling thread is [`ForceWorkspace::set_parallel`]; the results
+/// are the same either way.
+#[derive(Clone, Debug, Default)]
+pub struct ForceWorkspace {
+    parallel: bool,
+    /// Quadrature points and coordinates the buffers are sized for.
+    points: usize,
+    r: usize,
+    /// Per force chunk: the weighted energy and force `[r]`.
+    force: Vec<(f64, Vec<f64>)>,
+    /// Per force chunk: the weighted energy.
+    energy: Vec<f64>,
+    tangent: Vec<TangentGroup>,
+    /// `K_D z`.
+    kdz: DVector<f64>,
+}
+
+/// A group of consecutive tangent chunks with the scratch of its IPs' products.
+#[derive(Clone, Debug)]
+struct TangentGroup {
+    /// Chunk indices (chunks of [`TANGENT_CHUNK`] quadrature points).
+    chunks: std::ops::Range<usize>,
+    /// One IP's B and `w T B` (`42 × r`), and `Bᵀ` (`r × 42`).
+    b: OMatrix<f64, Const<LOCAL_VARS>, Dyn>,
+    t_b: OMatrix<f64, Const<LOCAL_VARS>, Dyn>,
+    bt: DMatrix<f64>,
+    /// The group's sum `Σ Bᵀ (w T B)` (r × r, upper triangle only).
+    acc: DMatrix<f64>,
+}
+
+impl ForceWorkspace {
+    /// Runs the chunks in parallel (true, the default) or serially on the calling thread.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
+    }
+
+    fn check(&self, forces: &ReducedForces) {
+        assert!(
+            self.points == forces.points.len() && self.r == forces.r,
+            "a workspace made for another evaluator"
+        );
+    }
+}
+
+/// Calls `f(i, item)` on every item, in parallel (in the current pool) or in order.
+fn for_each_item<T: Send>(parallel: bool, items: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+    if parallel {
+        items.par_iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+    } else {
+        items.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+    }
 }
 
 /// Per-IP mode data widened to f64 for one IP: `g[m]` (9) and `h[m]` (27).
@@ -234,69 +299,144 @@ impl ReducedForces {
         (hm, d)
     }
 
-    /// Energy only (for line searches).
+    /// The buffers of [`ReducedForces::energy_in`], [`ReducedForces::force_in`] and
+    /// [`ReducedForces::tangent_in`] for this evaluator (parallel chunks).
+    pub fn workspace(&self) -> ForceWorkspace {
+        let (n, r) = (self.points.len(), self.r);
+        let tangent_chunks = n.div_ceil(TANGENT_CHUNK);
+        let groups = tangent_chunks.min(TANGENT_GROUPS);
+        ForceWorkspace {
+            parallel: true,
+            points: n,
+            r,
+            force: vec![(0.0, vec![0.0; r]); n.div_ceil(FORCE_CHUNK)],
+            energy: vec![0.0; n.div_ceil(FORCE_CHUNK)],
+            tangent: (0..groups)
+                .map(|g| TangentGroup {
+                    chunks: g * tangent_chunks / groups..(g + 1) * tangent_chunks / groups,
+                    b: OMatrix::<f64, Const<LOCAL_VARS>, Dyn>::zeros(r),
+                    t_b: OMatrix::<f64, Const<LOCAL_VARS>, Dyn>::zeros(r),
+                    bt: DMatrix::zeros(r, LOCAL_VARS),
+                    acc: DMatrix::zeros(r, r),
+                })
+                .collect(),
+            kdz: DVector::zeros(r),
+        }
+    }
+
+    /// The quadrature points of force chunk c.
+    fn force_chunk(&self, c: usize) -> std::ops::Range<usize> {
+        c * FORCE_CHUNK..((c + 1) * FORCE_CHUNK).min(self.points.len())
+    }
+
+    /// Energy only (for line searches). Allocates its workspace; see
+    /// [`ReducedForces::energy_in`].
     pub fn energy(&self, z: &[f64]) -> f64 {
+        self.energy_in(z, &mut self.workspace())
+    }
+
+    /// The energy at z (J) in the buffers of `ws` (allocates nothing).
+    pub fn energy_in(&self, z: &[f64], ws: &mut ForceWorkspace) -> f64 {
         self.check(z);
-        let partial: Vec<f64> = chunks(self.points.len(), FORCE_CHUNK)
-            .map(|chunk| {
-                chunk
-                    .map(|i| {
-                        let (k, w) = (self.points[i] as usize, self.weights[i]);
-                        let (h, d) = self.kinematics(i, z);
-                        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
-                        w * local_response(self.material, &self.cuboids[k], &kin, false).energy
-                    })
-                    .sum()
-            })
-            .collect();
-        let nonlinear: f64 = partial.iter().sum();
-        let zv = DVector::from_column_slice(z);
-        nonlinear + 0.5 * zv.dot(&(&self.k_d * &zv))
+        ws.check(self);
+        for_each_item(ws.parallel, &mut ws.energy, |c, e| {
+            *e = self
+                .force_chunk(c)
+                .map(|i| {
+                    let (k, w) = (self.points[i] as usize, self.weights[i]);
+                    let (h, d) = self.kinematics(i, z);
+                    let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
+                    w * local_response(self.material, &self.cuboids[k], &kin, false).energy
+                })
+                .sum();
+        });
+        let nonlinear: f64 = ws.energy.iter().sum();
+        let zv = DVectorView::from_slice(z, self.r);
+        ws.kdz.gemv(1.0, &self.k_d, &zv, 0.0);
+        nonlinear + 0.5 * zv.dot(&ws.kdz)
     }
 
     fn check(&self, z: &[f64]) {
         assert_eq!(z.len(), self.r, "reduced coordinate count");
     }
 
-    /// Energy, force and, when `tangent` is set, the tangent at z.
+    /// Energy, force and, when `tangent` is set, the tangent at z. Allocates; see
+    /// [`ReducedForces::force_in`] and [`ReducedForces::tangent_in`].
     pub fn evaluate(&self, z: &[f64], tangent: bool) -> Evaluation {
-        self.check(z);
-        let zv = DVector::from_column_slice(z);
-        let kdz = &self.k_d * &zv;
-        let (energy, force) = self.nonlinear_force(z);
-        let tangent = tangent.then(|| self.nonlinear_tangent(z) + &self.k_d);
+        let mut ws = self.workspace();
+        let mut force = DVector::zeros(self.r);
+        let energy = self.force_in(z, &mut ws, &mut force);
+        let tangent = tangent.then(|| {
+            let mut t = DMatrix::zeros(self.r, self.r);
+            self.tangent_in(z, &mut ws, &mut t);
+            t
+        });
         Evaluation {
-            energy: energy + 0.5 * zv.dot(&kdz),
-            force: DVector::from_vec(force) + kdz,
+            energy,
+            force,
             tangent,
         }
     }
 
-    /// The tangent `∂²U/∂z²` at z (r×r).
-    pub fn tangent(&self, z: &[f64]) -> DMatrix<f64> {
+    /// The energy (J, returned) and the force `∂U/∂z` (written into `force`, `[r]`) at z, in
+    /// the buffers of `ws` (allocates nothing).
+    pub fn force_in(&self, z: &[f64], ws: &mut ForceWorkspace, force: &mut DVector<f64>) -> f64 {
         self.check(z);
-        self.nonlinear_tangent(z) + &self.k_d
+        ws.check(self);
+        for_each_item(ws.parallel, &mut ws.force, |c, (energy, f)| {
+            f.fill(0.0);
+            *energy = 0.0;
+            for i in self.force_chunk(c) {
+                let w = self.weights[i];
+                *energy += w * self.accumulate_force(i, z, w, f);
+            }
+        });
+        let zv = DVectorView::from_slice(z, self.r);
+        ws.kdz.gemv(1.0, &self.k_d, &zv, 0.0);
+        force.fill(0.0);
+        let mut energy = 0.0;
+        for (e, f) in &ws.force {
+            energy += e;
+            force.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+        }
+        *force += &ws.kdz;
+        energy + 0.5 * zv.dot(&ws.kdz)
     }
 
-    fn nonlinear_force(&self, z: &[f64]) -> (f64, Vec<f64>) {
-        let r = self.r;
-        let partial: Vec<(f64, Vec<f64>)> = chunks(self.points.len(), FORCE_CHUNK)
-            .map(|chunk| {
-                let mut force = vec![0.0; r];
-                let mut energy = 0.0;
-                for i in chunk {
-                    let w = self.weights[i];
-                    energy += w * self.accumulate_force(i, z, w, &mut force);
+    /// The tangent `∂²U/∂z²` at z (r×r). Allocates; see [`ReducedForces::tangent_in`].
+    pub fn tangent(&self, z: &[f64]) -> DMatrix<f64> {
+        let mut t = DMatrix::zeros(self.r, self.r);
+        self.tangent_in(z, &mut self.workspace(), &mut t);
+        t
+    }
+
+    /// Writes the tangent `∂²U/∂z²` at z into `out` (r×r), in the buffers of `ws` (allocates
+    /// nothing).
+    pub fn tangent_in(&self, z: &[f64], ws: &mut ForceWorkspace, out: &mut DMatrix<f64>) {
+        self.check(z);
+        ws.check(self);
+        let n = self.points.len();
+        for_each_item(ws.parallel, &mut ws.tangent, |_, g| {
+            g.acc.fill(0.0);
+            for c in g.chunks.clone() {
+                for i in c * TANGENT_CHUNK..((c + 1) * TANGENT_CHUNK).min(n) {
+                    self.local_tangent(i, z, self.weights[i], g);
                 }
-                (energy, force)
-            })
-            .collect();
-        let mut total = (0.0, vec![0.0; r]);
-        for (e, f) in &partial {
-            total.0 += e;
-            total.1.iter_mut().zip(f).for_each(|(a, b)| *a += b);
+            }
+        });
+        out.copy_from(&self.k_d);
+        for g in &ws.tangent {
+            for j in 0..self.r {
+                for i in 0..=j {
+                    out[(i, j)] += g.acc[(i, j)];
+                }
+            }
         }
-        total
+        for j in 0..self.r {
+            for i in j + 1..self.r {
+                out[(i, j)] = out[(j, i)];
+            }
+        }
     }
 
     /// Adds quadrature point i's weighted force to `force`, returns its (unweighted) energy W.
@@ -352,37 +492,8 @@ impl ReducedForces {
         &self.k_d
     }
 
-    fn nonlinear_tangent(&self, z: &[f64]) -> DMatrix<f64> {
-        let r = self.r;
-        let partial: Vec<DMatrix<f64>> = chunks(self.points.len(), TANGENT_CHUNK)
-            .map(|chunk| {
-                let rows = LOCAL_VARS * chunk.len();
-                // bt: r × rows (column = one local variable of one IP, over modes);
-                // tb: rows × r (T·B of each IP, weighted).
-                let mut bt = DMatrix::<f64>::zeros(r, rows);
-                let mut tb = DMatrix::<f64>::zeros(rows, r);
-                for (slot, i) in chunk.enumerate() {
-                    self.local_tangent(i, z, self.weights[i], slot * LOCAL_VARS, &mut bt, &mut tb);
-                }
-                let mut acc = DMatrix::<f64>::zeros(r, r);
-                acc.gemm(1.0, &bt, &tb, 0.0);
-                acc
-            })
-            .collect();
-        partial.iter().fold(DMatrix::zeros(r, r), |a, b| a + b)
-    }
-
-    /// Writes quadrature point i's `B` (transposed, into columns `col..col+LOCAL_VARS` of `bt`)
-    /// and `w·T·B` (rows `col..col+LOCAL_VARS` of `tb`).
-    fn local_tangent(
-        &self,
-        i: usize,
-        z: &[f64],
-        w: f64,
-        col: usize,
-        bt: &mut DMatrix<f64>,
-        tb: &mut DMatrix<f64>,
-    ) {
+    /// Adds quadrature point i's `Bᵀ (w T B)` to the upper triangle of the group's sum.
+    fn local_tangent(&self, i: usize, z: &[f64], w: f64, g: &mut TangentGroup) {
         let k = self.points[i] as usize;
         let (h, d) = self.kinematics(i, z);
         let kin = LocalKinematics::from_displacement_gradient(&h, &d, true);
@@ -394,14 +505,13 @@ impl ReducedForces {
         let cof_d = kin.cof_d.each_ref().map(flatten);
         let cof = flatten(&kin.cof);
         // B: one column of local variables per mode; T·B as one small matrix product.
-        let mut b = OMatrix::<f64, Const<LOCAL_VARS>, Dyn>::zeros(self.r);
         for (mode, gh) in self.packed_of(i).chunks_exact(PACKED).enumerate() {
-            let (g, h) = gh.split_at(9);
-            let mut bm = b.column_mut(mode);
+            let (gm, hm) = gh.split_at(9);
+            let mut bm = g.b.column_mut(mode);
             for cj in 0..9 {
-                bm[cj] = g[cj] as f64;
+                bm[cj] = gm[cj] as f64;
                 for l in 0..3 {
-                    bm[15 + 9 * l + cj] = h[3 * cj + l] as f64;
+                    bm[15 + 9 * l + cj] = hm[3 * cj + l] as f64;
                 }
             }
             for l in 0..3 {
@@ -415,13 +525,16 @@ impl ReducedForces {
                 bm[12 + l] = eps;
             }
         }
-        let tbm = t * &b * w;
         for mode in 0..self.r {
-            for v in 0..LOCAL_VARS {
-                bt[(mode, col + v)] = b[(v, mode)];
-                tb[(col + v, mode)] = tbm[(v, mode)];
-            }
+            g.t_b.column_mut(mode).gemv(w, &t, &g.b.column(mode), 0.0);
         }
+        g.bt.tr_copy_from(&g.b);
+        simd::add_upper_product(
+            g.acc.as_mut_slice(),
+            g.bt.as_slice(),
+            g.t_b.as_slice(),
+            self.r,
+        );
     }
 }
 
@@ -506,6 +619,51 @@ mod simd {
             }
             *out += w * ((s[0] + s[1]) + (s[2] + s[3]));
         }
+    }
+
+    /// `acc[i][j] += Σ_v bt[v][i] tb[j][v]` for `i ≤ j`: the upper triangle of `Bᵀ (T B)` with
+    /// `bt` = Bᵀ (`r × 42`, column-major: column v is B's row v) and `tb` = T B (`42 × r`,
+    /// column-major), `acc` r × r column-major. Four rows of B per pass over a column of acc.
+    #[inline(always)]
+    fn upper_product_generic(acc: &mut [f64], bt: &[f64], tb: &[f64], r: usize) {
+        const V: usize = super::LOCAL_VARS;
+        for (j, (out, tbj)) in acc.chunks_exact_mut(r).zip(tb.chunks_exact(V)).enumerate() {
+            let out = &mut out[..=j];
+            let (quads, rest) = tbj.split_at(V - V % 4);
+            for (q, c) in quads.chunks_exact(4).enumerate() {
+                let x = &bt[4 * q * r..];
+                let (x0, x1, x2, x3) = (
+                    &x[..=j],
+                    &x[r..r + j + 1],
+                    &x[2 * r..2 * r + j + 1],
+                    &x[3 * r..3 * r + j + 1],
+                );
+                for i in 0..=j {
+                    out[i] += x0[i] * c[0] + x1[i] * c[1] + x2[i] * c[2] + x3[i] * c[3];
+                }
+            }
+            for (v, c) in rest.iter().enumerate() {
+                let x = &bt[(V - V % 4 + v) * r..][..=j];
+                for (o, xi) in out.iter_mut().zip(x) {
+                    *o += xi * c;
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn upper_product_avx2(acc: &mut [f64], bt: &[f64], tb: &[f64], r: usize) {
+        upper_product_generic(acc, bt, tb, r)
+    }
+
+    pub fn add_upper_product(acc: &mut [f64], bt: &[f64], tb: &[f64], r: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { upper_product_avx2(acc, bt, tb, r) };
+        }
+        upper_product_generic(acc, bt, tb, r)
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -146,21 +146,24 @@ pub struct Value {
 }
 
 /// What [`minimise`] needs of an objective: values, gradients and solves with its Newton
-/// matrix. Points are vectors of the n unknowns.
+/// matrix. Points are vectors of the n unknowns; results are written into buffers the
+/// minimiser owns (sized n), so an objective that allocates nothing keeps the whole
+/// minimisation allocation-free ([`minimise_in`]).
 pub trait Objective {
     /// Φ(x) and its rounding magnitude.
     fn value(&mut self, x: &DVector<f64>) -> Value;
-    /// `∇Φ(x)` (n). Called at every iterate the minimiser accepts, right after
-    /// [`Objective::value`] at the same point (an implementation may reuse what that computed),
-    /// and, with [`Rounding::GradientDecrease`], at trial points that may then be rejected.
-    fn gradient(&mut self, x: &DVector<f64>) -> DVector<f64>;
+    /// Writes `∇Φ(x)` into `gradient` (n). Called at every iterate the minimiser accepts, right
+    /// after [`Objective::value`] at the same point (an implementation may reuse what that
+    /// computed), and, with [`Rounding::GradientDecrease`], at trial points that may then be
+    /// rejected.
+    fn gradient(&mut self, x: &DVector<f64>, gradient: &mut DVector<f64>);
     /// Builds the Newton matrix H at the current iterate x and factorises it, keeping the
     /// factorisation for [`Objective::solve`]. Returns the size of the regularisation that made
     /// H positive definite (0 when H was factorised as it is; its meaning is the objective's),
     /// or why no positive definite factorisation was found.
     fn factorise(&mut self, x: &DVector<f64>) -> Result<f64, String>;
-    /// `H⁻¹ r` (n) with the held factorisation.
-    fn solve(&self, r: &DVector<f64>) -> DVector<f64>;
+    /// Overwrites `r` (n) with `H⁻¹ r`, using the held factorisation.
+    fn solve(&self, r: &mut DVector<f64>);
     /// Whether a factorisation is held (from this minimisation or an earlier one).
     fn is_factorised(&self) -> bool;
 }
@@ -263,18 +266,69 @@ impl NewtonReport {
     }
 }
 
-/// An accepted line-search step.
-struct Step {
-    x: DVector<f64>,
-    value: f64,
-    /// `∇Φ(x)` when the line search computed it.
-    gradient: Option<DVector<f64>>,
-    alpha: f64,
-    backtracked: bool,
+/// What [`minimise_in`] did: a [`NewtonReport`] without the history (kept in the workspace).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NewtonSummary {
+    /// Newton iterations (solves with H followed by a line search, failed ones included).
+    pub iterations: usize,
+    /// Factorisations of the Newton matrix.
+    pub tangent_evaluations: usize,
+    /// Whether any factorisation needed a regularisation.
+    pub regularized: bool,
+    /// The last `‖∇Φ‖₂ / ρ` computed (0 when the first gradient was not finite).
+    pub relative_residual: f64,
+    /// Why the minimisation stopped.
+    pub stop: Stop,
+}
+
+impl NewtonSummary {
+    /// Whether the minimisation converged.
+    pub fn converged(&self) -> bool {
+        self.stop == Stop::Converged
+    }
+}
+
+/// The buffers of [`minimise_in`] for n unknowns: gradient, direction, trial point and trial
+/// gradient, and the history of accepted steps (room for [`NewtonOptions::max_iterations`]).
+/// Made once and reused, a minimisation allocates nothing of its own.
+#[derive(Clone, Debug, Default)]
+pub struct NewtonWorkspace {
+    gradient: DVector<f64>,
+    direction: DVector<f64>,
+    trial: DVector<f64>,
+    trial_gradient: DVector<f64>,
+    /// Every accepted step of the last minimisation, in order.
+    pub history: Vec<Iteration>,
+}
+
+impl NewtonWorkspace {
+    /// Buffers for `n` unknowns and up to `max_iterations` iterations.
+    pub fn new(n: usize, max_iterations: usize) -> Self {
+        let mut ws = NewtonWorkspace::default();
+        ws.resize(n, max_iterations);
+        ws
+    }
+
+    /// Resizes for `n` unknowns and `max_iterations` iterations (allocates only when either
+    /// grows or n changes).
+    pub fn resize(&mut self, n: usize, max_iterations: usize) {
+        for v in [
+            &mut self.gradient,
+            &mut self.direction,
+            &mut self.trial,
+            &mut self.trial_gradient,
+        ] {
+            if v.len() != n {
+                *v = DVector::zeros(n);
+            }
+        }
+        self.history.clear();
+        self.history.reserve(max_iterations);
+    }
 }
 
 /// Minimises Φ from `x0` (module docs). Returns the last accepted iterate (the minimiser when
-/// the report says converged) and the report.
+/// the report says converged) and the report. Allocates its buffers; see [`minimise_in`].
 pub fn minimise<O: Objective + ?Sized>(
     objective: &mut O,
     x0: DVector<f64>,
@@ -282,16 +336,46 @@ pub fn minimise<O: Objective + ?Sized>(
     options: &NewtonOptions,
 ) -> (DVector<f64>, NewtonReport) {
     let mut x = x0;
-    let mut value = objective.value(&x).value;
-    let mut gradient = objective.gradient(&x);
-    let mut report = NewtonReport::stationary();
+    let mut ws = NewtonWorkspace::new(x.len(), options.max_iterations);
+    let s = minimise_in(objective, &mut x, &mut ws, scale, options);
+    let report = NewtonReport {
+        iterations: s.iterations,
+        tangent_evaluations: s.tangent_evaluations,
+        regularized: s.regularized,
+        relative_residual: s.relative_residual,
+        stop: s.stop,
+        history: ws.history,
+    };
+    (x, report)
+}
+
+/// [`minimise`] in place: `x` holds x₀ on entry and the last accepted iterate on return; the
+/// accepted steps are left in `ws.history`. With `ws` sized for `x` ([`NewtonWorkspace::new`])
+/// it allocates nothing itself (a failed factorisation's reason is the objective's string).
+pub fn minimise_in<O: Objective + ?Sized>(
+    objective: &mut O,
+    x: &mut DVector<f64>,
+    ws: &mut NewtonWorkspace,
+    scale: ResidualScale,
+    options: &NewtonOptions,
+) -> NewtonSummary {
+    ws.resize(x.len(), options.max_iterations);
+    let mut value = objective.value(x).value;
+    objective.gradient(x, &mut ws.gradient);
+    let mut report = NewtonSummary {
+        iterations: 0,
+        tangent_evaluations: 0,
+        regularized: false,
+        relative_residual: 0.0,
+        stop: Stop::Converged,
+    };
     let mut rho = None;
     let mut previous = f64::INFINITY;
     let mut refresh = !options.reuse_tangent || !objective.is_factorised();
     let mut stalled = false;
     let mut iteration = 0;
     report.stop = loop {
-        let norm = gradient.norm();
+        let norm = ws.gradient.norm();
         if !norm.is_finite() {
             break Stop::NotFinite;
         }
@@ -313,7 +397,7 @@ pub fn minimise<O: Objective + ?Sized>(
         }
         let mut regularization = None;
         if refresh || !objective.is_factorised() {
-            match objective.factorise(&x) {
+            match objective.factorise(x) {
                 Ok(size) => {
                     report.tangent_evaluations += 1;
                     report.regularized |= size > 0.0;
@@ -323,33 +407,28 @@ pub fn minimise<O: Objective + ?Sized>(
             }
             refresh = !options.reuse_tangent;
         }
-        let direction = -objective.solve(&gradient);
-        let slope = gradient.dot(&direction);
+        ws.direction.copy_from(&ws.gradient);
+        objective.solve(&mut ws.direction);
+        ws.direction.neg_mut();
+        let slope = ws.gradient.dot(&ws.direction);
         report.iterations += 1;
-        match line_search(
-            objective,
-            &x,
-            &direction,
-            value,
-            slope,
-            norm,
-            &options.line_search,
-        ) {
+        match line_search(objective, x, ws, value, slope, norm, &options.line_search) {
             Some(step) => {
                 refresh |= step.backtracked;
-                report.history.push(Iteration {
+                ws.history.push(Iteration {
                     iteration,
                     residual: report.relative_residual,
                     value,
                     step_length: step.alpha,
                     regularization,
                 });
-                x = step.x;
+                std::mem::swap(x, &mut ws.trial);
                 value = step.value;
-                gradient = match step.gradient {
-                    Some(g) => g,
-                    None => objective.gradient(&x),
-                };
+                if step.has_gradient {
+                    std::mem::swap(&mut ws.gradient, &mut ws.trial_gradient);
+                } else {
+                    objective.gradient(x, &mut ws.gradient);
+                }
                 stalled = false;
             }
             // No decrease along a possibly stale direction: retry once with a fresh tangent;
@@ -367,15 +446,25 @@ pub fn minimise<O: Objective + ?Sized>(
         }
         iteration += 1;
     };
-    (x, report)
+    report
 }
 
-/// Backtracking from α = 1 along `d` ([`LineSearch`]); `value` is Φ(x), `slope` gᵀd and
-/// `gradient_norm` ‖g‖₂ at x. `None` when no step length is accepted.
+/// An accepted line-search step (the point itself is left in the workspace's trial buffer).
+struct Step {
+    value: f64,
+    /// Whether `∇Φ` at the point was computed (into the workspace's trial gradient).
+    has_gradient: bool,
+    alpha: f64,
+    backtracked: bool,
+}
+
+/// Backtracking from α = 1 along the workspace's direction d ([`LineSearch`]); `value` is
+/// Φ(x), `slope` gᵀd and `gradient_norm` ‖g‖₂ at x. The accepted point is left in `ws.trial`;
+/// `None` when no step length is accepted.
 fn line_search<O: Objective + ?Sized>(
     objective: &mut O,
     x: &DVector<f64>,
-    d: &DVector<f64>,
+    ws: &mut NewtonWorkspace,
     value: f64,
     slope: f64,
     gradient_norm: f64,
@@ -391,37 +480,36 @@ fn line_search<O: Objective + ?Sized>(
     let mut alpha = 1.0;
     let mut last = None;
     for halvings in 0..search.max_halvings {
-        let trial = x + d * alpha;
-        let t = objective.value(&trial);
+        ws.trial.copy_from(x);
+        ws.trial.axpy(alpha, &ws.direction, 1.0);
+        let t = objective.value(&ws.trial);
+        let backtracked = halvings > 0;
         if t.value.is_finite() {
             if t.value <= value + search.armijo * alpha * slope + slack {
                 return Some(Step {
-                    x: trial,
                     value: t.value,
-                    gradient: None,
+                    has_gradient: false,
                     alpha,
-                    backtracked: halvings > 0,
+                    backtracked,
                 });
             }
             if let Rounding::GradientDecrease(eps) = search.rounding
                 && (t.value - value).abs() <= eps * t.magnitude
             {
-                let g = objective.gradient(&trial);
-                if g.norm() < gradient_norm {
+                objective.gradient(&ws.trial, &mut ws.trial_gradient);
+                if ws.trial_gradient.norm() < gradient_norm {
                     return Some(Step {
-                        x: trial,
                         value: t.value,
-                        gradient: Some(g),
+                        has_gradient: true,
                         alpha,
-                        backtracked: halvings > 0,
+                        backtracked,
                     });
                 }
             }
         }
         last = Some(Step {
-            x: trial,
             value: t.value,
-            gradient: None,
+            has_gradient: false,
             alpha,
             backtracked: true,
         });
@@ -452,36 +540,101 @@ pub fn positive_factor(a: DMatrix<f64>, min_floor: f64) -> (Cholesky<f64, Dyn>, 
     (ch, Some(floor))
 }
 
-/// The held factorisation of a dense Newton matrix (none at first), made by [`positive_factor`].
+/// The held factorisation of a dense Newton matrix (none at first): the lower Cholesky factor
+/// L of A (or of its positive-definite stand-in, as [`positive_factor`] makes it) in storage
+/// that is reused from one factorisation to the next, so that refactorising a matrix of the
+/// same size allocates nothing unless the eigenvalue fallback is needed.
 #[derive(Clone, Debug, Default)]
-pub struct DenseFactor(Option<Cholesky<f64, Dyn>>);
+pub struct DenseFactor {
+    /// L in the lower triangle (n × n; the strict upper triangle is scratch).
+    l: DMatrix<f64>,
+    factorised: bool,
+}
 
 impl DenseFactor {
-    /// Factorises `a` (n × n, symmetric) with [`positive_factor`] and keeps the factor. Returns
-    /// the eigenvalue floor of the fallback, 0 when `a` was positive definite.
-    pub fn factorise(&mut self, a: DMatrix<f64>, min_floor: f64) -> f64 {
-        let (factor, floor) = positive_factor(a, min_floor);
-        self.0 = Some(factor);
+    /// Factorises `a` (n × n, symmetric; only its lower triangle is read) and keeps the factor.
+    /// When A is not positive definite it is replaced as in [`positive_factor`] (this path
+    /// allocates). Returns the eigenvalue floor of the fallback, 0 when `a` was positive
+    /// definite.
+    pub fn factorise(&mut self, a: &DMatrix<f64>, min_floor: f64) -> f64 {
+        if self.l.shape() != a.shape() {
+            self.l = DMatrix::zeros(a.nrows(), a.ncols());
+        }
+        self.l.copy_from(a);
+        self.factorised = cholesky_in_place(&mut self.l);
+        if self.factorised {
+            return 0.0;
+        }
+        let (factor, floor) = positive_factor(a.clone(), min_floor);
+        self.l = factor.unpack();
+        self.factorised = true;
         floor.unwrap_or(0.0)
+    }
+
+    /// Overwrites `r` with `A⁻¹ r` using the held factor (forward then back substitution).
+    /// Panics when there is none.
+    pub fn solve_in_place(&self, r: &mut DVector<f64>) {
+        assert!(self.factorised, "a factorised Newton matrix");
+        let l = &self.l;
+        let n = l.nrows();
+        for i in 0..n {
+            let mut s = r[i];
+            for k in 0..i {
+                s -= l[(i, k)] * r[k];
+            }
+            r[i] = s / l[(i, i)];
+        }
+        for i in (0..n).rev() {
+            let mut s = r[i];
+            for k in i + 1..n {
+                s -= l[(k, i)] * r[k];
+            }
+            r[i] = s / l[(i, i)];
+        }
     }
 
     /// `A⁻¹ r` with the held factor. Panics when there is none.
     pub fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-        self.0
-            .as_ref()
-            .expect("a factorised Newton matrix")
-            .solve(r)
+        let mut x = r.clone();
+        self.solve_in_place(&mut x);
+        x
     }
 
     /// Whether a factor is held.
     pub fn is_factorised(&self) -> bool {
-        self.0.is_some()
+        self.factorised
     }
 
-    /// Drops the held factor.
+    /// Drops the held factor (the storage is kept).
     pub fn clear(&mut self) {
-        self.0 = None;
+        self.factorised = false;
     }
+}
+
+/// Overwrites the lower triangle of the symmetric `a` with its Cholesky factor L (`A = L Lᵀ`,
+/// column by column). Returns false, leaving `a` partly overwritten, when a pivot is not
+/// positive and finite (A not positive definite).
+fn cholesky_in_place(a: &mut DMatrix<f64>) -> bool {
+    let n = a.nrows();
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= a[(j, k)] * a[(j, k)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[(j, j)] = d;
+        for i in j + 1..n {
+            let mut s = a[(i, j)];
+            for k in 0..j {
+                s -= a[(i, k)] * a[(j, k)];
+            }
+            a[(i, j)] = s / d;
+        }
+    }
+    true
 }
 
 #[cfg(test)]
@@ -503,12 +656,10 @@ mod tests {
                 magnitude: v.abs(),
             }
         }
-        fn gradient(&mut self, p: &DVector<f64>) -> DVector<f64> {
+        fn gradient(&mut self, p: &DVector<f64>, g: &mut DVector<f64>) {
             let (x, y) = (p[0], p[1]);
-            DVector::from_vec(vec![
-                -2.0 * (1.0 - x) - 400.0 * x * (y - x * x),
-                200.0 * (y - x * x),
-            ])
+            g[0] = -2.0 * (1.0 - x) - 400.0 * x * (y - x * x);
+            g[1] = 200.0 * (y - x * x);
         }
         fn factorise(&mut self, p: &DVector<f64>) -> Result<f64, String> {
             let (x, y) = (p[0], p[1]);
@@ -522,10 +673,10 @@ mod tests {
                     200.0,
                 ],
             );
-            Ok(self.factor.factorise(h, 0.0))
+            Ok(self.factor.factorise(&h, 0.0))
         }
-        fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-            self.factor.solve(r)
+        fn solve(&self, r: &mut DVector<f64>) {
+            self.factor.solve_in_place(r)
         }
         fn is_factorised(&self) -> bool {
             self.factor.is_factorised()
@@ -577,7 +728,9 @@ mod tests {
         };
         let mut f = rosenbrock();
         let x0 = DVector::from_vec(vec![-1.2, 1.0]);
-        let g0 = f.gradient(&x0).norm();
+        let mut g0 = DVector::zeros(2);
+        f.gradient(&x0, &mut g0);
+        let g0 = g0.norm();
         let (_, report) = minimise(&mut f, x0, ResidualScale::Fixed(2.0 * g0), &options);
         assert_eq!(report.iterations, 3);
         assert!(matches!(
@@ -599,15 +752,15 @@ mod tests {
                 magnitude: v,
             }
         }
-        fn gradient(&mut self, x: &DVector<f64>) -> DVector<f64> {
-            DVector::from_vec(vec![2.0 * x[0]])
+        fn gradient(&mut self, x: &DVector<f64>, g: &mut DVector<f64>) {
+            g[0] = 2.0 * x[0];
         }
         fn factorise(&mut self, _: &DVector<f64>) -> Result<f64, String> {
             Ok(0.0)
         }
         // H⁻¹ with a negative "H": the direction goes uphill.
-        fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-            -r
+        fn solve(&self, r: &mut DVector<f64>) {
+            r.neg_mut();
         }
         fn is_factorised(&self) -> bool {
             true
@@ -640,14 +793,14 @@ mod tests {
                 magnitude: 1.0,
             }
         }
-        fn gradient(&mut self, x: &DVector<f64>) -> DVector<f64> {
-            DVector::from_vec(vec![1e-3 * (x[0] - 2.0)])
+        fn gradient(&mut self, x: &DVector<f64>, g: &mut DVector<f64>) {
+            g[0] = 1e-3 * (x[0] - 2.0);
         }
         fn factorise(&mut self, _: &DVector<f64>) -> Result<f64, String> {
             Ok(0.0)
         }
-        fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-            r * 1e3
+        fn solve(&self, r: &mut DVector<f64>) {
+            *r *= 1e3;
         }
         fn is_factorised(&self) -> bool {
             true
@@ -698,15 +851,13 @@ mod tests {
                 magnitude: v,
             }
         }
-        fn gradient(&mut self, _: &DVector<f64>) -> DVector<f64> {
-            DVector::from_vec(vec![-1.0])
+        fn gradient(&mut self, _: &DVector<f64>, g: &mut DVector<f64>) {
+            g[0] = -1.0;
         }
         fn factorise(&mut self, _: &DVector<f64>) -> Result<f64, String> {
             Ok(0.0)
         }
-        fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-            r.clone()
-        }
+        fn solve(&self, _: &mut DVector<f64>) {}
         fn is_factorised(&self) -> bool {
             true
         }
@@ -743,5 +894,23 @@ mod tests {
         assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] - 2.0).abs() < 1e-12);
         let (_, none) = positive_factor(DMatrix::identity(2, 2), 0.5);
         assert_eq!(none, None);
+    }
+
+    #[test]
+    fn dense_factor_solves_and_reuses_its_storage() {
+        let a = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0]);
+        let b = DVector::from_vec(vec![1.0, -2.0, 0.5]);
+        let mut f = DenseFactor::default();
+        assert!(!f.is_factorised());
+        assert_eq!(f.factorise(&a, 0.0), 0.0);
+        let x = f.solve(&b);
+        assert!((&a * &x - &b).norm() < 1e-12);
+        // Not positive definite: the clamped fallback, as positive_factor makes it.
+        let bad = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -4.0]);
+        assert_eq!(f.factorise(&bad, 0.5), 0.5);
+        let y = f.solve(&DVector::from_vec(vec![1.0, 1.0]));
+        assert!((y[0] - 1.0).abs() < 1e-12 && (y[1] - 2.0).abs() < 1e-12);
+        f.clear();
+        assert!(!f.is_factorised());
     }
 }

@@ -39,6 +39,14 @@ impl DeformedIp {
     }
 }
 
+/// A placeholder entry of an output buffer before [`Deformer::deform_into`] fills it.
+const UNSET: DeformedIp = DeformedIp {
+    position: [0.0; 3],
+    displacement: [0.0; 3],
+    f: [0.0; 9],
+    grad_f: [0.0; 27],
+};
+
 /// Computes the deformed IPs of a model for any state (see [`crate::model::state`] for the frame).
 #[derive(Clone, Copy, Debug)]
 pub struct Deformer<'a> {
@@ -53,8 +61,27 @@ impl<'a> Deformer<'a> {
     /// Every IP's `x_k`, `F_k`, `∇F_k` in world space (parallel over IPs). The world F is
     /// `R (I + Σ_m z_m G_m)` and `∇F[c][j][l] = scale · Σ_a R[c][a] Σ_m z_m H_m[a][j][l]`.
     /// Errors if `z` has more coordinates than the model has elastic modes, or is non-finite.
+    /// Allocates the result; see [`Deformer::deform_into`].
     pub fn deform(&self, state: &State) -> Result<Vec<DeformedIp>> {
+        let mut out = vec![UNSET; self.model.ips.len()];
+        self.deform_into(state, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Deformer::deform`] into `out` (one entry per IP, in IP order), allocating nothing.
+    /// With more than one thread in the current rayon pool the IPs are split over it (a call
+    /// from outside any pool hands the work to the global pool as one job); with one thread
+    /// they are computed on the calling thread. Errors as [`Deformer::deform`], and when `out`
+    /// does not have one entry per IP.
+    pub fn deform_into(&self, state: &State, out: &mut [DeformedIp]) -> Result<()> {
         let m = self.model;
+        if out.len() != m.ips.len() {
+            return Err(Error::Other(format!(
+                "room for {} deformed IPs, the model has {}",
+                out.len(),
+                m.ips.len()
+            )));
+        }
         let r = m.modes.count();
         let elastic = r - m.modes.rigid_modes;
         if state.z.len() > elastic {
@@ -73,26 +100,31 @@ impl<'a> Deformer<'a> {
         let t = state.frame.translation_vector();
         let com = Vector3::from(m.rigid.center_of_mass);
         let first = m.modes.rigid_modes;
-        Ok((0..m.ips.len())
-            .into_par_iter()
-            .map(|k| {
-                let (u, g, h) = self.modal_sum(k, first, &state.z);
-                let rest = m.ips.position[k];
-                let body = Vector3::from(rest) + Vector3::from(u) / m.scale - com;
-                let x = t + rot * body;
-                let fb = Matrix3::from_fn(|c, j| g[c][j] + if c == j { 1.0 } else { 0.0 });
-                let fw = rot * fb;
-                let f: [[f64; 3]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| fw[(c, j)]));
-                let grad_f = std::array::from_fn(|c| {
-                    std::array::from_fn(|j| {
-                        std::array::from_fn(|l| {
-                            m.scale * (0..3).map(|a| rot[(c, a)] * h[a][j][l]).sum::<f64>()
-                        })
+        let one = |k: usize, ip: &mut DeformedIp| {
+            let (u, g, h) = self.modal_sum(k, first, &state.z);
+            let rest = m.ips.position[k];
+            let body = Vector3::from(rest) + Vector3::from(u) / m.scale - com;
+            let x = t + rot * body;
+            let fb = Matrix3::from_fn(|c, j| g[c][j] + if c == j { 1.0 } else { 0.0 });
+            let fw = rot * fb;
+            let f: [[f64; 3]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| fw[(c, j)]));
+            let grad_f = std::array::from_fn(|c| {
+                std::array::from_fn(|j| {
+                    std::array::from_fn(|l| {
+                        m.scale * (0..3).map(|a| rot[(c, a)] * h[a][j][l]).sum::<f64>()
                     })
-                });
-                DeformedIp::new(x.into(), rest, &f, &grad_f)
-            })
-            .collect())
+                })
+            });
+            *ip = DeformedIp::new(x.into(), rest, &f, &grad_f);
+        };
+        if rayon::current_num_threads() > 1 {
+            out.par_iter_mut()
+                .enumerate()
+                .for_each(|(k, ip)| one(k, ip));
+        } else {
+            out.iter_mut().enumerate().for_each(|(k, ip)| one(k, ip));
+        }
+        Ok(())
     }
 
     /// `u` (m), `G[c][j]` and `H[c][j][l]` (1/m) of IP k for elastic coordinates `z`.

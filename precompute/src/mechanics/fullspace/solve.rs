@@ -46,8 +46,9 @@ impl Objective for FullSpaceNewton<'_, '_, '_> {
         Value { value, magnitude }
     }
 
-    fn gradient(&mut self, q: &DVector<f64>) -> DVector<f64> {
-        DVector::from_vec(self.model.potential_gradient(self.potential, q.as_slice()))
+    fn gradient(&mut self, q: &DVector<f64>, gradient: &mut DVector<f64>) {
+        let g = self.model.potential_gradient(self.potential, q.as_slice());
+        gradient.as_mut_slice().copy_from_slice(&g);
     }
 
     fn factorise(&mut self, q: &DVector<f64>) -> std::result::Result<f64, String> {
@@ -59,8 +60,9 @@ impl Objective for FullSpaceNewton<'_, '_, '_> {
         Ok(shift)
     }
 
-    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-        DVector::from_vec(self.factor.solve(r.as_slice()))
+    fn solve(&self, r: &mut DVector<f64>) {
+        let x = self.factor.solve(r.as_slice());
+        r.as_mut_slice().copy_from_slice(&x);
     }
 
     fn is_factorised(&self) -> bool {

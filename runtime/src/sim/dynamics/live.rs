@@ -5,8 +5,9 @@ use nalgebra::{DMatrix, DVector, Vector3};
 
 use super::Simulator;
 use super::loads::ResolvedPoke;
-use super::rigid::Rigid;
+use super::rigid::{Pose, Rigid};
 use super::step::StepFrame;
+use super::workspace::Scratch;
 use crate::error::{Error, Result};
 
 /// Handle of a grab, returned by [`Simulator::grab`].
@@ -18,7 +19,7 @@ pub struct GrabId(pub u64);
 pub(super) struct Grab {
     id: GrabId,
     /// The material point: IPs and weights summing to 1 (see [`Simulator::material_point`]).
-    ips: Vec<(usize, f64)>,
+    pub(super) ips: Vec<(usize, f64)>,
     /// Target, m, world.
     target: Vector3<f64>,
 }
@@ -44,6 +45,7 @@ impl Simulator {
             t1: f64::INFINITY,
             live: true,
         });
+        self.reserve_loads();
         Ok(())
     }
 
@@ -63,6 +65,7 @@ impl Simulator {
         let id = GrabId(self.next_grab);
         self.next_grab += 1;
         self.grabs.push(Grab { id, ips, target });
+        self.reserve_loads();
         self.factor.clear();
         Ok(id)
     }
@@ -157,58 +160,61 @@ impl Simulator {
 
     /// World position (m) of a weighted set of IPs at the current state.
     fn centroid_now(&self, ips: &[(usize, f64)]) -> Vector3<f64> {
-        let (y, sf) = self.current_unknowns(false);
-        ips.iter()
-            .map(|&(k, w)| self.ip_position(k, &y, &sf, false).0 * w)
-            .sum()
+        self.centroid(ips, self.z.as_slice(), &self.pose_now())
     }
 
-    /// Every grab's material point at the current state (m, world).
-    pub(super) fn grab_positions(&self) -> Vec<Vector3<f64>> {
-        self.grabs
-            .iter()
-            .map(|g| self.centroid_now(&g.ips))
-            .collect()
+    /// World position (m) of a weighted set of IPs for the elastic coordinates `z` at `pose`.
+    pub(super) fn centroid(&self, ips: &[(usize, f64)], z: &[f64], pose: &Pose) -> Vector3<f64> {
+        ips.iter()
+            .map(|&(k, w)| self.ip_world(k, z, pose) * w)
+            .sum()
     }
 
     /// The grab springs' energy at the current state, J.
     pub(super) fn grab_energy(&self) -> f64 {
+        let pose = self.pose_now();
         self.grabs
             .iter()
             .map(|g| {
-                0.5 * self.grab_stiffness * (self.centroid_now(&g.ips) - g.target).norm_squared()
+                let x = self.centroid(&g.ips, self.z.as_slice(), &pose);
+                0.5 * self.grab_stiffness * (x - g.target).norm_squared()
             })
             .sum()
     }
 
-    /// Adds the grabs' gradient and Gauss–Newton matrix at the step unknowns `y` (when
-    /// `derivatives`) and returns their part of Φ: `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²`.
+    /// The grabs' part of Φ at the step unknowns `y` (at `pose`),
+    /// `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²`; adds its gradient to `grad` and its
+    /// Gauss–Newton matrix to `hess` when given.
     pub(super) fn grab_terms(
         &self,
         y: &DVector<f64>,
         sf: &StepFrame,
-        grad: &mut DVector<f64>,
-        hess: &mut DMatrix<f64>,
-        derivatives: bool,
+        pose: &Pose,
+        s: &mut Scratch,
+        mut grad: Option<&mut DVector<f64>>,
+        mut hess: Option<&mut DMatrix<f64>>,
     ) -> f64 {
         let (k, cdt) = (self.grab_stiffness, self.grab_damping / self.opts.dt);
+        let z = &y.as_slice()[..self.r];
         let mut phi = 0.0;
         for (g, start) in self.grabs.iter().zip(&sf.grab_start) {
-            let mut x = Vector3::zeros();
-            let mut jac = derivatives.then(|| DMatrix::zeros(3, self.dims()));
-            for &(ip, w) in &g.ips {
-                let (xi, ji) = self.ip_position(ip, y, sf, derivatives);
-                x += xi * w;
-                if let (Some(j), Some(ji)) = (jac.as_mut(), ji) {
-                    *j += ji * w;
-                }
-            }
+            let x = self.centroid(&g.ips, z, pose);
             let (stretch, moved) = (x - g.target, x - start);
             phi += 0.5 * k * stretch.norm_squared() + 0.5 * cdt * moved.norm_squared();
-            if let Some(j) = jac {
+            if grad.is_none() && hess.is_none() {
+                continue;
+            }
+            let jac = &mut s.grab_jac;
+            jac.fill(0.0);
+            for &(ip, w) in &g.ips {
+                self.add_ip_jacobian(ip, z, pose, w, jac);
+            }
+            if let Some(gr) = grad.as_deref_mut() {
                 let f = stretch * k + moved * cdt;
-                *grad += j.transpose() * DVector::from_column_slice(f.as_slice());
-                hess.gemm_tr(k + cdt, &j, &j, 1.0);
+                gr.gemv_tr(1.0, jac, &f, 1.0);
+            }
+            if let Some(h) = hess.as_deref_mut() {
+                h.gemm_tr(k + cdt, jac, jac, 1.0);
             }
         }
         phi

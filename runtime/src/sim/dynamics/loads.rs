@@ -1,9 +1,9 @@
 //! External loads of a step: pokes resolved to IPs and the penalty contact with the ground plane
 //! (its energy and the IPs that may reach it).
 
-use nalgebra::{DVector, Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
-use super::step::StepFrame;
+use super::rigid::Pose;
 use super::{CONTACT_MARGIN, POKE_IPS, Simulator};
 use crate::error::{Error, Result};
 
@@ -71,46 +71,44 @@ impl Simulator {
             .collect()
     }
 
-    /// World positions (m) of the IPs of every poke.
-    pub(super) fn poke_positions(&self) -> Vec<Vec<Vector3<f64>>> {
-        let (y, sf) = self.current_unknowns(false);
-        self.pokes
-            .iter()
-            .map(|p| {
-                p.ips
-                    .iter()
-                    .map(|&(k, _)| self.ip_position(k, &y, &sf, false).0)
-                    .collect()
-            })
-            .collect()
+    /// Writes the world position (m) of every poke's IPs, pokes in order, into `out`.
+    pub(super) fn poke_positions(&self, out: &mut Vec<Vector3<f64>>) {
+        let pose = self.pose_now();
+        let z = self.z.as_slice();
+        out.clear();
+        for p in &self.pokes {
+            out.extend(p.ips.iter().map(|&(k, _)| self.ip_world(k, z, &pose)));
+        }
     }
 
-    /// Work (J) of the pokes active at the current time since the positions `before`.
-    pub(super) fn poke_work(&self, before: &[Vec<Vector3<f64>>]) -> f64 {
-        let after = self.poke_positions();
+    /// Work (J) of the pokes active at the current time since the positions `before` (of
+    /// [`Simulator::poke_positions`]).
+    pub(super) fn poke_work(&self, before: &[Vector3<f64>]) -> f64 {
+        let pose = self.pose_now();
+        let z = self.z.as_slice();
         let t = self.time;
-        self.pokes
-            .iter()
-            .zip(before.iter().zip(&after))
-            .filter(|(p, _)| p.t0 <= t && t < p.t1)
-            .map(|(p, (x0, x1))| {
-                p.ips
-                    .iter()
-                    .zip(x0.iter().zip(x1))
-                    .map(|(&(_, w), (a, b))| (p.force * w).dot(&(b - a)))
-                    .sum::<f64>()
-            })
-            .sum()
+        let mut start = before.iter();
+        let mut work = 0.0;
+        for p in &self.pokes {
+            let active = p.t0 <= t && t < p.t1;
+            for (&(k, w), x0) in p.ips.iter().zip(&mut start) {
+                if active {
+                    work += (p.force * w).dot(&(self.ip_world(k, z, &pose) - x0));
+                }
+            }
+        }
+        work
     }
 
-    pub(super) fn ground_energy(&self, y: &DVector<f64>, sf: &StepFrame) -> f64 {
-        let Some(ground) = self.may_touch_ground(y) else {
+    /// The ground penalty energy (J) at the current state, over all IPs.
+    pub(super) fn ground_energy_now(&self, pose: &Pose) -> f64 {
+        let z = self.z.as_slice();
+        let Some(ground) = self.may_touch_ground(z, pose.c.y) else {
             return 0.0;
         };
-        sf.contact_candidates
-            .iter()
-            .map(|&k| {
-                let depth = ground - self.ip_position(k, y, sf, false).0.y;
+        (0..self.model.ips.len())
+            .map(|k| {
+                let depth = ground - self.ip_world(k, z, pose).y;
                 if depth > 0.0 {
                     0.5 * self.ground_stiffness[k] * depth * depth
                 } else {
@@ -120,14 +118,15 @@ impl Simulator {
             .sum()
     }
 
-    /// The IPs that can touch the ground within a step of `dt`: those whose current height
-    /// above it is below a margin of [`CONTACT_MARGIN`] of the body's radius plus twice the
-    /// distance the frame, the rotation, the elastic motion and gravity can carry a point in
-    /// one step. The others are skipped for the step (a point that moves farther is caught at
-    /// the next step).
-    pub(super) fn contact_candidates(&self, dt: f64) -> Vec<usize> {
+    /// Writes into `out` the IPs that can touch the ground within a step of `dt`: those whose
+    /// current height above it is below a margin of [`CONTACT_MARGIN`] of the body's radius
+    /// plus twice the distance the frame, the rotation, the elastic motion and gravity can carry
+    /// a point in one step. The others are skipped for the step (a point that moves farther is
+    /// caught at the next step).
+    pub(super) fn contact_candidates(&self, dt: f64, out: &mut Vec<usize>) {
+        out.clear();
         let Some(ground) = self.opts.ground else {
-            return Vec::new();
+            return;
         };
         let ground = ground * self.model.scale;
         let inertia = self.world_inertia();
@@ -138,29 +137,18 @@ impl Simulator {
         let reach = self.rigid.v.norm() + omega.norm() * self.rest_radius + elastic;
         let g = Vector3::from(self.opts.gravity).norm();
         let margin = CONTACT_MARGIN * self.rest_radius + 2.0 * (reach * dt + g * dt * dt);
-        let rot = self.rigid.rotation.to_rotation_matrix().into_inner();
-        (0..self.model.ips.len())
-            .filter(|&k| {
-                let local = self.offsets[k] + self.displacement(k, self.z.as_slice());
-                let y = if self.free {
-                    self.rigid.c.y + (rot * local).y
-                } else {
-                    self.rigid.c.y + local.y
-                };
-                y - ground < margin
-            })
-            .collect()
+        let pose = self.pose_now();
+        let z = self.z.as_slice();
+        out.extend(
+            (0..self.model.ips.len()).filter(|&k| self.ip_world(k, z, &pose).y - ground < margin),
+        );
     }
 
-    /// Whether any IP can touch the ground at the unknowns y (a bounding-sphere test).
-    pub(super) fn may_touch_ground(&self, y: &DVector<f64>) -> Option<f64> {
+    /// The ground height (m) when any IP can touch the ground with the elastic coordinates `z`
+    /// and the centre of mass at height `cy` (m): a bounding-sphere test.
+    pub(super) fn may_touch_ground(&self, z: &[f64], cy: f64) -> Option<f64> {
         let ground = self.opts.ground? * self.model.scale;
-        let reach: f64 = (0..self.r).map(|m| y[m].abs() * self.mode_reach[m]).sum();
-        let cy = if self.free {
-            y[self.r + 1]
-        } else {
-            self.rigid.c.y
-        };
+        let reach: f64 = (0..self.r).map(|m| z[m].abs() * self.mode_reach[m]).sum();
         (cy - self.rest_radius - reach <= ground).then_some(ground)
     }
 }

@@ -83,6 +83,7 @@ use crate::sim::newton::{DenseFactor, NewtonOptions};
 use live::Grab;
 use loads::ResolvedPoke;
 use rigid::Rigid;
+use workspace::Workspace;
 
 pub use live::GrabId;
 pub use query::{DeformedPoint, PointBinding};
@@ -95,6 +96,7 @@ pub mod statics;
 mod step;
 #[cfg(test)]
 mod tests;
+mod workspace;
 
 /// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
 pub const GROUND_STIFFNESS: f64 = 1.0;
@@ -315,6 +317,8 @@ pub struct Simulator {
     grab_damping: f64,
     /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
     factor: DenseFactor,
+    /// The step's buffers.
+    work: Workspace,
     time: f64,
     steps: usize,
 }
@@ -395,6 +399,7 @@ impl Simulator {
             grab_stiffness,
             grab_damping,
             factor: DenseFactor::default(),
+            work: Workspace::default(),
             time: 0.0,
             steps: 0,
             opts,
@@ -408,6 +413,14 @@ impl Simulator {
             })
             .collect();
         sim.pokes = sim.resolve_pokes()?;
+        sim.work = Workspace::new(
+            sim.dims(),
+            &sim.forces,
+            sim.model.ips.len(),
+            sim.opts.newton.max_iterations,
+            &sim.rigid,
+        );
+        sim.reserve_loads();
         sim.mass_moments = (0..r)
             .map(|m| {
                 let ips = &sim.model.ips;
@@ -418,6 +431,13 @@ impl Simulator {
             .collect();
         sim.restart();
         Ok(sim)
+    }
+
+    /// Makes room in the step's buffers for the current pokes and grabs.
+    fn reserve_loads(&mut self) {
+        let poke_ips = self.pokes.iter().map(|p| p.ips.len()).sum();
+        self.work
+            .reserve_loads(self.pokes.len(), poke_ips, self.grabs.len());
     }
 
     /// Sets the accelerations consistent with the current state (after setup or a reset).
@@ -472,15 +492,24 @@ impl Simulator {
 
     /// The current state (positions in scene units).
     pub fn state(&self) -> State {
-        let mut frame = RigidFrame {
+        let mut state = State {
+            z: Vec::with_capacity(self.r),
+            frame: RigidFrame::at_rest([0.0; 3]),
+        };
+        self.state_into(&mut state);
+        state
+    }
+
+    /// Writes the current state into `out` (allocates nothing once `out.z` has room for
+    /// [`Simulator::coordinates`] values).
+    pub fn state_into(&self, out: &mut State) {
+        out.frame = RigidFrame {
             translation: (self.rigid.c / self.model.scale).into(),
             rotation: [1.0, 0.0, 0.0, 0.0],
         };
-        frame.set_rotation(&self.rigid.rotation);
-        State {
-            z: self.z.as_slice().to_vec(),
-            frame,
-        }
+        out.frame.set_rotation(&self.rigid.rotation);
+        out.z.clear();
+        out.z.extend_from_slice(self.z.as_slice());
     }
 
     /// Sets the elastic coordinates and velocities (e.g. an initial excitation); both must
@@ -534,23 +563,39 @@ impl Simulator {
     /// Elastic acceleration from the current z, v under gravity alone: `f_g − C v − f_int`.
     fn acceleration_now(&self) -> DVector<f64> {
         let f = self.forces.evaluate(self.z.as_slice(), false).force;
-        self.gravity_load() - &self.damping * &self.v - f
+        let mut load = DVector::zeros(self.r);
+        self.gravity_load_into(&mut load);
+        load - &self.damping * &self.v - f
     }
 
-    /// Gravity load on the elastic modes in the current body frame, `Σ_k ρ V U_kᵀ Rᵀ g`.
-    fn gravity_load(&self) -> DVector<f64> {
+    /// Gravity in the current body frame, m/s².
+    fn body_gravity(&self) -> Vector3<f64> {
         let rt = self
             .rigid
             .rotation
             .to_rotation_matrix()
             .into_inner()
             .transpose();
-        let g_body = rt * Vector3::from(self.opts.gravity);
-        let mut load = DVector::zeros(self.r);
+        rt * Vector3::from(self.opts.gravity)
+    }
+
+    /// Writes the gravity load on the elastic modes in the current body frame,
+    /// `Σ_k ρ V U_kᵀ Rᵀ g` (`[r]`), into `load`.
+    fn gravity_load_into(&self, load: &mut DVector<f64>) {
+        let g_body = self.body_gravity();
         for (m, moment) in self.mass_moments.iter().enumerate() {
             load[m] = moment.dot(&g_body);
         }
-        load
+    }
+
+    /// `f_gᵀ z`: the work of the elastic gravity load over the coordinates `z` (J).
+    fn gravity_work(&self, z: &[f64]) -> f64 {
+        let g_body = self.body_gravity();
+        self.mass_moments
+            .iter()
+            .zip(z)
+            .map(|(moment, zm)| moment.dot(&g_body) * zm)
+            .sum()
     }
 
     /// Elastic potential energy at the current state, J.

@@ -55,7 +55,7 @@ impl Simulator {
     }
 
     /// Writes every IP's current world position (scene units) into `out` (one per IP).
-    /// Allocates nothing.
+    /// Allocates nothing (but see the module docs of [`super`] on calls from outside a pool).
     pub fn ip_positions(&self, out: &mut [[f64; 3]]) -> Result<()> {
         if out.len() != self.ip_count() {
             return Err(Error::InvalidOption(format!(
@@ -66,7 +66,7 @@ impl Simulator {
         }
         let (rot, c) = self.frame_now();
         let s = self.model.scale;
-        out.par_iter_mut().enumerate().for_each(|(k, x)| {
+        for_each_out(out, |k, x| {
             let b = self.offsets[k] + self.displacement(k, self.z.as_slice());
             *x = ((c + rot * b) / s).into();
         });
@@ -110,7 +110,7 @@ impl Simulator {
     }
 
     /// Writes the current position and F of every bound point into `out` (one per point).
-    /// Allocates nothing.
+    /// Allocates nothing (but see the module docs of [`super`] on calls from outside a pool).
     pub fn deform_points(&self, binding: &PointBinding, out: &mut [DeformedPoint]) -> Result<()> {
         if out.len() != binding.len() {
             return Err(Error::InvalidOption(format!(
@@ -120,7 +120,7 @@ impl Simulator {
             )));
         }
         let (rot, c) = self.frame_now();
-        out.par_iter_mut().enumerate().for_each(|(i, p)| {
+        for_each_out(out, |i, p| {
             *p = self.expand(binding.ip[i] as usize, binding.offset[i], &rot, &c);
         });
         Ok(())
@@ -174,6 +174,16 @@ impl Simulator {
             position: (x / s).into(),
             f: std::array::from_fn(|a| std::array::from_fn(|j| f[(a, j)])),
         }
+    }
+}
+
+/// Calls `f(i, item)` on every output item: split over the current rayon pool when it has more
+/// than one thread, in order on the calling thread otherwise.
+fn for_each_out<T: Send>(out: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+    if rayon::current_num_threads() > 1 {
+        out.par_iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+    } else {
+        out.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
     }
 }
 

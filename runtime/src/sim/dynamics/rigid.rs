@@ -48,52 +48,132 @@ fn left_jacobian(theta: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * a + k * k * b
 }
 
+/// The frame at some step unknowns: centre of mass c (m, world), rotation R, and for free
+/// bodies the left Jacobian `J_l(θ)` of the rotation increment (identity otherwise). IP k is at
+/// `c + R b_k(z)` (see the module docs of [`super`]).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Pose {
+    pub(super) c: Vector3<f64>,
+    pub(super) rot: Matrix3<f64>,
+    pub(super) left_jacobian: Matrix3<f64>,
+}
+
 impl Simulator {
     pub(super) fn world_inertia(&self) -> Matrix3<f64> {
         let r = self.rigid.rotation.to_rotation_matrix().into_inner();
         r * self.body_inertia * r.transpose()
     }
 
-    /// World position (m) of IP k and its Jacobian (3 × dims) at the unknowns `y`.
-    pub(super) fn ip_position(
+    /// The pose at the step unknowns `y` of the step `sf` (pinned bodies: at rest).
+    pub(super) fn pose_at(&self, y: &DVector<f64>, sf: &StepFrame) -> Pose {
+        if !self.free {
+            return self.pose_now();
+        }
+        let r = self.r;
+        let theta = Vector3::new(y[r + 3], y[r + 4], y[r + 5]);
+        Pose {
+            c: Vector3::new(y[r], y[r + 1], y[r + 2]),
+            rot: (UnitQuaternion::from_scaled_axis(theta) * sf.r_n)
+                .to_rotation_matrix()
+                .into_inner(),
+            left_jacobian: left_jacobian(&theta),
+        }
+    }
+
+    /// The pose of the current state.
+    pub(super) fn pose_now(&self) -> Pose {
+        let rot = if self.free {
+            self.rigid.rotation.to_rotation_matrix().into_inner()
+        } else {
+            Matrix3::identity()
+        };
+        Pose {
+            c: self.rigid.c,
+            rot,
+            left_jacobian: Matrix3::identity(),
+        }
+    }
+
+    /// `R b_k(z)`: IP k's arm from the centre of mass (m, world) for the elastic coordinates
+    /// `z` (`[r]`).
+    pub(super) fn ip_arm(&self, k: usize, z: &[f64], pose: &Pose) -> Vector3<f64> {
+        pose.rot * (self.offsets[k] + self.displacement(k, z))
+    }
+
+    /// World position (m) of IP k for the elastic coordinates `z` at `pose`.
+    pub(super) fn ip_world(&self, k: usize, z: &[f64], pose: &Pose) -> Vector3<f64> {
+        pose.c + self.ip_arm(k, z, pose)
+    }
+
+    /// Adds `w ∂x_k/∂y` (3 × dims) to `out` (3 × dims) at the elastic coordinates `z`: the
+    /// columns `R U_km`, then for free bodies `I` for c and `−[R b_k]× J_l(θ)` for θ.
+    pub(super) fn add_ip_jacobian(
         &self,
         k: usize,
-        y: &DVector<f64>,
-        sf: &StepFrame,
-        jacobian: bool,
-    ) -> (Vector3<f64>, Option<DMatrix<f64>>) {
-        let u = self.displacement(k, &y.as_slice()[..self.r]);
-        let n = self.dims();
-        if !self.free {
-            let x = self.rigid.c + self.offsets[k] + u;
-            let jac = jacobian.then(|| {
-                let mut j = DMatrix::zeros(3, n);
-                for m in 0..self.r {
-                    j.column_mut(m).copy_from(&self.mode_displacement(k, m));
-                }
-                j
-            });
-            return (x, jac);
+        z: &[f64],
+        pose: &Pose,
+        w: f64,
+        out: &mut DMatrix<f64>,
+    ) {
+        for m in 0..self.r {
+            let col = pose.rot * self.mode_displacement(k, m) * w;
+            let mut o = out.column_mut(m);
+            o += col;
         }
-        let c = Vector3::new(y[self.r], y[self.r + 1], y[self.r + 2]);
-        let theta = Vector3::new(y[self.r + 3], y[self.r + 4], y[self.r + 5]);
-        let rot = (UnitQuaternion::from_scaled_axis(theta) * sf.r_n)
-            .to_rotation_matrix()
-            .into_inner();
-        let arm = rot * (self.offsets[k] + u);
-        let x = c + arm;
-        let jac = jacobian.then(|| {
-            let mut j = DMatrix::zeros(3, n);
-            for m in 0..self.r {
-                j.column_mut(m)
-                    .copy_from(&(rot * self.mode_displacement(k, m)));
+        if self.free {
+            let arm = self.ip_arm(k, z, pose);
+            let theta = -skew(&arm) * pose.left_jacobian * w;
+            let mut c = out.fixed_view_mut::<3, 3>(0, self.r);
+            c += Matrix3::identity() * w;
+            let mut t = out.fixed_view_mut::<3, 3>(0, self.r + 3);
+            t += theta;
+        }
+    }
+
+    /// Writes row `axis` of `∂x_k/∂y` (dims) into `out`.
+    pub(super) fn ip_jacobian_row(
+        &self,
+        k: usize,
+        z: &[f64],
+        pose: &Pose,
+        axis: usize,
+        out: &mut DVector<f64>,
+    ) {
+        let row = pose.rot.row(axis);
+        for m in 0..self.r {
+            out[m] = row.dot(&self.mode_displacement(k, m).transpose());
+        }
+        if self.free {
+            let arm = self.ip_arm(k, z, pose);
+            let theta = -skew(&arm) * pose.left_jacobian;
+            for j in 0..3 {
+                out[self.r + j] = if j == axis { 1.0 } else { 0.0 };
+                out[self.r + 3 + j] = theta[(axis, j)];
             }
-            j.view_mut((0, self.r), (3, 3))
-                .copy_from(&Matrix3::identity());
-            j.view_mut((0, self.r + 3), (3, 3))
-                .copy_from(&(-skew(&arm) * left_jacobian(&theta)));
-            j
-        });
-        (x, jac)
+        }
+    }
+
+    /// Subtracts `(∂x_k/∂y)ᵀ f` (dims) from `grad`: the work gradient of a force `f` (N, world)
+    /// at IP k.
+    pub(super) fn sub_ip_force(
+        &self,
+        k: usize,
+        z: &[f64],
+        pose: &Pose,
+        f: &Vector3<f64>,
+        grad: &mut DVector<f64>,
+    ) {
+        let body = pose.rot.transpose() * f;
+        for m in 0..self.r {
+            grad[m] -= self.mode_displacement(k, m).dot(&body);
+        }
+        if self.free {
+            let arm = self.ip_arm(k, z, pose);
+            let tf = (-skew(&arm) * pose.left_jacobian).transpose() * f;
+            for j in 0..3 {
+                grad[self.r + j] -= f[j];
+                grad[self.r + 3 + j] -= tf[j];
+            }
+        }
     }
 }

@@ -116,10 +116,10 @@ impl Objective for StaticObjective<'_> {
         }
     }
 
-    fn gradient(&mut self, z: &DVector<f64>) -> DVector<f64> {
+    fn gradient(&mut self, z: &DVector<f64>, gradient: &mut DVector<f64>) {
         let ev = self.forces.evaluate(z.as_slice(), true);
         self.tangent = Some((z.clone(), ev.tangent.expect("tangent")));
-        &ev.force - self.load
+        gradient.copy_from(&(&ev.force - self.load));
     }
 
     fn factorise(&mut self, z: &DVector<f64>) -> Result<f64, String> {
@@ -127,11 +127,11 @@ impl Objective for StaticObjective<'_> {
             Some((at, t)) if at == *z => t,
             _ => self.forces.tangent(z.as_slice()),
         };
-        Ok(self.factor.factorise(tangent, 0.0))
+        Ok(self.factor.factorise(&tangent, 0.0))
     }
 
-    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-        self.factor.solve(r)
+    fn solve(&self, r: &mut DVector<f64>) {
+        self.factor.solve_in_place(r)
     }
 
     fn is_factorised(&self) -> bool {

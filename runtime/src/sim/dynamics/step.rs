@@ -1,13 +1,15 @@
 //! One time step: the frozen step quantities, Φ and its derivatives over the step unknowns, its
-//! minimisation by [`newton::minimise`], sub-stepping and the energy check of Newmark steps.
+//! minimisation by [`newton::minimise_in`], sub-stepping and the energy check of Newmark steps.
+//! Everything works in the buffers of the simulator's [`Workspace`].
 
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
+use super::workspace::{Elastic, EvalBuffers, Scratch, Workspace};
 use super::{ENERGY_GROWTH_LIMIT, Integrator, MAX_SUBSTEP_DEPTH, Simulator, StepReport};
-use crate::sim::forces::Evaluation;
 use crate::sim::newton::{self, DenseFactor, Objective, ResidualScale, Value};
 
-/// Quantities frozen during one step.
+/// Quantities frozen during one step (buffers sized once, refilled by [`Simulator::prepare`]).
+#[derive(Clone, Debug, Default)]
 pub(super) struct StepFrame {
     pub(super) z_pred: DVector<f64>,
     pub(super) v_pred: DVector<f64>,
@@ -17,7 +19,7 @@ pub(super) struct StepFrame {
     pub(super) r_n: UnitQuaternion<f64>,
     pub(super) beta: f64,
     pub(super) gamma: f64,
-    /// Gravity load on the elastic modes, and the constant damping force C ṽ.
+    /// Gravity load on the elastic modes, less the constant damping force C ṽ.
     pub(super) linear_load: DVector<f64>,
     /// Active pokes at the end of the step.
     pub(super) pokes: Vec<usize>,
@@ -28,173 +30,163 @@ pub(super) struct StepFrame {
 }
 
 impl Simulator {
-    /// The current state as step unknowns (θ = 0) with the frame it refers to.
-    /// Only the frame rotation and (with `contacts`) the contact candidates of the returned
-    /// frame are meaningful: it serves position and energy queries, not a step.
-    pub(super) fn current_unknowns(&self, contacts: bool) -> (DVector<f64>, StepFrame) {
-        let (beta, gamma) = self.opts.integrator.coefficients();
-        let sf = StepFrame {
-            z_pred: self.z.clone(),
-            v_pred: self.v.clone(),
-            c_pred: self.rigid.c,
-            omega_dt: Vector3::zeros(),
-            inertia: Matrix3::zeros(),
-            r_n: self.rigid.rotation,
-            beta,
-            gamma,
-            linear_load: DVector::zeros(self.r),
-            pokes: Vec::new(),
-            contact_candidates: if contacts {
-                self.contact_candidates(self.opts.dt)
-            } else {
-                Vec::new()
-            },
-            grab_start: Vec::new(),
-        };
-        let mut y = DVector::zeros(self.dims());
-        y.rows_mut(0, self.r).copy_from(&self.z);
-        if self.free {
-            y.rows_mut(self.r, 3).copy_from(&self.rigid.c);
-        }
-        (y, sf)
-    }
-
-    /// Mechanical energy (J): kinetic + elastic + ground penalty + gravity potential, and a
-    /// positive scale for relative comparisons (the same without the gravity potential).
+    /// Mechanical energy (J): kinetic + elastic + ground penalty + grabs + gravity potential,
+    /// and a positive scale for relative comparisons (the same without the gravity potential).
     fn mechanical_energy(&self) -> (f64, f64) {
-        let (y, sf) = self.current_unknowns(true);
-        let ground = self.ground_energy(&y, &sf);
+        let pose = self.pose_now();
+        let ground = self.ground_energy_now(&pose);
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
         } else {
             0.0
-        } - self.gravity_load().dot(&self.z);
+        } - self.gravity_work(self.z.as_slice());
         let positive = self.kinetic_energy() + self.elastic_energy() + ground + self.grab_energy();
         (positive + gravity, positive.max(f64::MIN_POSITIVE))
     }
 
-    fn prepare(&self) -> StepFrame {
+    /// Fills `sf` for a step of `dt` from the current state.
+    fn prepare(&self, sf: &mut StepFrame) {
         let dt = self.opts.dt;
-        let (beta, gamma) = self.opts.integrator.coefficients();
-        let newmark = self.opts.integrator == Integrator::Newmark;
-        let (z_pred, v_pred, c_pred) = if newmark {
-            (
-                &self.z + &self.v * dt + &self.a * (dt * dt / 4.0),
-                &self.v + &self.a * (dt / 2.0),
-                self.rigid.c + self.rigid.v * dt + self.rigid.a * (dt * dt / 4.0),
-            )
+        (sf.beta, sf.gamma) = self.opts.integrator.coefficients();
+        sf.z_pred.copy_from(&self.z);
+        sf.z_pred.axpy(dt, &self.v, 1.0);
+        sf.v_pred.copy_from(&self.v);
+        if self.opts.integrator == Integrator::Newmark {
+            sf.z_pred.axpy(dt * dt / 4.0, &self.a, 1.0);
+            sf.v_pred.axpy(dt / 2.0, &self.a, 1.0);
+            sf.c_pred = self.rigid.c + self.rigid.v * dt + self.rigid.a * (dt * dt / 4.0);
         } else {
-            (
-                &self.z + &self.v * dt,
-                self.v.clone(),
-                self.rigid.c + self.rigid.v * dt,
-            )
-        };
-        let inertia = self.world_inertia();
-        let omega = inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
-        let linear_load = self.gravity_load() - &self.damping * &v_pred;
-        let t_end = self.time + dt;
-        let pokes = (0..self.pokes.len())
-            .filter(|&i| self.pokes[i].t0 <= t_end && t_end < self.pokes[i].t1)
-            .collect();
-        StepFrame {
-            z_pred,
-            v_pred,
-            c_pred,
-            omega_dt: omega * dt,
-            inertia,
-            r_n: self.rigid.rotation,
-            beta,
-            gamma,
-            linear_load,
-            pokes,
-            contact_candidates: self.contact_candidates(dt),
-            grab_start: self.grab_positions(),
+            sf.c_pred = self.rigid.c + self.rigid.v * dt;
         }
+        sf.inertia = self.world_inertia();
+        let omega = sf.inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
+        sf.omega_dt = omega * dt;
+        sf.r_n = self.rigid.rotation;
+        self.gravity_load_into(&mut sf.linear_load);
+        sf.linear_load.gemv(-1.0, &self.damping, &sf.v_pred, 1.0);
+        let t_end = self.time + dt;
+        sf.pokes.clear();
+        sf.pokes.extend(
+            (0..self.pokes.len())
+                .filter(|&i| self.pokes[i].t0 <= t_end && t_end < self.pokes[i].t1),
+        );
+        self.contact_candidates(dt, &mut sf.contact_candidates);
+        let pose = self.pose_now();
+        sf.grab_start.clear();
+        sf.grab_start.extend(
+            self.grabs
+                .iter()
+                .map(|g| self.centroid(&g.ips, self.z.as_slice(), &pose)),
+        );
     }
 
-    /// Φ(y), and when asked its gradient and Gauss–Newton/exact Newton matrix (without the
-    /// elastic tangent, which the caller adds).
+    /// Φ(y) and the number of IPs in ground contact; with `grad` its gradient and with `hess`
+    /// its Gauss–Newton/exact Newton matrix, both without the elastic part (which the caller
+    /// adds). Allocates nothing.
     fn objective(
         &self,
         y: &DVector<f64>,
         sf: &StepFrame,
-        derivatives: bool,
-    ) -> (f64, DVector<f64>, DMatrix<f64>, usize) {
+        s: &mut Scratch,
+        mut grad: Option<&mut DVector<f64>>,
+        mut hess: Option<&mut DMatrix<f64>>,
+    ) -> (f64, usize) {
         let dt = self.opts.dt;
-        let n = self.dims();
         let r = self.r;
-        let mut grad = DVector::zeros(n);
-        let mut hess = if derivatives {
-            DMatrix::zeros(n, n)
-        } else {
-            DMatrix::zeros(0, 0)
-        };
-        let dz = y.rows(0, r) - &sf.z_pred;
+        let z = &y.as_slice()[..r];
         let inv = 1.0 / (sf.beta * dt * dt);
         let cdamp = sf.gamma / (sf.beta * dt);
-        let c_dz = &self.damping * &dz;
-        let mut phi = 0.5 * inv * dz.norm_squared() + 0.5 * cdamp * dz.dot(&c_dz)
+        s.dz.copy_from(&y.rows(0, r));
+        s.dz -= &sf.z_pred;
+        s.c_dz.gemv(1.0, &self.damping, &s.dz, 0.0);
+        let mut phi = 0.5 * inv * s.dz.norm_squared() + 0.5 * cdamp * s.dz.dot(&s.c_dz)
             - sf.linear_load.dot(&y.rows(0, r));
-        if derivatives {
-            grad.rows_mut(0, r)
-                .copy_from(&(&dz * inv + &c_dz * cdamp - &sf.linear_load));
-            let mut block = &self.damping * cdamp;
+        if let Some(g) = grad.as_deref_mut() {
+            g.fill(0.0);
+            let mut head = g.rows_mut(0, r);
+            head.copy_from(&s.dz);
+            head *= inv;
+            head.axpy(cdamp, &s.c_dz, 1.0);
+            head -= &sf.linear_load;
+        }
+        if let Some(h) = hess.as_deref_mut() {
+            h.fill(0.0);
+            let mut block = h.view_mut((0, 0), (r, r));
+            block.copy_from(&self.damping);
+            block *= cdamp;
             for i in 0..r {
                 block[(i, i)] += inv;
             }
-            hess.view_mut((0, 0), (r, r)).copy_from(&block);
         }
         if self.free {
-            let m = self.model.rigid.mass;
-            let c = Vector3::new(y[r], y[r + 1], y[r + 2]);
-            let theta = Vector3::new(y[r + 3], y[r + 4], y[r + 5]);
-            let g = Vector3::from(self.opts.gravity);
-            let dc = c - sf.c_pred;
-            let dth = theta - sf.omega_dt;
-            let ith = sf.inertia * dth / (dt * dt);
-            phi += 0.5 * m * inv * dc.norm_squared() - m * g.dot(&c) + 0.5 * dth.dot(&ith);
-            if derivatives {
-                grad.rows_mut(r, 3).copy_from(&(dc * (m * inv) - g * m));
-                grad.rows_mut(r + 3, 3).copy_from(&ith);
-                hess.view_mut((r, r), (3, 3))
-                    .copy_from(&(Matrix3::identity() * (m * inv)));
-                hess.view_mut((r + 3, r + 3), (3, 3))
-                    .copy_from(&(sf.inertia / (dt * dt)));
-            }
+            phi += self.frame_terms(y, sf, inv, grad.as_deref_mut(), hess.as_deref_mut());
         }
+        let pose = self.pose_at(y, sf);
         for &p in &sf.pokes {
             let poke = &self.pokes[p];
             for &(k, w) in &poke.ips {
-                let (x, jac) = self.ip_position(k, y, sf, derivatives);
                 let f = poke.force * w;
-                phi -= f.dot(&x);
-                if let Some(j) = jac {
-                    grad -= j.transpose() * DVector::from_column_slice(f.as_slice());
+                phi -= f.dot(&self.ip_world(k, z, &pose));
+                if let Some(g) = grad.as_deref_mut() {
+                    self.sub_ip_force(k, z, &pose, &f, g);
                 }
             }
         }
-        phi += self.grab_terms(y, sf, &mut grad, &mut hess, derivatives);
+        phi += self.grab_terms(y, sf, &pose, s, grad.as_deref_mut(), hess.as_deref_mut());
         let mut contacts = 0;
-        if let Some(ground) = self.may_touch_ground(y) {
+        if let Some(ground) = self.may_touch_ground(z, pose.c.y) {
             for &k in &sf.contact_candidates {
-                let (x, _) = self.ip_position(k, y, sf, false);
-                let depth = ground - x.y;
+                let depth = ground - self.ip_world(k, z, &pose).y;
                 if depth <= 0.0 {
                     continue;
                 }
                 contacts += 1;
                 let kappa = self.ground_stiffness[k];
                 phi += 0.5 * kappa * depth * depth;
-                if derivatives {
-                    let (_, jac) = self.ip_position(k, y, sf, true);
-                    let jy = jac.expect("jacobian").row(1).transpose();
-                    grad -= &jy * (kappa * depth);
-                    hess.ger(kappa, &jy, &jy, 1.0);
+                if grad.is_some() || hess.is_some() {
+                    self.ip_jacobian_row(k, z, &pose, 1, &mut s.jy);
+                }
+                if let Some(g) = grad.as_deref_mut() {
+                    g.axpy(-kappa * depth, &s.jy, 1.0);
+                }
+                if let Some(h) = hess.as_deref_mut() {
+                    h.ger(kappa, &s.jy, &s.jy, 1.0);
                 }
             }
         }
-        (phi, grad, hess, contacts)
+        (phi, contacts)
+    }
+
+    /// The rigid frame's part of Φ (translation inertia and gravity, rotation inertia) with its
+    /// gradient and Newton matrix blocks; `inv = 1/(β dt²)`.
+    fn frame_terms(
+        &self,
+        y: &DVector<f64>,
+        sf: &StepFrame,
+        inv: f64,
+        grad: Option<&mut DVector<f64>>,
+        hess: Option<&mut DMatrix<f64>>,
+    ) -> f64 {
+        let (dt, r) = (self.opts.dt, self.r);
+        let m = self.model.rigid.mass;
+        let c = Vector3::new(y[r], y[r + 1], y[r + 2]);
+        let theta = Vector3::new(y[r + 3], y[r + 4], y[r + 5]);
+        let g = Vector3::from(self.opts.gravity);
+        let dc = c - sf.c_pred;
+        let dth = theta - sf.omega_dt;
+        let ith = sf.inertia * dth / (dt * dt);
+        if let Some(grad) = grad {
+            grad.fixed_rows_mut::<3>(r)
+                .copy_from(&(dc * (m * inv) - g * m));
+            grad.fixed_rows_mut::<3>(r + 3).copy_from(&ith);
+        }
+        if let Some(h) = hess {
+            h.fixed_view_mut::<3, 3>(r, r)
+                .copy_from(&(Matrix3::identity() * (m * inv)));
+            h.fixed_view_mut::<3, 3>(r + 3, r + 3)
+                .copy_from(&(sf.inertia / (dt * dt)));
+        }
+        0.5 * m * inv * dc.norm_squared() - m * g.dot(&c) + 0.5 * dth.dot(&ith)
     }
 
     /// Advances one time step of `dt`. A step whose Newton iteration does not converge is
@@ -203,21 +195,49 @@ impl Simulator {
     /// that is not finite is rolled back instead), and is reported as unconverged: a failure
     /// can only remove energy, and the simulation never produces NaN.
     ///
-    /// With [`SimulationOptions::threads`](super::SimulationOptions::threads) set, the step
-    /// runs in the simulator's own pool.
+    /// With more than one thread (the simulator's own pool when
+    /// [`SimulationOptions::threads`](super::SimulationOptions::threads) is set, else the
+    /// caller's), the step runs as one job in that pool; with one thread it runs on the
+    /// calling thread without rayon. See the module docs for what allocates.
     pub fn step(&mut self) -> StepReport {
+        let mut ws = std::mem::take(&mut self.work);
         let pool = self.pool.take();
+        let threads = pool
+            .as_ref()
+            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads());
+        ws.eval.forces.set_parallel(threads > 1);
         let report = match &pool {
-            Some(p) => p.install(|| self.step_here()),
-            None => self.step_here(),
+            _ if threads == 1 => self.step_here(&mut ws),
+            Some(p) => p.install(|| self.step_here(&mut ws)),
+            None if rayon::current_thread_index().is_none() => {
+                rayon::scope(|_| self.step_here(&mut ws))
+            }
+            None => self.step_here(&mut ws),
         };
         self.pool = pool;
+        self.work = ws;
         report
     }
 
-    fn step_here(&mut self) -> StepReport {
+    /// Runs `f` with the simulator on a thread of its own pool (when
+    /// [`SimulationOptions::threads`](super::SimulationOptions::threads) is set; otherwise on
+    /// the calling thread). Steps taken inside need no hand-over to the pool, which from
+    /// outside it costs a wake-up and, in rayon's job queue, one small allocation per 63 steps
+    /// (see the module docs); a host can run its whole frame loop this way.
+    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Simulator) -> R + Send) -> R {
+        match self.pool.take() {
+            Some(pool) => {
+                let out = pool.install(|| f(self));
+                self.pool = Some(pool);
+                out
+            }
+            None => f(self),
+        }
+    }
+
+    fn step_here(&mut self, ws: &mut Workspace) -> StepReport {
         let dt = self.opts.dt;
-        let mut rep = self.step_adaptive(dt, 0);
+        let mut rep = self.step_adaptive(dt, 0, ws);
         if self.opts.dt != dt {
             self.opts.dt = dt;
             self.factor.clear();
@@ -227,22 +247,18 @@ impl Simulator {
         rep
     }
 
-    fn step_adaptive(&mut self, dt: f64, depth: usize) -> StepReport {
-        let saved = (
-            self.z.clone(),
-            self.v.clone(),
-            self.a.clone(),
-            self.rigid.clone(),
-            self.time,
-            self.elastic_energy,
-        );
+    fn step_adaptive(&mut self, dt: f64, depth: usize, ws: &mut Workspace) -> StepReport {
+        ws.saved[depth].save(self);
         if self.opts.dt != dt {
             self.opts.dt = dt;
             self.factor.clear();
         }
         let check_energy = self.opts.integrator == Integrator::Newmark;
-        let before = check_energy.then(|| (self.mechanical_energy(), self.poke_positions()));
-        let mut rep = self.single_step();
+        let before = check_energy.then(|| {
+            self.poke_positions(&mut ws.poke_start);
+            self.mechanical_energy()
+        });
+        let mut rep = self.single_step(ws);
         rep.substeps = 1;
         let finite = self.z.iter().chain(self.v.iter()).all(|x| x.is_finite())
             && self
@@ -251,8 +267,8 @@ impl Simulator {
                 .iter()
                 .chain(self.rigid.v.iter())
                 .all(|x| x.is_finite());
-        if let (Some(((e0, scale), x0)), true) = (before, finite && rep.converged) {
-            let work = self.poke_work(&x0);
+        if let (Some((e0, scale)), true) = (before, finite && rep.converged) {
+            let work = self.poke_work(&ws.poke_start);
             let (e1, _) = self.mechanical_energy();
             if e1 - e0 - work > ENERGY_GROWTH_LIMIT * (scale + work.abs()) {
                 rep.converged = false;
@@ -262,16 +278,12 @@ impl Simulator {
         if rep.converged && finite {
             return rep;
         }
-        let restore = |sim: &mut Self| {
-            (sim.z, sim.v, sim.a, sim.rigid, sim.time, sim.elastic_energy) = saved.clone();
-            sim.factor.clear();
-        };
         if depth == MAX_SUBSTEP_DEPTH {
             // Last resort: keep the configuration with the lowest incremental potential found
             // (or the previous one if it is not finite) and drop the elastic velocity, so that
             // a failed step can only remove energy.
             if !finite {
-                restore(self);
+                ws.saved[depth].restore(self);
                 self.rigid.v = Vector3::zeros();
                 self.rigid.momentum = Vector3::zeros();
                 self.time += dt;
@@ -281,9 +293,9 @@ impl Simulator {
             rep.converged = false;
             return rep;
         }
-        restore(self);
-        let first = self.step_adaptive(dt / 2.0, depth + 1);
-        let second = self.step_adaptive(dt / 2.0, depth + 1);
+        ws.saved[depth].restore(self);
+        let first = self.step_adaptive(dt / 2.0, depth + 1, ws);
+        let second = self.step_adaptive(dt / 2.0, depth + 1, ws);
         StepReport {
             newton_iterations: rep.newton_iterations
                 + first.newton_iterations
@@ -302,29 +314,35 @@ impl Simulator {
         }
     }
 
-    fn single_step(&mut self) -> StepReport {
-        let sf = self.prepare();
-        let n = self.dims();
+    fn single_step(&mut self, ws: &mut Workspace) -> StepReport {
+        let Workspace {
+            frame,
+            y,
+            newton: newton_ws,
+            eval,
+            ..
+        } = ws;
+        self.prepare(frame);
         let r = self.r;
-        let mut y = DVector::zeros(n);
-        y.rows_mut(0, r).copy_from(&sf.z_pred);
+        y.rows_mut(0, r).copy_from(&frame.z_pred);
         if self.free {
-            y.rows_mut(r, 3).copy_from(&sf.c_pred);
-            y.rows_mut(r + 3, 3).copy_from(&sf.omega_dt);
+            y.fixed_rows_mut::<3>(r).copy_from(&frame.c_pred);
+            y.fixed_rows_mut::<3>(r + 3).copy_from(&frame.omega_dt);
         }
         let newton = self.opts.newton;
         let factor = std::mem::take(&mut self.factor);
         let scale = ResidualScale::Initial {
             floor: self.force_scale(),
         };
-        let mut objective = StepObjective::new(self, &sf, factor);
-        let (y, result) = newton::minimise(&mut objective, y, scale, &newton);
-        let (factor, elastic, contacts) = objective.finish(&y);
-        if newton.reuse_tangent {
-            self.factor = factor;
+        let mut objective = StepObjective::new(self, frame, factor, eval);
+        let result = newton::minimise_in(&mut objective, y, newton_ws, scale, &newton);
+        let (factor, elastic, contacts) = objective.finish(y);
+        self.factor = factor;
+        if !newton.reuse_tangent {
+            self.factor.clear();
         }
-        self.elastic_energy = elastic.energy;
-        self.finish_step(&y, &sf);
+        self.elastic_energy = elastic;
+        self.finish_step(y, frame);
         StepReport {
             newton_iterations: result.iterations,
             tangent_evaluations: result.tangent_evaluations,
@@ -347,11 +365,12 @@ impl Simulator {
     fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
         let dt = self.opts.dt;
         let r = self.r;
-        let z = y.rows(0, r).into_owned();
-        let a = (&z - &sf.z_pred) / (sf.beta * dt * dt);
-        self.v = &sf.v_pred + &a * (sf.gamma * dt);
-        self.a = a;
-        self.z = z;
+        self.a.copy_from(&y.rows(0, r));
+        self.a -= &sf.z_pred;
+        self.a /= sf.beta * dt * dt;
+        self.v.copy_from(&sf.v_pred);
+        self.v.axpy(sf.gamma * dt, &self.a, 1.0);
+        self.z.copy_from(&y.rows(0, r));
         if self.free {
             let c = Vector3::new(y[r], y[r + 1], y[r + 2]);
             let theta = Vector3::new(y[r + 3], y[r + 4], y[r + 5]);
@@ -370,98 +389,106 @@ impl Simulator {
     }
 }
 
-/// Φ of one time step (module docs) over the step unknowns y, for [`newton::minimise`]. The
+/// Φ of one time step (module docs) over the step unknowns y, for [`newton::minimise_in`]. The
 /// elastic evaluation (energy and force) made for a value is reused by the gradient at the same
 /// point; the factorised Newton matrix is handed in and back so that it can outlive the step.
 struct StepObjective<'s> {
     sim: &'s Simulator,
     frame: &'s StepFrame,
     factor: DenseFactor,
-    /// The elastic evaluation at the last value's point.
-    trial: Option<(DVector<f64>, Evaluation)>,
-    /// The elastic evaluation at the last gradient's point.
-    current: Option<(DVector<f64>, Evaluation)>,
-    /// The Newton matrix without the elastic tangent at the last gradient's point.
-    rest_hessian: Option<(DVector<f64>, DMatrix<f64>)>,
+    buf: &'s mut EvalBuffers,
     /// IPs in contact with the ground at the last gradient's point.
     contacts: usize,
 }
 
 impl<'s> StepObjective<'s> {
-    fn new(sim: &'s Simulator, frame: &'s StepFrame, factor: DenseFactor) -> Self {
+    fn new(
+        sim: &'s Simulator,
+        frame: &'s StepFrame,
+        factor: DenseFactor,
+        buf: &'s mut EvalBuffers,
+    ) -> Self {
+        buf.trial.valid = false;
+        buf.current.valid = false;
         StepObjective {
             sim,
             frame,
             factor,
-            trial: None,
-            current: None,
-            rest_hessian: None,
+            buf,
             contacts: 0,
         }
     }
 
-    fn elastic(&self, y: &DVector<f64>) -> Evaluation {
-        self.sim
-            .forces
-            .evaluate(y.rows(0, self.sim.r).as_slice(), false)
+    /// Evaluates the elastic energy and force at y into `which`.
+    fn elastic(sim: &Simulator, y: &DVector<f64>, buf: &mut EvalBuffers, trial: bool) {
+        let z = &y.as_slice()[..sim.r];
+        let e = if trial {
+            &mut buf.trial
+        } else {
+            &mut buf.current
+        };
+        e.energy = sim.forces.force_in(z, &mut buf.forces, &mut e.force);
+        e.at.copy_from(y);
+        e.valid = true;
     }
 
-    /// The factor, the elastic evaluation at the final unknowns `y` and the contact count.
-    fn finish(self, y: &DVector<f64>) -> (DenseFactor, Evaluation, usize) {
-        let elastic = match (self.current, self.trial) {
-            (Some((at, ev)), _) if at == *y => ev,
-            (_, Some((at, ev))) if at == *y => ev,
-            _ => self
-                .sim
-                .forces
-                .evaluate(y.rows(0, self.sim.r).as_slice(), false),
-        };
-        (self.factor, elastic, self.contacts)
+    /// The factor, the elastic energy at the final unknowns `y` and the contact count.
+    fn finish(self, y: &DVector<f64>) -> (DenseFactor, f64, usize) {
+        let held = |e: &Elastic| (e.valid && e.at == *y).then_some(e.energy);
+        let energy = held(&self.buf.current)
+            .or_else(|| held(&self.buf.trial))
+            .unwrap_or_else(|| {
+                let z = &y.as_slice()[..self.sim.r];
+                self.sim.forces.energy_in(z, &mut self.buf.forces)
+            });
+        (self.factor, energy, self.contacts)
     }
 }
 
 impl Objective for StepObjective<'_> {
     fn value(&mut self, y: &DVector<f64>) -> Value {
-        let ev = self.elastic(y);
-        let value = self.sim.objective(y, self.frame, false).0 + ev.energy;
-        self.trial = Some((y.clone(), ev));
+        Self::elastic(self.sim, y, self.buf, true);
+        let (phi, _) = self
+            .sim
+            .objective(y, self.frame, &mut self.buf.scratch, None, None);
+        let value = phi + self.buf.trial.energy;
         Value {
             value,
             magnitude: value.abs(),
         }
     }
 
-    fn gradient(&mut self, y: &DVector<f64>) -> DVector<f64> {
-        let ev = match self.trial.take() {
-            Some((at, ev)) if at == *y => ev,
-            _ => self.elastic(y),
-        };
-        let (_, mut grad, hess, contacts) = self.sim.objective(y, self.frame, true);
-        {
-            let mut head = grad.rows_mut(0, self.sim.r);
-            head += &ev.force;
+    fn gradient(&mut self, y: &DVector<f64>, grad: &mut DVector<f64>) {
+        let b = &mut *self.buf;
+        if b.trial.valid && b.trial.at == *y {
+            std::mem::swap(&mut b.trial, &mut b.current);
+            b.trial.valid = false;
+        } else {
+            Self::elastic(self.sim, y, b, false);
         }
+        let (_, contacts) = self
+            .sim
+            .objective(y, self.frame, &mut b.scratch, Some(grad), None);
+        let mut head = grad.rows_mut(0, self.sim.r);
+        head += &b.current.force;
         self.contacts = contacts;
-        self.rest_hessian = Some((y.clone(), hess));
-        self.current = Some((y.clone(), ev));
-        grad
     }
 
     fn factorise(&mut self, y: &DVector<f64>) -> Result<f64, String> {
         let r = self.sim.r;
-        let mut a = match self.rest_hessian.take() {
-            Some((at, hess)) if at == *y => hess,
-            _ => self.sim.objective(y, self.frame, true).2,
-        };
-        let t = self.sim.forces.tangent(y.rows(0, r).as_slice());
-        let mut block = a.view_mut((0, 0), (r, r));
-        block += t;
+        let b = &mut *self.buf;
+        self.sim
+            .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
+        let z = &y.as_slice()[..r];
+        self.sim.forces.tangent_in(z, &mut b.forces, &mut b.tangent);
+        let mut block = b.hess.view_mut((0, 0), (r, r));
+        block += &b.tangent;
         let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
-        Ok(self.factor.factorise(a, inertia))
+        Ok(self.factor.factorise(&b.hess, inertia))
     }
 
-    fn solve(&self, r: &DVector<f64>) -> DVector<f64> {
-        self.factor.solve(r)
+    fn solve(&self, r: &mut DVector<f64>) {
+        self.factor.solve_in_place(r)
     }
 
     fn is_factorised(&self) -> bool {
