@@ -100,14 +100,15 @@ impl Simulator {
         work
     }
 
-    /// The ground penalty energy (J) at the current state, over all IPs.
-    pub(super) fn ground_energy_now(&self, pose: &Pose) -> f64 {
+    /// The ground penalty energy (J) of the IPs `candidates` at the current state (`pose`).
+    pub(super) fn ground_energy_now(&self, pose: &Pose, candidates: &[usize]) -> f64 {
         let z = self.z.as_slice();
         let Some(ground) = self.may_touch_ground(z, pose.c.y) else {
             return 0.0;
         };
-        (0..self.model.ips.len())
-            .map(|k| {
+        candidates
+            .iter()
+            .map(|&k| {
                 let depth = ground - self.ip_world(k, z, pose).y;
                 if depth > 0.0 {
                     0.5 * self.ground_stiffness[k] * depth * depth

@@ -63,11 +63,38 @@
 //! a target: it adds `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²` to Φ (`x̄_n` at the step's start;
 //! the second term is the implicit form of a dashpot `c ẋ̄`).
 //!
+//! # Allocation
+//! After [`Simulator::new`], [`Simulator::step`] allocates nothing: every buffer a step writes
+//! (the step frame, the unknowns, the Newton minimiser's vectors, the per-chunk partial sums of
+//! the reduced forces and tangent, the Newton matrix and its Cholesky factor, the Jacobian of a
+//! grab point, the sub-step rollback states of every level) is owned by the simulator, sized at
+//! setup; the load lists grow in [`Simulator::apply_force_at`] and [`Simulator::grab`] (which
+//! may allocate), not in the step. The per-frame queries [`Simulator::state_into`],
+//! [`Simulator::ip_positions`], [`Simulator::deform_points`] and
+//! [`crate::warp::deformer::Deformer::deform_into`] write into the caller's buffers and allocate
+//! nothing either (`runtime/tests/no_alloc.rs` counts allocations with a global allocator over
+//! warm steps of both integrators, both quadratures, threads `None`, 1 and 2, free flight and
+//! ground contact with a live force and a moving grab).
+//!
+//! What may still allocate:
+//! - the positive-definite fallback of the Newton matrix (an eigen-decomposition; only when the
+//!   Cholesky factorisation fails, which the step reports as `regularized`);
+//! - a factorisation failure's message (the minimiser then stops; not reached by the step);
+//! - the hand-over to a rayon pool from outside it: with more than one thread, a step called
+//!   from a thread outside the pool it runs in is handed over as one job, and rayon's job
+//!   injector (crossbeam-deque) allocates one block per 63 injected jobs, so such a caller sees
+//!   one small allocation per 63 steps (the test measures 6 for 400 hand-overs). Steps called
+//!   from a thread of that pool ([`Simulator::in_pool`], or the caller's own pool for
+//!   `threads: None`) hand nothing over. With one thread (`threads: Some(1)`, or `None` in a
+//!   one-thread pool) the step runs on the calling thread without rayon.
+//!
+//! Sub-steps (the retry path) reuse the per-level buffers and so allocate nothing either.
+//!
 //! # Layout
-//! The step (Φ, its minimisation, sub-steps) is in `step.rs`, the rigid frame and the IP
-//! positions in `rigid.rs`, pokes and ground contact in `loads.rs`, the live loads in
-//! `live.rs`, position queries in `query.rs`; [`statics`] solves the reduced equilibrium under
-//! a load.
+//! The step (Φ, its minimisation, sub-steps) is in `step.rs`, its buffers in `workspace.rs`, the
+//! rigid frame and the IP positions in `rigid.rs`, pokes and ground contact in `loads.rs`, the
+//! live loads in `live.rs`, position queries in `query.rs`; [`statics`] solves the reduced
+//! equilibrium under a load.
 
 use std::sync::Arc;
 

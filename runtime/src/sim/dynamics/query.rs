@@ -128,12 +128,8 @@ impl Simulator {
 
     /// The frame now: rotation and centre of mass (m).
     fn frame_now(&self) -> (Matrix3<f64>, Vector3<f64>) {
-        let rot = if self.free {
-            self.rigid.rotation.to_rotation_matrix().into_inner()
-        } else {
-            Matrix3::identity()
-        };
-        (rot, self.rigid.c)
+        let pose = self.pose_now();
+        (pose.rot, pose.c)
     }
 
     /// The second-order expansion of IP k at the rest offset `offset` (scene units).

@@ -30,11 +30,12 @@ pub(super) struct StepFrame {
 }
 
 impl Simulator {
-    /// Mechanical energy (J): kinetic + elastic + ground penalty + grabs + gravity potential,
-    /// and a positive scale for relative comparisons (the same without the gravity potential).
-    fn mechanical_energy(&self) -> (f64, f64) {
+    /// Mechanical energy (J): kinetic + elastic + ground penalty (over the step's contact
+    /// candidates, as in Φ) + grabs + gravity potential, and a positive scale for relative
+    /// comparisons (the same without the gravity potential).
+    fn mechanical_energy(&self, candidates: &[usize]) -> (f64, f64) {
         let pose = self.pose_now();
-        let ground = self.ground_energy_now(&pose);
+        let ground = self.ground_energy_now(&pose, candidates);
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
         } else {
@@ -44,7 +45,8 @@ impl Simulator {
         (positive + gravity, positive.max(f64::MIN_POSITIVE))
     }
 
-    /// Fills `sf` for a step of `dt` from the current state.
+    /// Fills `sf` for a step of `dt` from the current state (all but the contact candidates,
+    /// which the caller has set).
     fn prepare(&self, sf: &mut StepFrame) {
         let dt = self.opts.dt;
         (sf.beta, sf.gamma) = self.opts.integrator.coefficients();
@@ -70,7 +72,6 @@ impl Simulator {
             (0..self.pokes.len())
                 .filter(|&i| self.pokes[i].t0 <= t_end && t_end < self.pokes[i].t1),
         );
-        self.contact_candidates(dt, &mut sf.contact_candidates);
         let pose = self.pose_now();
         sf.grab_start.clear();
         sf.grab_start.extend(
@@ -253,10 +254,11 @@ impl Simulator {
             self.opts.dt = dt;
             self.factor.clear();
         }
+        self.contact_candidates(dt, &mut ws.frame.contact_candidates);
         let check_energy = self.opts.integrator == Integrator::Newmark;
         let before = check_energy.then(|| {
             self.poke_positions(&mut ws.poke_start);
-            self.mechanical_energy()
+            self.mechanical_energy(&ws.frame.contact_candidates)
         });
         let mut rep = self.single_step(ws);
         rep.substeps = 1;
@@ -269,7 +271,7 @@ impl Simulator {
                 .all(|x| x.is_finite());
         if let (Some((e0, scale)), true) = (before, finite && rep.converged) {
             let work = self.poke_work(&ws.poke_start);
-            let (e1, _) = self.mechanical_energy();
+            let (e1, _) = self.mechanical_energy(&ws.frame.contact_candidates);
             if e1 - e0 - work > ENERGY_GROWTH_LIMIT * (scale + work.abs()) {
                 rep.converged = false;
                 rep.energy_rejections += 1;
