@@ -525,9 +525,7 @@ impl ReducedForces {
                 bm[12 + l] = eps;
             }
         }
-        for mode in 0..self.r {
-            g.t_b.column_mut(mode).gemv(w, &t, &g.b.column(mode), 0.0);
-        }
+        simd::weighted_product(t.as_slice(), g.b.as_slice(), w, g.t_b.as_mut_slice());
         g.bt.tr_copy_from(&g.b);
         simd::add_upper_product(
             g.acc.as_mut_slice(),
@@ -649,6 +647,38 @@ mod simd {
                 }
             }
         }
+    }
+
+    /// `tb[:, m] = w T b[:, m]` for every column m: T `42 × 42`, b and tb `42 × r`, all
+    /// column-major. The column of tb is accumulated in registers.
+    #[inline(always)]
+    fn weighted_product_generic(t: &[f64], b: &[f64], w: f64, tb: &mut [f64]) {
+        const V: usize = super::LOCAL_VARS;
+        for (bm, out) in b.chunks_exact(V).zip(tb.chunks_exact_mut(V)) {
+            let mut acc = [0.0f64; V];
+            for (tu, &bu) in t.chunks_exact(V).zip(bm) {
+                let c = w * bu;
+                for (a, x) in acc.iter_mut().zip(tu) {
+                    *a += x * c;
+                }
+            }
+            out.copy_from_slice(&acc);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn weighted_product_avx2(t: &[f64], b: &[f64], w: f64, tb: &mut [f64]) {
+        weighted_product_generic(t, b, w, tb)
+    }
+
+    pub fn weighted_product(t: &[f64], b: &[f64], w: f64, tb: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked above).
+            return unsafe { weighted_product_avx2(t, b, w, tb) };
+        }
+        weighted_product_generic(t, b, w, tb)
     }
 
     #[cfg(target_arch = "x86_64")]

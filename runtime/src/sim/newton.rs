@@ -21,10 +21,17 @@
 //! freshly factorised H; a second failure in a row stops the minimisation
 //! ([`Stop::LineSearch`]).
 //!
+//! # Buffers
+//! [`minimise_in`] works on the caller's iterate and a [`NewtonWorkspace`] (gradient,
+//! direction, trial point, history), and the [`Objective`] writes gradients and solves into
+//! those buffers: with an objective that allocates nothing, a minimisation allocates nothing.
+//! [`minimise`] is the same with buffers of its own.
+//!
 //! # Dense Newton matrices
 //! [`positive_factor`] is the Cholesky factorisation of a small dense H that is made positive
 //! definite by clamping its eigenvalues where needed (the reduced objectives' Newton matrix);
-//! [`DenseFactor`] holds one for [`Objective::solve`].
+//! [`DenseFactor`] holds one for [`Objective::solve`], factorising in place in storage it keeps
+//! (only the eigenvalue fallback allocates).
 
 use std::fmt;
 
