@@ -19,7 +19,8 @@ fn per_call(n: usize, mut f: impl FnMut()) -> f64 {
 /// Microseconds per call of step (free flight and while dragging), move_grab, grab/release,
 /// ip_positions, point, bind_points and deform_points on `$PIENERF_SPOT_MODEL` (a model with a
 /// cubature, e.g. `build … --modes 36 --cubature 300`), r = 30 cubature forces. Thread count:
-/// `RAYON_NUM_THREADS`.
+/// `RAYON_NUM_THREADS`; `PIENERF_EXACT_NEWTON` (set: a new tangent every iteration) and
+/// `PIENERF_GRAB_K` (grab stiffness, N/m) override the defaults.
 pub fn embed_costs() {
     let path = std::env::var("PIENERF_SPOT_MODEL").expect("set PIENERF_SPOT_MODEL to a model");
     let model = Arc::new(ReducedModel::load(&path).unwrap());
@@ -27,8 +28,14 @@ pub fn embed_costs() {
         !model.cubature.ip_index.is_empty(),
         "the model needs a cubature"
     );
+    let mut newton = pienerf_runtime::sim::newton::NewtonOptions::default();
+    newton.reuse_tangent = std::env::var("PIENERF_EXACT_NEWTON").is_err();
     let opts = SimulationOptions {
         dt: 1.0 / 240.0,
+        newton,
+        grab_stiffness: std::env::var("PIENERF_GRAB_K")
+            .ok()
+            .and_then(|v| v.parse().ok()),
         modes: Some(30.min(model.modes.count() - model.modes.rigid_modes)),
         quadrature: Quadrature::Weighted {
             ips: model.cubature.ip_index.clone(),
@@ -137,7 +144,8 @@ pub fn contact_soak() {
     };
     let mut sim = Simulator::new(model, opts).unwrap();
     let mut t = Instant::now();
-    let (mut it, mut sub, mut rej, mut unconv, mut contacts) = (0, 0, 0, 0, 0);
+    let (mut it, mut sub, mut rej, mut unconv) = (0, 0, 0, 0);
+    let mut contacts;
     for step in 1..=steps {
         let rep = sim.step();
         it += rep.newton_iterations;

@@ -63,11 +63,38 @@
 //! a target: it adds `½ k |x̄ − T|² + ½ (c/dt) |x̄ − x̄_n|²` to Φ (`x̄_n` at the step's start;
 //! the second term is the implicit form of a dashpot `c ẋ̄`).
 //!
+//! # Allocation
+//! After [`Simulator::new`], [`Simulator::step`] allocates nothing: every buffer a step writes
+//! (the step frame, the unknowns, the Newton minimiser's vectors, the per-chunk partial sums of
+//! the reduced forces and tangent, the Newton matrix and its Cholesky factor, the Jacobian of a
+//! grab point, the sub-step rollback states of every level) is owned by the simulator, sized at
+//! setup; the load lists grow in [`Simulator::apply_force_at`] and [`Simulator::grab`] (which
+//! may allocate), not in the step. The per-frame queries [`Simulator::state_into`],
+//! [`Simulator::ip_positions`], [`Simulator::deform_points`] and
+//! [`crate::warp::deformer::Deformer::deform_into`] write into the caller's buffers and allocate
+//! nothing either (`runtime/tests/no_alloc.rs` counts allocations with a global allocator over
+//! warm steps of both integrators, both quadratures, threads `None`, 1 and 2, free flight and
+//! ground contact with a live force and a moving grab).
+//!
+//! What may still allocate:
+//! - the positive-definite fallback of the Newton matrix (an eigen-decomposition; only when the
+//!   Cholesky factorisation fails, which the step reports as `regularized`);
+//! - a factorisation failure's message (the minimiser then stops; not reached by the step);
+//! - the hand-over to a rayon pool from outside it: with more than one thread, a step called
+//!   from a thread outside the pool it runs in is handed over as one job, and rayon's job
+//!   injector (crossbeam-deque) allocates one block per 63 injected jobs, so such a caller sees
+//!   one small allocation per 63 steps (the test measures 6 for 400 hand-overs). Steps called
+//!   from a thread of that pool ([`Simulator::in_pool`], or the caller's own pool for
+//!   `threads: None`) hand nothing over. With one thread (`threads: Some(1)`, or `None` in a
+//!   one-thread pool) the step runs on the calling thread without rayon.
+//!
+//! Sub-steps (the retry path) reuse the per-level buffers and so allocate nothing either.
+//!
 //! # Layout
-//! The step (Φ, its minimisation, sub-steps) is in `step.rs`, the rigid frame and the IP
-//! positions in `rigid.rs`, pokes and ground contact in `loads.rs`, the live loads in
-//! `live.rs`, position queries in `query.rs`; [`statics`] solves the reduced equilibrium under
-//! a load.
+//! The step (Φ, its minimisation, sub-steps) is in `step.rs`, its buffers in `workspace.rs`, the
+//! rigid frame and the IP positions in `rigid.rs`, pokes and ground contact in `loads.rs`, the
+//! live loads in `live.rs`, position queries in `query.rs`; [`statics`] solves the reduced
+//! equilibrium under a load.
 
 use std::sync::Arc;
 
@@ -83,6 +110,7 @@ use crate::sim::newton::{DenseFactor, NewtonOptions};
 use live::Grab;
 use loads::ResolvedPoke;
 use rigid::Rigid;
+use workspace::Workspace;
 
 pub use live::GrabId;
 pub use query::{DeformedPoint, PointBinding};
@@ -95,6 +123,7 @@ pub mod statics;
 mod step;
 #[cfg(test)]
 mod tests;
+mod workspace;
 
 /// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
 pub const GROUND_STIFFNESS: f64 = 1.0;
@@ -315,6 +344,8 @@ pub struct Simulator {
     grab_damping: f64,
     /// The factorised Newton matrix, kept across iterations and steps when reusing tangents.
     factor: DenseFactor,
+    /// The step's buffers.
+    work: Workspace,
     time: f64,
     steps: usize,
 }
@@ -395,6 +426,7 @@ impl Simulator {
             grab_stiffness,
             grab_damping,
             factor: DenseFactor::default(),
+            work: Workspace::default(),
             time: 0.0,
             steps: 0,
             opts,
@@ -408,6 +440,14 @@ impl Simulator {
             })
             .collect();
         sim.pokes = sim.resolve_pokes()?;
+        sim.work = Workspace::new(
+            sim.dims(),
+            &sim.forces,
+            sim.model.ips.len(),
+            sim.opts.newton.max_iterations,
+            &sim.rigid,
+        );
+        sim.reserve_loads();
         sim.mass_moments = (0..r)
             .map(|m| {
                 let ips = &sim.model.ips;
@@ -418,6 +458,13 @@ impl Simulator {
             .collect();
         sim.restart();
         Ok(sim)
+    }
+
+    /// Makes room in the step's buffers for the current pokes and grabs.
+    fn reserve_loads(&mut self) {
+        let poke_ips = self.pokes.iter().map(|p| p.ips.len()).sum();
+        self.work
+            .reserve_loads(self.pokes.len(), poke_ips, self.grabs.len());
     }
 
     /// Sets the accelerations consistent with the current state (after setup or a reset).
@@ -472,15 +519,24 @@ impl Simulator {
 
     /// The current state (positions in scene units).
     pub fn state(&self) -> State {
-        let mut frame = RigidFrame {
+        let mut state = State {
+            z: Vec::with_capacity(self.r),
+            frame: RigidFrame::at_rest([0.0; 3]),
+        };
+        self.state_into(&mut state);
+        state
+    }
+
+    /// Writes the current state into `out` (allocates nothing once `out.z` has room for
+    /// [`Simulator::coordinates`] values).
+    pub fn state_into(&self, out: &mut State) {
+        out.frame = RigidFrame {
             translation: (self.rigid.c / self.model.scale).into(),
             rotation: [1.0, 0.0, 0.0, 0.0],
         };
-        frame.set_rotation(&self.rigid.rotation);
-        State {
-            z: self.z.as_slice().to_vec(),
-            frame,
-        }
+        out.frame.set_rotation(&self.rigid.rotation);
+        out.z.clear();
+        out.z.extend_from_slice(self.z.as_slice());
     }
 
     /// Sets the elastic coordinates and velocities (e.g. an initial excitation); both must
@@ -534,23 +590,39 @@ impl Simulator {
     /// Elastic acceleration from the current z, v under gravity alone: `f_g − C v − f_int`.
     fn acceleration_now(&self) -> DVector<f64> {
         let f = self.forces.evaluate(self.z.as_slice(), false).force;
-        self.gravity_load() - &self.damping * &self.v - f
+        let mut load = DVector::zeros(self.r);
+        self.gravity_load_into(&mut load);
+        load - &self.damping * &self.v - f
     }
 
-    /// Gravity load on the elastic modes in the current body frame, `Σ_k ρ V U_kᵀ Rᵀ g`.
-    fn gravity_load(&self) -> DVector<f64> {
+    /// Gravity in the current body frame, m/s².
+    fn body_gravity(&self) -> Vector3<f64> {
         let rt = self
             .rigid
             .rotation
             .to_rotation_matrix()
             .into_inner()
             .transpose();
-        let g_body = rt * Vector3::from(self.opts.gravity);
-        let mut load = DVector::zeros(self.r);
+        rt * Vector3::from(self.opts.gravity)
+    }
+
+    /// Writes the gravity load on the elastic modes in the current body frame,
+    /// `Σ_k ρ V U_kᵀ Rᵀ g` (`[r]`), into `load`.
+    fn gravity_load_into(&self, load: &mut DVector<f64>) {
+        let g_body = self.body_gravity();
         for (m, moment) in self.mass_moments.iter().enumerate() {
             load[m] = moment.dot(&g_body);
         }
-        load
+    }
+
+    /// `f_gᵀ z`: the work of the elastic gravity load over the coordinates `z` (J).
+    fn gravity_work(&self, z: &[f64]) -> f64 {
+        let g_body = self.body_gravity();
+        self.mass_moments
+            .iter()
+            .zip(z)
+            .map(|(moment, zm)| moment.dot(&g_body) * zm)
+            .sum()
     }
 
     /// Elastic potential energy at the current state, J.
