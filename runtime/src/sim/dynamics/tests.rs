@@ -281,12 +281,12 @@ fn live_forces_grabs_and_reset() {
 fn steps_are_deterministic_for_a_thread_count() {
     // Enough IPs for several parallel chunks of the force evaluation.
     let m = Arc::new(model_of(1200));
-    let run = || {
+    let run = |threads| {
         let opts = SimulationOptions {
             dt: 0.01,
             gravity: [0.0, -9.81, 0.0],
             ground: Some(0.3),
-            threads: Some(2),
+            threads: Some(threads),
             ..Default::default()
         };
         let mut sim = Simulator::new(m.clone(), opts).unwrap();
@@ -298,6 +298,9 @@ fn steps_are_deterministic_for_a_thread_count() {
         }
         sim.state()
     };
-    let (a, b) = (run(), run());
+    let (a, b) = (run(2), run(2));
     assert_eq!(a, b);
+    // The partial sums are the same fixed chunks added in order whether they run in parallel
+    // or on the calling thread (one thread): the same result to the last bit.
+    assert_eq!(run(1), a);
 }
