@@ -1,7 +1,8 @@
 //! `pienerf-runtime`: load reduced models the way an embedding application does.
 //!
 //! `info` reads a model from either file form (`.h5` or the `.pien` pack) and summarises it;
-//! `pack` converts a `model.h5` into the compact `.pien` pack read by builds without HDF5.
+//! `pack` converts a `model.h5` into the compact `.pien` pack read by builds without HDF5;
+//! `simulate`, `render` and `view` (the interactive viewer) run it.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -14,6 +15,7 @@ use pienerf_runtime::{Error, ReducedModel};
 
 mod contact_sheet;
 mod render;
+mod view;
 
 #[derive(Parser)]
 #[command(
@@ -45,6 +47,9 @@ enum Command {
     },
     /// Render a model's radiance field at rest or along a trajectory (PNGs or a GIF).
     Render(render::RenderArgs),
+    /// Interactive viewer: pull the object with the mouse while it is simulated in real time
+    /// (a window; or headless with --replay EVENTS.json -o OUT).
+    View(view::ViewArgs),
 }
 
 fn main() -> ExitCode {
@@ -112,6 +117,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("wrote {}", output.display());
         }
         Command::Render(args) => render::run(&args, &ReducedModel::load(&args.model)?)?,
+        Command::View(args) => view::run(&args)?,
     }
     Ok(())
 }

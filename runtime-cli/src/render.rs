@@ -144,7 +144,7 @@ fn states(args: &RenderArgs, model: &ReducedModel) -> Result<Vec<State>, Error> 
     }
 }
 
-fn check_output(path: &Path, gif: bool) -> Result<(), Error> {
+pub fn check_output(path: &Path, gif: bool) -> Result<(), Error> {
     if gif {
         let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
         if let Some(p) = parent
