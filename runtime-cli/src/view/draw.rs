@@ -192,7 +192,7 @@ mod tests {
     fn a_line_joins_its_end_pixels_and_stays_inside() {
         let mut fb = Framebuffer::new(20, 10);
         fb.line((1.5, 1.5), (17.5, 8.5), rgb(255, 0, 0), 1);
-        assert_eq!(fb.pixels[10 + 1], rgb(255, 0, 0));
+        assert_eq!(fb.pixels[20 + 1], rgb(255, 0, 0));
         assert_eq!(fb.pixels[8 * 20 + 17], rgb(255, 0, 0));
         let lit = fb.pixels.iter().filter(|&&p| p != 0).count();
         assert_eq!(lit, 17, "one pixel per column of the x-major line");

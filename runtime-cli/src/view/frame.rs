@@ -17,21 +17,40 @@ use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 use pienerf_runtime::{Error, ReducedModel};
 
-/// Wall time of each stage of one frame, in order: `(name, seconds)`.
+/// One stage of a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stage {
+    pub name: &'static str,
+    /// Wall time, s.
+    pub seconds: f64,
+    /// Whether its cost grows with the image's pixel count (what a lower internal
+    /// resolution speeds up).
+    pub per_pixel: bool,
+}
+
+/// The stages of one frame, in order.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct StageTimes(pub Vec<(&'static str, f64)>);
+pub struct StageTimes(pub Vec<Stage>);
 
 impl StageTimes {
-    /// Sum over the stages, s.
-    pub fn total(&self) -> f64 {
-        self.0.iter().map(|s| s.1).sum()
+    /// Sum over the stages (all of them, or only those that are per pixel), s.
+    pub fn total(&self, per_pixel_only: bool) -> f64 {
+        self.0
+            .iter()
+            .filter(|s| s.per_pixel || !per_pixel_only)
+            .map(|s| s.seconds)
+            .sum()
     }
 
     /// Times `f` as stage `name`.
-    pub fn time<T>(&mut self, name: &'static str, f: impl FnOnce() -> T) -> T {
+    pub fn time<T>(&mut self, name: &'static str, per_pixel: bool, f: impl FnOnce() -> T) -> T {
         let t = Instant::now();
         let out = f();
-        self.0.push((name, t.elapsed().as_secs_f64()));
+        self.0.push(Stage {
+            name,
+            seconds: t.elapsed().as_secs_f64(),
+            per_pixel,
+        });
         out
     }
 }
@@ -110,11 +129,11 @@ impl FrameRenderer for MarchRenderer {
         out: &mut Image,
     ) -> Result<StageTimes, Error> {
         let mut times = StageTimes::default();
-        let ips = times.time("deform", || Deformer::new(&self.model).deform(state))?;
-        let warp = times.time("warp", || {
+        let ips = times.time("deform", false, || Deformer::new(&self.model).deform(state))?;
+        let warp = times.time("warp", false, || {
             Warp::new(&ips, self.spacing, WarpOptions::with_kind(self.warp))
         })?;
-        *out = times.time("march", || {
+        *out = times.time("march", true, || {
             render::render(self.field.as_ref(), &warp, camera, &self.opts).0
         });
         Ok(times)

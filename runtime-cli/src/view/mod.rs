@@ -81,7 +81,12 @@ pub struct ViewArgs {
     /// Initial warp order of the ray march (the `w` key cycles).
     #[arg(long, default_value = "quadratic", value_parser = parse_warp)]
     pub warp: WarpKind,
-    /// Write the displayed frame to DIR/shot_NNN.png on the `p` key (for scripted tests).
+    /// Coarsest internal resolution while frames are slow: 1/N of the window's in each
+    /// direction (1: always full resolution; the replay always renders at full resolution).
+    #[arg(long, default_value_t = 16)]
+    pub max_downscale: usize,
+    /// Write the picture (without the text overlay) to DIR/shot_NNN.png on the `p` key (for
+    /// scripted tests).
     #[arg(long, hide = true)]
     pub screenshots: Option<PathBuf>,
 }
@@ -140,6 +145,9 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
     if !(1..=MAX_SIZE).contains(&w) || !(1..=MAX_SIZE).contains(&h) {
         return Err(Error::Other(format!("--size {w} {h}: each must be in 1..={MAX_SIZE}")).into());
     }
+    if args.max_downscale == 0 {
+        return Err(Error::Other("--max-downscale must be at least 1".into()).into());
+    }
     if !(args.fps.is_finite() && args.fps > 0.0 && args.fps <= 1000.0) {
         return Err(Error::Other(format!("--fps {} must be in (0, 1000]", args.fps)).into());
     }
@@ -162,13 +170,14 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
         Clock::RealTime
     };
     let interactive = script.is_none();
+    let max_divisor = if interactive { args.max_downscale } else { 1 };
     let viewer = Viewer::new(
         model,
         SimThread::spawn(sim, clock),
         renderer,
         orbit,
         (w, h),
-        interactive,
+        max_divisor,
         interactive,
     );
     match (script, &args.output) {
@@ -223,9 +232,9 @@ fn run_replay(
         .collect();
     let mut stage_ms = serde_json::Map::new();
     for f in &frames {
-        for (name, s) in &f.info.stages.0 {
-            let e = stage_ms.entry(name.to_string()).or_insert(0.0.into());
-            *e = (e.as_f64().unwrap_or(0.0) + 1e3 * s / frames.len() as f64).into();
+        for s in &f.info.stages.0 {
+            let e = stage_ms.entry(s.name.to_string()).or_insert(0.0.into());
+            *e = (e.as_f64().unwrap_or(0.0) + 1e3 * s.seconds / frames.len() as f64).into();
         }
     }
     if args.json {

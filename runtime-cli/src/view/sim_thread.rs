@@ -68,9 +68,8 @@ pub struct Snapshot {
     pub state: State,
     /// Every IP's world position, scene units (for picking).
     pub ips: Vec<[f64; 3]>,
-    /// Simulated time, s, and steps taken since the start or the last reset.
+    /// Simulated time since the start or the last reset, s.
     pub time: f64,
-    pub steps: usize,
     pub grab: Option<GrabView>,
     /// The last grabbed rest point (kept after release, cleared by a reset) and where it is
     /// now ([`Simulator::point`]), scene units.
@@ -346,7 +345,6 @@ impl Worker {
             state: self.sim.state(),
             ips: self.ips.clone(),
             time: self.sim.time(),
-            steps: self.sim.steps(),
             grab,
             tracked,
             steps_per_second: self.rates.0,

@@ -21,10 +21,10 @@ use super::sim_thread::{Command, GrabView, SimThread, Snapshot};
 pub const FPS_WINDOW_S: f64 = 0.5;
 /// Render time per frame the adaptive resolution aims at, s.
 pub const FRAME_BUDGET_S: f64 = 1.0 / 30.0;
-/// Coarsest internal resolution: 1/`MAX_DIVISOR` of the window's in each direction.
-pub const MAX_DIVISOR: usize = 16;
-/// Overlay text size, pixels.
-const TEXT_PX: f32 = 14.0;
+/// Overlay text size, pixels: the window's smaller edge over this, within [9, 14].
+const TEXT_DIVISOR: f32 = 36.0;
+/// Slow-motion factors below this are shown.
+pub const SLOW_MOTION_SHOWN: f64 = 0.97;
 
 /// A user action.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -122,12 +122,15 @@ pub struct Viewer {
     renderer: Box<dyn FrameRenderer>,
     orbit: Orbit,
     fb: Framebuffer,
+    /// The last frame without the text overlay.
+    picture: Framebuffer,
     image: Image,
     text: TextRenderer,
     drag: Drag,
-    /// Internal resolution divisor, and whether it adapts to [`FRAME_BUDGET_S`].
+    /// Internal resolution divisor, and the largest one it may adapt to (see
+    /// [`Viewer::adapt`]; 1: always full resolution).
     divisor: usize,
-    adaptive: bool,
+    max_divisor: usize,
     overlay: bool,
     help: bool,
     quit: bool,
@@ -136,16 +139,16 @@ pub struct Viewer {
 }
 
 impl Viewer {
-    /// A viewer of `width × height` pixels starting from the camera `orbit`. `adaptive`
-    /// lowers the internal resolution while frames take longer than [`FRAME_BUDGET_S`];
-    /// `overlay` draws the rates and the help.
+    /// A viewer of `width × height` pixels starting from the camera `orbit`. It lowers the
+    /// internal resolution down to 1/`max_divisor` while frames take longer than
+    /// [`FRAME_BUDGET_S`]; `overlay` draws the rates and the help.
     pub fn new(
         model: std::sync::Arc<ReducedModel>,
         sim: SimThread,
         renderer: Box<dyn FrameRenderer>,
         orbit: Orbit,
         (width, height): (usize, usize),
-        adaptive: bool,
+        max_divisor: usize,
         overlay: bool,
     ) -> Self {
         Viewer {
@@ -154,6 +157,7 @@ impl Viewer {
             renderer,
             orbit,
             fb: Framebuffer::new(width, height),
+            picture: Framebuffer::new(width, height),
             image: Image {
                 width: 0,
                 height: 0,
@@ -162,7 +166,7 @@ impl Viewer {
             text: TextRenderer::new(),
             drag: Drag::None,
             divisor: 1,
-            adaptive,
+            max_divisor: max_divisor.max(1),
             overlay,
             help: false,
             quit: false,
@@ -185,9 +189,14 @@ impl Viewer {
         &self.sim
     }
 
-    /// The last frame.
+    /// The last frame, as displayed.
     pub fn framebuffer(&self) -> &Framebuffer {
         &self.fb
+    }
+
+    /// The last frame without the text overlay (the object and the spring).
+    pub fn picture(&self) -> &Framebuffer {
+        &self.picture
     }
 
     /// What the last frame drew and measured.
@@ -264,9 +273,7 @@ impl Viewer {
         if let Some(g) = snap.grab {
             self.draw_spring(&g);
         }
-        if self.adaptive {
-            self.adapt(stages.total());
-        }
+        self.adapt(&stages);
         self.rate.tick();
         self.info = FrameInfo {
             stages,
@@ -274,18 +281,25 @@ impl Viewer {
             tracked: snap.tracked,
             time: snap.time,
         };
+        self.picture.clone_from(&self.fb);
         if self.overlay {
             self.draw_overlay(&snap);
         }
         Ok(())
     }
 
-    /// Coarser when over budget, finer when the finer level would fit comfortably.
-    fn adapt(&mut self, seconds: f64) {
+    /// Coarser when the per-pixel stages are over their budget, finer when the finer level
+    /// would fit comfortably. Their budget is what the fixed stages leave of
+    /// [`FRAME_BUDGET_S`], but at least a third of it (when the fixed stages alone take longer,
+    /// a coarser picture would not make the frames much faster).
+    fn adapt(&mut self, stages: &StageTimes) {
+        let pixels = stages.total(true);
+        let fixed = stages.total(false) - pixels;
+        let budget = (FRAME_BUDGET_S - fixed).max(FRAME_BUDGET_S / 3.0);
         let d = self.divisor as f64;
-        if seconds > 1.2 * FRAME_BUDGET_S && self.divisor < MAX_DIVISOR {
+        if pixels > 1.2 * budget && self.divisor < self.max_divisor {
             self.divisor += 1;
-        } else if self.divisor > 1 && seconds * (d / (d - 1.0)).powi(2) < 0.7 * FRAME_BUDGET_S {
+        } else if self.divisor > 1 && pixels * (d / (d - 1.0)).powi(2) < 0.7 * budget {
             self.divisor -= 1;
         }
     }
@@ -309,15 +323,12 @@ impl Viewer {
             .stages
             .0
             .iter()
-            .map(|(n, s)| format!("{n} {:.1}", 1e3 * s))
+            .map(|s| format!("{} {:.1}", s.name, 1e3 * s.seconds))
             .collect();
-        let mut rates = format!(
+        let rates = format!(
             "{:.1} frames/s   {:.0} steps/s   {:.2} ms/step",
             self.rate.rate, snap.steps_per_second, snap.step_ms
         );
-        if !snap.paused && snap.slow_motion < 0.97 {
-            rates += &format!("   slow motion x{:.2}", snap.slow_motion);
-        }
         let warp = self.renderer.warp().map_or("-", |w| w.name());
         let mut status = format!(
             "warp {warp}   gravity {}   t = {:.2} s",
@@ -330,20 +341,28 @@ impl Viewer {
         if snap.divergences > 0 {
             status += &format!("   diverged and reset {}x", snap.divergences);
         }
-        let mut lines = vec![
+        let mut lines = Vec::new();
+        if !snap.paused && snap.slow_motion < SLOW_MOTION_SHOWN {
+            lines.push(format!(
+                "SLOW MOTION x{:.2} (the simulation cannot keep up)",
+                snap.slow_motion
+            ));
+        }
+        lines.extend([
             rates,
             format!("ms: {}   resolution 1/{}", stages.join("  "), self.divisor),
             status,
-        ];
+        ]);
         if self.help {
             lines.extend(HELP.iter().map(|s| s.to_string()));
         } else {
             lines.push("h: help".into());
         }
-        let lh = self.text.line_height(TEXT_PX).ceil();
+        let px = (self.fb.width.min(self.fb.height) as f32 / TEXT_DIVISOR).clamp(9.0, 14.0);
+        let lh = self.text.line_height(px).ceil();
         let width = lines
             .iter()
-            .map(|l| self.text.width(l, TEXT_PX))
+            .map(|l| self.text.width(l, px))
             .fold(0.0f32, f32::max);
         self.fb.shade(
             0,
@@ -355,7 +374,7 @@ impl Viewer {
         for (k, l) in lines.iter().enumerate() {
             let y = 4.0 + lh * k as f32;
             self.text
-                .draw(&mut self.fb, 6.0, y, l, TEXT_PX, rgb(255, 255, 255));
+                .draw(&mut self.fb, 6.0, y, l, px, rgb(255, 255, 255));
         }
     }
 }

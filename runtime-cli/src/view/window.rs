@@ -2,10 +2,12 @@
 //! and keys into [`Input`]s, draws a frame, presents it, until the window closes or the user
 //! quits.
 
+use std::cell::RefCell;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 use anyhow::Context;
-use minifb::{KeyRepeat, MouseButton, MouseMode, Window, WindowOptions};
+use minifb::{InputCallback, MouseButton, MouseMode, Window, WindowOptions};
 use pienerf_runtime::render::output;
 
 use super::viewer::{Input, Key, Viewer};
@@ -27,8 +29,22 @@ fn key(k: minifb::Key) -> Option<Key> {
     }
 }
 
+/// Collects every key press as it arrives (polling the key state once per frame would miss a
+/// press and release that both fall between two slow frames).
+struct Presses(Rc<RefCell<Vec<minifb::Key>>>);
+
+impl InputCallback for Presses {
+    fn add_char(&mut self, _: u32) {}
+
+    fn set_key_state(&mut self, key: minifb::Key, down: bool) {
+        if down {
+            self.0.borrow_mut().push(key);
+        }
+    }
+}
+
 /// Runs the window until it is closed or `q`/Esc is pressed. With `screenshots`, the `p` key
-/// writes the displayed frame to `DIR/shot_NNN.png` (for scripted tests).
+/// writes the picture without the text overlay to `DIR/shot_NNN.png` (for scripted tests).
 pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()> {
     let (w, h) = {
         let fb = viewer.framebuffer();
@@ -36,6 +52,8 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
     };
     let mut window = Window::new(TITLE, w, h, WindowOptions::default())
         .map_err(|e| anyhow::anyhow!("cannot open a window (is DISPLAY set?): {e}"))?;
+    let presses = Rc::new(RefCell::new(Vec::new()));
+    window.set_input_callback(Box::new(Presses(Rc::clone(&presses))));
     let mut button = false;
     let mut last = None;
     let mut shots = 0usize;
@@ -56,7 +74,7 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
         if let Some((_, dy)) = window.get_scroll_wheel() {
             viewer.input(Input::Wheel(f64::from(dy).signum()));
         }
-        let pressed = window.get_keys_pressed(KeyRepeat::No);
+        let pressed: Vec<minifb::Key> = presses.borrow_mut().drain(..).collect();
         for k in pressed.iter().filter_map(|k| key(*k)) {
             viewer.input(Input::Key(k));
         }
@@ -69,7 +87,7 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
             && pressed.contains(&minifb::Key::P)
         {
             let path: PathBuf = dir.join(format!("shot_{shots:03}.png"));
-            output::write_png(&path, &fb.to_image())?;
+            output::write_png(&path, &viewer.picture().to_image())?;
             shots += 1;
         }
     }

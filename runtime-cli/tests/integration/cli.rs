@@ -5,13 +5,7 @@ use std::process::Command;
 use pienerf_runtime::io::{model_h5, pack};
 use pienerf_runtime::model::testing::synthetic;
 
-/// HDF5 opens files without close-on-exec: a file another test thread is writing can stay
-/// locked inside a spawned child. The tests of this binary therefore run one at a time.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
+use crate::serial;
 
 fn runtime(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-runtime"))

@@ -10,9 +10,7 @@ use pienerf_runtime::io::grid_h5;
 use pienerf_runtime::io::model_h5;
 use pienerf_runtime::model::testing::synthetic;
 
-/// HDF5 opens files without close-on-exec: a child spawned by one test while another test
-/// writes an .h5 would inherit (and keep locked) that file, so the tests here run one at a time.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+use crate::serial;
 
 fn runtime(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pienerf-runtime"))
@@ -50,7 +48,7 @@ fn fixtures(dir: &Path) -> (String, String) {
 
 #[test]
 fn render_writes_pngs_and_a_gif_atomically() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let (model, grid) = fixtures(dir.path());
     let out = dir.path().join("frames");
@@ -116,7 +114,7 @@ fn render_writes_pngs_and_a_gif_atomically() {
 
 #[test]
 fn render_rejects_bad_input_with_one_line_and_exit_2() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let (model, grid) = fixtures(dir.path());
     let out = dir.path().join("o");
@@ -191,7 +189,7 @@ fn render_rejects_bad_input_with_one_line_and_exit_2() {
 
 #[test]
 fn render_mode_animates_one_mode_and_all_makes_a_contact_sheet() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let (model, grid) = fixtures(dir.path());
     let frames = dir.path().join("mode6");
