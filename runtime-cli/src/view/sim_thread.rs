@@ -87,6 +87,8 @@ pub struct Snapshot {
     /// Steps taken and wall time spent in [`Simulator::step`] since the thread started, s.
     pub total_steps: usize,
     pub total_stepping: f64,
+    /// The time step, s.
+    pub dt: f64,
 }
 
 /// The UI's side of the simulation thread.
@@ -355,6 +357,7 @@ impl Worker {
             divergences: self.divergences,
             total_steps: self.totals.0,
             total_stepping: self.totals.1,
+            dt: self.sim.options().dt,
         }
     }
 

@@ -309,7 +309,7 @@ impl Viewer {
         let (Some(a), Some(b)) = (project(&camera, g.point), project(&camera, g.target)) else {
             return;
         };
-        let thick = (self.fb.width.min(self.fb.height) / 256).max(1) as i64;
+        let thick = (self.fb.width.min(self.fb.height) / 128).max(2) as i64;
         self.fb
             .line((a.0, a.1), (b.0, b.1), rgb(230, 40, 40), thick);
         let r = 1.5 * thick as f64 + 1.0;

@@ -57,6 +57,8 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
     let mut button = false;
     let mut last = None;
     let mut shots = 0usize;
+    let start = std::time::Instant::now();
+    let mut frames = 0usize;
     while window.is_open() && !viewer.quit_requested() {
         if let Some((x, y)) = window.get_mouse_pos(MouseMode::Pass) {
             let (x, y) = (f64::from(x), f64::from(y));
@@ -79,6 +81,7 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
             viewer.input(Input::Key(k));
         }
         viewer.frame()?;
+        frames += 1;
         let fb = viewer.framebuffer();
         window
             .update_with_buffer(&fb.pixels, fb.width, fb.height)
@@ -91,5 +94,16 @@ pub fn run(mut viewer: Viewer, screenshots: Option<&Path>) -> anyhow::Result<()>
             shots += 1;
         }
     }
+    let wall = start.elapsed().as_secs_f64().max(1e-9);
+    let (steps, dt) = {
+        let s = viewer.sim().snapshot();
+        (s.total_steps, s.dt)
+    };
+    println!(
+        "{frames} frames in {wall:.1} s ({:.1} frames/s); {steps} simulation steps ({:.0} steps/s, {:.2}x real time)",
+        frames as f64 / wall,
+        steps as f64 / wall,
+        steps as f64 * dt / wall
+    );
     Ok(())
 }
