@@ -362,3 +362,34 @@ fn the_window_opens_under_xvfb_a_drag_changes_it_and_q_closes_it() {
         .unwrap();
     assert!(status.success(), "viewer exited with {status}: {err}");
 }
+
+#[test]
+fn a_bad_events_file_is_one_line_and_writes_nothing() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let script = dir.path().join("events.json");
+    std::fs::write(
+        &script,
+        r#"{"events": [{"t": 0, "type": "drag", "x": 0, "y": 0}], "duration": 1}"#,
+    )
+    .unwrap();
+    let out = dir.path().join("out.gif");
+    let o = Command::new(env!("CARGO_BIN_EXE_pienerf-runtime"))
+        .args([
+            "view",
+            "no-model.pien",
+            "--scene",
+            "no-scene.h5",
+            "--replay",
+        ])
+        .arg(&script)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("events[0]") && err.contains("drag"), "{err}");
+    assert!(!out.exists());
+}
