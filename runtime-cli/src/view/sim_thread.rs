@@ -5,7 +5,8 @@
 //! - [`Clock::RealTime`] (the window): the simulation follows the wall clock, one step per dt
 //!   of wall time. When it falls behind by more than [`MAX_BACKLOG_S`] it drops the backlog
 //!   instead of catching up, so it runs in slow motion; [`Snapshot::slow_motion`] is the
-//!   simulated seconds per wall second over the last [`RATE_WINDOW_S`].
+//!   simulated seconds per wall second over the last [`RATE_WINDOW_S`]. Snapshots are
+//!   published at most every [`PUBLISH_INTERVAL_S`].
 //! - [`Clock::Lockstep`] (the replay): the thread steps only on [`Command::AdvanceTo`] and
 //!   acknowledges each, so frames are reproducible whatever the machine's speed.
 
@@ -23,6 +24,9 @@ pub const GRAVITY: [f64; 3] = [0.0, -9.81, 0.0];
 pub const MAX_BACKLOG_S: f64 = 0.1;
 /// Window over which the step rate and the slow-motion factor are measured, s.
 pub const RATE_WINDOW_S: f64 = 0.5;
+/// Shortest interval between two snapshots in real time, s (each costs all IP positions; the
+/// renderer needs one per frame).
+pub const PUBLISH_INTERVAL_S: f64 = 1.0 / 120.0;
 /// Longest the real-time loop waits for a command while idle or paused, s.
 const IDLE_WAIT_S: f64 = 0.01;
 
@@ -179,6 +183,8 @@ struct Worker {
     rates: (f64, f64, f64),
     totals: (usize, f64),
     ips: Vec<[f64; 3]>,
+    /// When the last snapshot was published.
+    published: Instant,
 }
 
 impl Worker {
@@ -198,6 +204,7 @@ impl Worker {
             rates: (0.0, 0.0, 1.0),
             totals: (0, 0.0),
             ips: vec![[0.0; 3]; n],
+            published: Instant::now(),
         }
     }
 
@@ -208,7 +215,10 @@ impl Worker {
                 Clock::Lockstep => None,
                 Clock::RealTime => Some(self.real_time_steps()),
             };
-            self.publish(out);
+            let due = self.published.elapsed().as_secs_f64() >= PUBLISH_INTERVAL_S;
+            if wait.is_none() || due {
+                self.publish(out);
+            }
             let command = match wait {
                 None => rx.recv().map_err(|_| RecvTimeoutError::Disconnected),
                 Some(w) => rx.recv_timeout(w),
@@ -362,6 +372,7 @@ impl Worker {
     }
 
     fn publish(&mut self, out: &Mutex<Snapshot>) {
+        self.published = Instant::now();
         self.measure();
         let s = self.snapshot();
         *out.lock().unwrap_or_else(|e| e.into_inner()) = s;
