@@ -11,6 +11,7 @@ use serde_json::json;
 use crate::error::{Error, Result};
 use crate::export;
 use crate::import::scene::{self, SampleSettings};
+use crate::limits::{self, Budget};
 use crate::mechanics::assembly::{self, Operator};
 use crate::mechanics::fullspace::NonlinearModel;
 use crate::meshless::kernels::{self, KernelOptions};
@@ -76,6 +77,9 @@ pub struct BuildOptions {
     pub modal_derivatives: bool,
     /// Fit a cubature (`--cubature N`, `--cubature-error E`) and store it in the model.
     pub cubature: Option<CubatureSettings>,
+    /// Largest estimated peak memory accepted, bytes (`--max-memory`; `None`:
+    /// [`limits::machine_memory`]). Checked before sampling and before the kernels.
+    pub max_memory: Option<u64>,
 }
 
 /// The cubature requested by `build --cubature N --cubature-error E`.
@@ -129,6 +133,11 @@ impl StageTimes {
 /// What `build` produced, for the summary and `--json`.
 pub struct BuildReport {
     pub ips: usize,
+    /// 3DGS splats dropped as absurd relative to the scene ([`crate::import::splats`]).
+    pub rejected_splats: usize,
+    /// The memory limit the build was held to and its estimate for the final IP count, bytes.
+    pub max_memory: u64,
+    pub estimated_peak_memory: f64,
     pub pinned_ips: usize,
     pub total_volume: f64,
     pub kernels: usize,
@@ -172,6 +181,9 @@ impl BuildReport {
             .collect();
         json!({
             "ips": self.ips,
+            "rejected_splats": self.rejected_splats,
+            "max_memory_bytes": self.max_memory,
+            "estimated_peak_memory_bytes": self.estimated_peak_memory,
             "pinned_ips": self.pinned_ips,
             "total_volume_m3": self.total_volume,
             "kernels": self.kernels,
@@ -205,6 +217,12 @@ impl BuildReport {
 /// Runs the whole pipeline and writes `opts.output` (HDF5) and the `.pien` pack beside it.
 pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     validate(opts)?;
+    let budget = Budget {
+        max_memory: opts.max_memory.unwrap_or_else(limits::machine_memory),
+        kernels: opts.kernel_count,
+        basis: opts.basis,
+        modes: opts.modes,
+    };
     let total = Instant::now();
     let mut times = StageTimes::default();
     let settings = SampleSettings {
@@ -212,8 +230,10 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         scale: opts.scale,
         material: opts.material,
         pins: opts.pins.clone(),
+        budget: Some(budget),
     };
     let loaded = times.time("import", &opts.progress, || scene::load(&opts.scene))?;
+    let rejected_splats = loaded.rejected_splats();
     let ips = times.time("sample", &opts.progress, || {
         scene::integration_points(loaded, &opts.scene, &settings)
     })?;
@@ -307,6 +327,9 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         .push(("total".into(), total.elapsed().as_secs_f64()));
     Ok(BuildReport {
         ips: ips.len(),
+        rejected_splats,
+        max_memory: budget.max_memory,
+        estimated_peak_memory: budget.estimate(ips.len()).peak_bytes,
         pinned_ips: ips.pinned.iter().filter(|&&p| p).count(),
         total_volume: ips.volume.iter().sum(),
         kernels: kernels.len(),

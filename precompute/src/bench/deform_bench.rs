@@ -373,7 +373,7 @@ impl BenchReport {
 pub fn load_field(path: &Path) -> Result<(Box<dyn RadianceField>, f64)> {
     match scene::load(path)? {
         Scene::Field(f) => Ok((f, 1.0)),
-        Scene::Gaussians(g) => {
+        Scene::Gaussians(g, _) => {
             let scale = render::gaussian_density_scale(&read_splats(path)?);
             Ok((g, scale))
         }

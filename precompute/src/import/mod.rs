@@ -3,5 +3,6 @@
 pub mod mesh;
 pub mod pointcloud;
 pub mod scene;
+pub mod splats;
 pub mod voxelize;
 pub mod winding;

@@ -3,7 +3,7 @@
 //! | input | recognised by | becomes |
 //! |---|---|---|
 //! | radiance grid `.h5` | extension `.h5`/`.hdf5` | trilinear [`RadianceGrid`] field, sampled |
-//! | 3DGS `.ply` | PLY header with `opacity`, `scale_0`, `rot_0` | Gaussian field, sampled with δ = 1 |
+//! | 3DGS `.ply` | PLY header with `opacity`, `scale_0`, `rot_0` | Gaussian field (absurd splats screened out), sampled with δ = 1 |
 //! | PIE-NeRF points `.ply` | PLY vertices with `vp` or `mass`, no faces | IPs as they are |
 //! | mesh `.ply` | PLY with a face element | mesh field (winding number), sampled |
 //! | mesh `.obj`, `.off` | extension | mesh field (winding number), sampled |
@@ -11,18 +11,21 @@
 use std::path::Path;
 
 use pienerf_runtime::field::RadianceField;
-use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP};
+use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP, read_splats};
 
 use crate::error::{Error, Result};
 use crate::import::mesh::TriangleMesh;
+use crate::import::splats::{ScreenReport, screen};
+use crate::limits::Budget;
 use crate::sampling::{IntegrationPoints, Material, PinBox, SamplingOptions};
 
 /// A loaded scene.
 pub enum Scene {
     /// A radiance grid to sample.
     Field(Box<dyn RadianceField>),
-    /// 3D Gaussian splats to sample (with the α step suited to splat densities).
-    Gaussians(Box<GaussianField>),
+    /// 3D Gaussian splats to sample (with the α step suited to splat densities), and what
+    /// screening them against the scene dropped ([`crate::import::splats`]).
+    Gaussians(Box<GaussianField>, ScreenReport),
     /// A triangle mesh (sampled through its winding-number field).
     Mesh(Box<TriangleMesh>),
     /// A PIE-NeRF point cloud: integration points taken as they are.
@@ -41,6 +44,9 @@ pub struct SampleSettings {
     pub scale: f64,
     pub material: Material,
     pub pins: Vec<PinBox>,
+    /// The resource limit the IP count is checked against, before sampling (from the cheap
+    /// occupancy pass) and after it (`None`: unchecked).
+    pub budget: Option<Budget>,
 }
 
 fn extension(path: &Path) -> String {
@@ -78,11 +84,34 @@ pub fn load(path: &Path) -> Result<Scene> {
 fn load_ply(path: &Path) -> Result<Scene> {
     use crate::import::pointcloud::PlyKind;
     match crate::import::pointcloud::classify_ply(path)? {
-        PlyKind::Gaussians => Ok(Scene::Gaussians(Box::new(GaussianField::from_ply(path)?))),
+        PlyKind::Gaussians => load_gaussians(path),
         PlyKind::PointCloud => Ok(Scene::Points(PointCloudPath(path.to_path_buf()))),
         PlyKind::Mesh => Ok(Scene::Mesh(Box::new(
             crate::import::mesh::ply::read_ply_mesh(path)?,
         ))),
+    }
+}
+
+/// Reads 3DGS splats, checks each (the error names the file's vertex index), drops those absurd
+/// relative to the scene ([`crate::import::splats::screen`]) and builds the field.
+fn load_gaussians(path: &Path) -> Result<Scene> {
+    let splats = read_splats(path)?;
+    for (i, s) in splats.iter().enumerate() {
+        s.check()
+            .map_err(|r| Error::input(path, format!("vertex {i}: {r}")))?;
+    }
+    let (kept, report) = screen(splats);
+    let field = GaussianField::new(&kept).map_err(|e| Error::input(path, e.to_string()))?;
+    Ok(Scene::Gaussians(Box::new(field), report))
+}
+
+impl Scene {
+    /// Splats dropped by screening (0 for other scene kinds).
+    pub fn rejected_splats(&self) -> usize {
+        match self {
+            Scene::Gaussians(_, report) => report.rejected(),
+            _ => 0,
+        }
     }
 }
 
@@ -100,14 +129,25 @@ pub fn integration_points(
         ..SamplingOptions::default()
     };
     let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {
-        if options.spacing.is_none() {
-            options.spacing = Some(crate::sampling::default_spacing(field, options)?);
+        let volume = crate::sampling::occupied_volume(field, options)?;
+        let spacing = *options
+            .spacing
+            .get_or_insert_with(|| (volume / crate::sampling::DEFAULT_TARGET_IPS as f64).cbrt());
+        if let Some(budget) = &settings.budget {
+            let ips = (volume / spacing.powi(3)).ceil().min(usize::MAX as f64) as usize;
+            budget.check(
+                ips,
+                &format!(
+                    "the occupied volume {volume:.4e} (scene units³) at --ip-spacing {spacing} \
+                     gives about {ips} integration points, which"
+                ),
+            )?;
         }
         crate::sampling::sample_field(field, options).map(|(ips, _)| ips)
     };
     let ips = match scene {
         Scene::Field(field) => sample(field.as_ref(), &mut options)?,
-        Scene::Gaussians(field) => {
+        Scene::Gaussians(field, _) => {
             options.delta = SUGGESTED_ALPHA_STEP;
             sample(field.as_ref(), &mut options)?
         }
@@ -124,6 +164,9 @@ pub fn integration_points(
     };
     if ips.is_empty() {
         return Err(Error::input(path, "the scene has no occupied volume"));
+    }
+    if let Some(budget) = &settings.budget {
+        budget.check(ips.len(), &format!("{} integration points", ips.len()))?;
     }
     Ok(ips)
 }

@@ -255,7 +255,8 @@ impl Lattice {
         let cells: f64 = per_axis.iter().product();
         if cells > MAX_CELLS as f64 {
             return Err(Error::Invalid(format!(
-                "IP spacing {h} gives {cells:.3e} cells over the box {ext:?} (limit {MAX_CELLS})"
+                "IP spacing {h} gives {cells:.3e} cells over the box {ext:?} (limit {MAX_CELLS}): \
+                 raise --ip-spacing"
             )));
         }
         let dims = per_axis.map(|n| n as usize);
@@ -497,6 +498,13 @@ pub const ESTIMATE_CELLS_ALONG_LONGEST: usize = 48;
 /// the occupied volume V, and the spacing is `(V / DEFAULT_TARGET_IPS)^⅓`, so thin and compact
 /// shapes alike get about [`DEFAULT_TARGET_IPS`] IPs.
 pub fn default_spacing(field: &dyn RadianceField, opts: &SamplingOptions) -> Result<f64> {
+    Ok((occupied_volume(field, opts)? / DEFAULT_TARGET_IPS as f64).cbrt())
+}
+
+/// The occupied volume of `field` (scene units³) by the cheap coarse pass of
+/// [`default_spacing`]: [`ESTIMATE_CELLS_ALONG_LONGEST`] cells along the longest edge, 2³
+/// samples per cell, no boundary refinement.
+pub fn occupied_volume(field: &dyn RadianceField, opts: &SamplingOptions) -> Result<f64> {
     let bbox = field.bbox();
     let longest = bbox.extent().max();
     let coarse = SamplingOptions {
@@ -509,7 +517,7 @@ pub fn default_spacing(field: &dyn RadianceField, opts: &SamplingOptions) -> Res
         ..opts.clone()
     };
     let (_, report) = sample_field(field, &coarse)?;
-    Ok((report.total_volume / DEFAULT_TARGET_IPS as f64).cbrt())
+    Ok(report.total_volume)
 }
 
 /// Places integration points in the occupied part of `field` (see the comment above

@@ -78,6 +78,14 @@ pub struct Splat {
     pub f_dc: [f64; 3],
 }
 
+impl Splat {
+    /// Checks what [`GaussianField::new`] requires of one splat: finite values, a log scale
+    /// within ±[`MAX_ABS_LOG_SCALE`], a non-degenerate quaternion.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        Kernel::new(self).map(|_| ())
+    }
+}
+
 /// A splat prepared for evaluation.
 #[derive(Clone, Copy, Debug)]
 struct Kernel {

@@ -156,6 +156,7 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
         cubature: None,
+        max_memory: None,
     };
     pipeline::build(&opts).unwrap();
     out

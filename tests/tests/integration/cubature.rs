@@ -289,6 +289,7 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
             max_points: 80,
             error_target: 0.02,
         }),
+        max_memory: None,
     };
     let report = pipeline::build(&opts).unwrap();
     let json = report.to_json();

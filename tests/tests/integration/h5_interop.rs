@@ -162,6 +162,7 @@ fn build_model(dir: &Path) -> PathBuf {
             max_points: 12,
             error_target: 1e-3,
         }),
+        max_memory: None,
     };
     pipeline::build(&opts).unwrap();
     output

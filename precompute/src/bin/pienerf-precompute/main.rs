@@ -113,6 +113,10 @@ struct BuildArgs {
     /// Print a machine-readable JSON summary on standard output.
     #[arg(long)]
     json: bool,
+    /// Refuse the build when its estimated peak memory exceeds this (bytes, or with a unit:
+    /// 4GB, 512MiB) [default: 75% of the available memory].
+    #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
+    max_memory: Option<u64>,
 }
 
 impl BuildArgs {
@@ -150,6 +154,7 @@ impl BuildArgs {
                 max_points,
                 error_target: self.cubature_error,
             }),
+            max_memory: self.max_memory,
         }
     }
 }

@@ -1,0 +1,241 @@
+//! Resource limits checked before the expensive stages of `build`.
+//!
+//! From the IP count (first estimated by the cheap occupancy pass before sampling, then exact
+//! after it), the kernel count, the basis and the mode count, [`estimate`] predicts the number
+//! of (IP, kernel) shape-function entries, the DOFs, the non-zeros of K and M, and the peak
+//! memory; [`Budget::check`] refuses a build whose estimate exceeds the memory limit with a
+//! one-line error naming the figure and the options that change it. The limit defaults to
+//! [`DEFAULT_MEMORY_FRACTION`] of the machine's available memory ([`machine_memory`]);
+//! `build --max-memory` overrides it.
+//!
+//! **The memory model** (bytes), calibrated on measured builds (docs/RELIABILITY.md):
+//! the shape functions dominate, `entries × (13·S·8 + 4)` (value, gradient, Hessian per slot,
+//! S slots per kernel, and the kernel index), with `entries = IPs × coverage`, coverage =
+//! min(kernels, [`TYPICAL_COVERAGE`]); plus the mode data `IPs × r × 39 × 8` (f32 export and
+//! its f64 accumulation), plus K and M (`2 × nnz × 12`) and their factorisation
+//! ([`FACTOR_FILL`] × nnz × 12), all × [`OVERHEAD`] for the allocator and the smaller arrays.
+
+use crate::error::{Error, Result};
+use crate::meshless::qgmls::Basis;
+
+/// Fraction of the available memory a build may use by default.
+pub const DEFAULT_MEMORY_FRACTION: f64 = 0.75;
+
+/// Memory assumed when `/proc/meminfo` cannot be read, bytes (8 GiB).
+pub const FALLBACK_MEMORY: u64 = 8 << 30;
+
+/// Kernels covering a typical IP (measured median coverage: 15 on a plate, 16–20 on Spot).
+pub const TYPICAL_COVERAGE: usize = 20;
+
+/// Kernels whose supports overlap a typical kernel's (the block columns of a row of K).
+pub const TYPICAL_KERNEL_NEIGHBOURS: usize = 64;
+
+/// Non-zeros of the Cholesky factor per non-zero of K (fill-in, a generous bound).
+pub const FACTOR_FILL: usize = 8;
+
+/// Factor on the summed arrays for the allocator and the arrays not modelled.
+pub const OVERHEAD: f64 = 1.25;
+
+/// What a build of a given size is predicted to need.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    pub ips: usize,
+    pub kernels: usize,
+    /// Kernels assumed to cover an IP.
+    pub coverage: usize,
+    /// (IP, kernel) shape-function entries.
+    pub entries: usize,
+    pub dofs: usize,
+    /// Non-zeros of K (and of M).
+    pub stiffness_nnz: usize,
+    /// Predicted peak memory, bytes.
+    pub peak_bytes: f64,
+}
+
+/// Predicts the size of a build of `ips` IPs, `kernels` kernels, `basis` and `modes` modes
+/// (see the module documentation for the model).
+pub fn estimate(ips: usize, kernels: usize, basis: Basis, modes: usize) -> Estimate {
+    let s = basis.slots();
+    let coverage = kernels.clamp(1, TYPICAL_COVERAGE);
+    let entries = ips.saturating_mul(coverage);
+    let dofs = kernels.saturating_mul(basis.dofs_per_kernel());
+    let stiffness_nnz = dofs
+        .saturating_mul(basis.dofs_per_kernel())
+        .saturating_mul(kernels.clamp(1, TYPICAL_KERNEL_NEIGHBOURS));
+    let shape = entries as f64 * (13 * s * 8 + 4) as f64;
+    let mode_data = ips as f64 * modes as f64 * 39.0 * 8.0;
+    let matrices = stiffness_nnz as f64 * 12.0 * (2 + FACTOR_FILL) as f64;
+    Estimate {
+        ips,
+        kernels,
+        coverage,
+        entries,
+        dofs,
+        stiffness_nnz,
+        peak_bytes: OVERHEAD * (shape + mode_data + matrices),
+    }
+}
+
+/// `bytes` as gigabytes with two decimals (10⁹ bytes).
+pub fn gigabytes(bytes: f64) -> String {
+    format!("{:.2} GB", bytes / 1e9)
+}
+
+/// The memory available to a build: [`DEFAULT_MEMORY_FRACTION`] of `MemAvailable` in
+/// `/proc/meminfo` (else of `MemTotal`, else [`FALLBACK_MEMORY`]), bytes.
+pub fn machine_memory() -> u64 {
+    let text = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
+    let field = |name: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|rest| {
+                rest.trim()
+                    .trim_end_matches("kB")
+                    .trim()
+                    .parse::<u64>()
+                    .ok()
+            })
+            .map(|kb| kb * 1024)
+    };
+    let bytes = field("MemAvailable:")
+        .or_else(|| field("MemTotal:"))
+        .unwrap_or(FALLBACK_MEMORY);
+    (bytes as f64 * DEFAULT_MEMORY_FRACTION) as u64
+}
+
+/// Parses a memory size: a number of bytes (`1500000000`, `1.5e9`) or a number with a unit
+/// `KB`, `MB`, `GB`, `TB` (powers of 1000) or `KiB`, `MiB`, `GiB`, `TiB` (powers of 1024),
+/// case-insensitive. The size must be positive.
+pub fn parse_memory(text: &str) -> std::result::Result<u64, String> {
+    let t = text.trim();
+    let split = t
+        .find(|c: char| c.is_ascii_alphabetic() && c != 'e' && c != 'E')
+        .unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let factor: f64 = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kb" | "k" => 1e3,
+        "mb" | "m" => 1e6,
+        "gb" | "g" => 1e9,
+        "tb" | "t" => 1e12,
+        "kib" => 1024.0,
+        "mib" => 1024.0 * 1024.0,
+        "gib" => 1024.0 * 1024.0 * 1024.0,
+        "tib" => 1024.0 * 1024.0 * 1024.0 * 1024.0,
+        other => return Err(format!("unknown memory unit '{other}' in '{text}'")),
+    };
+    let value: f64 = number
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{text}' is not a memory size (e.g. 4GB, 512MiB, 2e9)"))?;
+    let bytes = value * factor;
+    if !(bytes.is_finite() && bytes >= 1.0) {
+        return Err(format!("memory size '{text}' must be positive"));
+    }
+    Ok(bytes.min(u64::MAX as f64) as u64)
+}
+
+/// The limit a build is held to and what it needs to estimate itself.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Budget {
+    /// Largest predicted peak memory accepted, bytes.
+    pub max_memory: u64,
+    /// Kernels requested (`None`: the default count for the IP count).
+    pub kernels: Option<usize>,
+    pub basis: Basis,
+    pub modes: usize,
+}
+
+impl Budget {
+    /// The estimate for `ips` IPs under this budget's settings.
+    pub fn estimate(&self, ips: usize) -> Estimate {
+        let kernels = self
+            .kernels
+            .unwrap_or_else(|| crate::pipeline::default_kernel_count(ips));
+        estimate(ips, kernels, self.basis, self.modes)
+    }
+
+    /// Refuses `ips` IPs when their estimate passes the limit; `what` says where the count
+    /// comes from (e.g. "about 60000 integration points (estimated before sampling)").
+    pub fn check(&self, ips: usize, what: &str) -> Result<Estimate> {
+        let e = self.estimate(ips);
+        if e.peak_bytes > self.max_memory as f64 {
+            return Err(Error::Invalid(format!(
+                "{what} with {} kernels ({} shape-function entries, {} DOFs) need an estimated \
+                 {} of memory, over the limit of {}: raise --ip-spacing, lower --kernels or \
+                 --modes, or raise --max-memory",
+                e.kernels,
+                e.entries,
+                e.dofs,
+                gigabytes(e.peak_bytes),
+                gigabytes(self.max_memory as f64),
+            )));
+        }
+        Ok(e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn memory_sizes_parse_with_and_without_units() {
+        assert_eq!(parse_memory("1500000000"), Ok(1_500_000_000));
+        assert_eq!(parse_memory("1.5e9"), Ok(1_500_000_000));
+        assert_eq!(parse_memory("4GB"), Ok(4_000_000_000));
+        assert_eq!(parse_memory(" 2 gib "), Ok(2 << 30));
+        assert_eq!(parse_memory("512MiB"), Ok(512 << 20));
+        assert!(parse_memory("0").is_err());
+        assert!(parse_memory("-3GB").is_err());
+        assert!(parse_memory("lots").is_err());
+        assert!(parse_memory("3 parsecs").is_err());
+        assert!(parse_memory("nanGB").is_err());
+    }
+
+    #[test]
+    fn the_estimate_grows_with_ips_and_kernels_and_covers_a_measured_build() {
+        let small = estimate(10_000, 20, Basis::Quadratic, 8);
+        let more_ips = estimate(20_000, 20, Basis::Quadratic, 8);
+        let more_kernels = estimate(10_000, 400, Basis::Quadratic, 8);
+        assert!(more_ips.peak_bytes > 1.5 * small.peak_bytes);
+        assert!(more_kernels.peak_bytes > small.peak_bytes);
+        assert_eq!(small.dofs, 600);
+        assert!(estimate(10_000, 20, Basis::Linear, 8).peak_bytes < small.peak_bytes);
+        // Measured (docs/RELIABILITY.md): 60,945 IPs, 20 kernels, 8 modes peaked at 1.40 GB.
+        let measured = estimate(60_945, 20, Basis::Quadratic, 8);
+        assert!(
+            (1.4e9..3.0e9).contains(&measured.peak_bytes),
+            "{}",
+            measured.peak_bytes
+        );
+    }
+
+    #[test]
+    fn the_budget_refuses_with_the_figure_and_the_options() {
+        let budget = Budget {
+            max_memory: 1_000_000_000,
+            kernels: Some(20),
+            basis: Basis::Quadratic,
+            modes: 8,
+        };
+        assert!(budget.check(5_000, "5000 integration points").is_ok());
+        let msg = budget
+            .check(100_000, "100000 integration points")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("100000 integration points")
+                && msg.contains("GB")
+                && msg.contains("--ip-spacing")
+                && msg.contains("--max-memory"),
+            "{msg}"
+        );
+        assert!(!msg.contains('\n'));
+    }
+
+    #[test]
+    fn the_machine_memory_is_positive() {
+        assert!(machine_memory() > 0);
+    }
+}
