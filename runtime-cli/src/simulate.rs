@@ -204,9 +204,11 @@ pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
         unconverged += usize::from(!rep.converged);
         regularized += usize::from(rep.regularized);
         tangents += rep.tangent_evaluations;
-        if !sim.state().z.iter().all(|v| v.is_finite()) {
+        if let Some(what) = non_finite(&sim) {
             anyhow::bail!(
-                "simulation diverged at step {step} (non-finite state); try a smaller --dt"
+                "simulation blew up at step {step} (t = {:.6} s): non-finite state ({what}); \
+                 nothing written; try a smaller --dt, more --max-iterations or smaller forces",
+                sim.time()
             );
         }
         if step % args.frame_every == 0 || step == args.steps {
@@ -255,6 +257,22 @@ pub fn run(args: SimulateArgs, model: &ReducedModel) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// What part of the simulator's state after a step is not finite (`None`: all finite).
+fn non_finite(sim: &Simulator) -> Option<&'static str> {
+    let state = sim.state();
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    [
+        ("modal coordinates", finite(&state.z)),
+        ("translation", finite(&state.frame.translation)),
+        ("rotation", finite(&state.frame.rotation)),
+        ("time", sim.time().is_finite()),
+        ("kinetic energy", sim.kinetic_energy().is_finite()),
+        ("elastic energy", sim.elastic_energy().is_finite()),
+    ]
+    .into_iter()
+    .find_map(|(what, ok)| (!ok).then_some(what))
 }
 
 fn progress(len: u64, quiet: bool) -> indicatif::ProgressBar {

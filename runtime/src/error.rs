@@ -28,6 +28,14 @@ pub enum Error {
         #[source]
         source: rust_hdf5::Hdf5Error,
     },
+    /// A value that must be finite is not (e.g. a trajectory frame after a blow-up); nothing
+    /// was written.
+    #[error("{path}: non-finite {what} in frame {frame}; nothing written")]
+    NonFinite {
+        path: PathBuf,
+        what: &'static str,
+        frame: usize,
+    },
     #[error("{0}")]
     Other(String),
 }

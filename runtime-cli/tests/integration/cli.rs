@@ -144,3 +144,46 @@ fn simulate_rejects_bad_input_with_one_line_and_writes_nothing() {
         assert!(!traj.exists(), "{args:?} wrote output");
     }
 }
+
+/// A gravity of 10³⁰⁰ m/s² makes the kinetic energy of the first step overflow: `simulate`
+/// stops naming the step and its time, and writes no trajectory (an older file survives).
+#[test]
+fn simulate_stops_at_a_blow_up_and_writes_nothing() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let model = sim_model(dir.path());
+    let fresh = dir.path().join("fresh.h5");
+    let older = dir.path().join("older.h5");
+    std::fs::write(&older, b"an older trajectory").unwrap();
+    for traj in [&fresh, &older] {
+        let before = std::fs::read(traj).ok();
+        let o = runtime(&[
+            "simulate",
+            model.to_str().unwrap(),
+            "-o",
+            traj.to_str().unwrap(),
+            "--steps",
+            "10",
+            "--dt",
+            "0.5",
+            "--gravity",
+            "0",
+            "-1e300",
+            "0",
+        ]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(
+            err.starts_with("error: simulation blew up at step 1 (t = 0.500000 s): non-finite"),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        assert_eq!(std::fs::read(traj).ok(), before, "{}", traj.display());
+    }
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains(".tmp")), "{names:?}");
+}

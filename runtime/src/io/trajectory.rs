@@ -39,6 +39,27 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
+    /// The first frame holding a non-finite value, and what it is (`time`, `z`,
+    /// `translation`, `rotation`, `kinetic energy`, `elastic energy`); `None` when all are
+    /// finite. Frames beyond the shortest array are not looked at.
+    pub fn first_non_finite(&self) -> Option<(usize, &'static str)> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        (0..self.len()).find_map(|i| {
+            let s = self.states.get(i)?;
+            [
+                ("time", finite(&self.time[i..=i])),
+                ("z", finite(&s.z)),
+                ("translation", finite(&s.frame.translation)),
+                ("rotation", finite(&s.frame.rotation)),
+                ("kinetic energy", finite(self.kinetic_energy.get(i..=i)?)),
+                ("elastic energy", finite(self.elastic_energy.get(i..=i)?)),
+            ]
+            .into_iter()
+            .find(|(_, ok)| !ok)
+            .map(|(what, _)| (i, what))
+        })
+    }
+
     /// Number of frames.
     pub fn len(&self) -> usize {
         self.time.len()
@@ -61,7 +82,8 @@ mod io {
     use crate::io::h5::{self, h5err, read_array, write_array, write_scalar_attr, write_str_attr};
     use crate::model::state::RigidFrame;
 
-    /// Writes `traj` to `path` atomically.
+    /// Writes `traj` to `path` atomically. A non-finite value anywhere (a blown-up
+    /// simulation) is refused with [`Error::NonFinite`] before anything is written.
     pub fn write(path: &Path, traj: &Trajectory) -> Result<()> {
         let f = traj.len();
         let r = traj.coordinates();
@@ -73,6 +95,19 @@ mod io {
             return Err(Error::invalid(
                 path,
                 "trajectory arrays have unequal lengths",
+            ));
+        }
+        if let Some((frame, what)) = traj.first_non_finite() {
+            return Err(Error::NonFinite {
+                path: path.into(),
+                what,
+                frame,
+            });
+        }
+        if !traj.dt.is_finite() {
+            return Err(Error::invalid(
+                path,
+                format!("time step {} is not finite", traj.dt),
             ));
         }
         h5::write_atomically(path, |file| {
@@ -232,5 +267,47 @@ mod tests {
             .unwrap();
         let err = read(&model).unwrap_err().to_string();
         assert!(err.contains("pienerf-trajectory"), "{err}");
+    }
+
+    #[test]
+    fn non_finite_frames_are_refused_and_nothing_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("traj.h5");
+        let frame = |z: f64| State {
+            z: vec![z, 0.0],
+            frame: RigidFrame::at_rest([0.0; 3]),
+        };
+        let good = Trajectory {
+            time: vec![0.0, 0.1, 0.2],
+            states: vec![frame(0.0), frame(0.5), frame(1.0)],
+            kinetic_energy: vec![0.0; 3],
+            elastic_energy: vec![0.0; 3],
+            dt: 0.1,
+            ..Default::default()
+        };
+        assert_eq!(good.first_non_finite(), None);
+        let cases: [(&str, fn(&mut Trajectory)); 4] = [
+            ("z", |t| t.states[2].z[1] = f64::NAN),
+            ("rotation", |t| {
+                t.states[2].frame.rotation[0] = f64::INFINITY
+            }),
+            ("time", |t| t.time[2] = f64::NAN),
+            ("elastic energy", |t| {
+                t.elastic_energy[2] = f64::NEG_INFINITY
+            }),
+        ];
+        for (what, spoil) in cases {
+            let mut bad = good.clone();
+            spoil(&mut bad);
+            assert_eq!(bad.first_non_finite(), Some((2, what)));
+            let err = write(&path, &bad).unwrap_err();
+            assert!(
+                matches!(err, crate::Error::NonFinite { frame: 2, what: w, .. } if w == what),
+                "{err}"
+            );
+            assert!(!path.exists(), "{what}: a file was written");
+        }
+        let leftovers = std::fs::read_dir(dir.path()).unwrap().count();
+        assert_eq!(leftovers, 0);
     }
 }
