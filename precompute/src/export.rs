@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use pienerf_runtime::io::atomic::temporary_sibling;
 use pienerf_runtime::io::model_h5::{self, FullSpace};
 use pienerf_runtime::io::pack;
 use pienerf_runtime::model::{
@@ -11,7 +12,7 @@ use pienerf_runtime::model::{
 };
 use rayon::prelude::*;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::meshless::qgmls::ShapeFunctions;
 use crate::sampling::IntegrationPoints;
 
@@ -130,9 +131,26 @@ pub fn reduced_model(
 }
 
 /// Writes `MODEL.h5` and, next to it, `MODEL.pien` (same stem). Returns the pack path.
+///
+/// Both are written whole under temporary names in the output folder
+/// ([`pienerf_runtime::io::atomic::temporary_sibling`]) and renamed only when both are
+/// complete, pack first: a run killed at any point leaves each output name holding either its
+/// older file or the new one, never a partial file, and the two can disagree only when the kill
+/// falls between the two renames. A run killed before the renames leaves its temporary files
+/// (`.NAME.tmp-PID`) behind; one that fails removes them.
 pub fn write(path: &Path, model: &ReducedModel, full: &FullSpace) -> Result<std::path::PathBuf> {
-    model_h5::write_model(path, model, Some(full))?;
     let pack_path = path.with_extension("pien");
-    pack::write(&pack_path, model)?;
-    Ok(pack_path)
+    let tmp_h5 = temporary_sibling(path);
+    let tmp_pack = temporary_sibling(&pack_path);
+    let result = (|| {
+        model_h5::write_model(&tmp_h5, model, Some(full))?;
+        pack::write(&tmp_pack, model)?;
+        std::fs::rename(&tmp_pack, &pack_path).map_err(|e| Error::io(&pack_path, e))?;
+        std::fs::rename(&tmp_h5, path).map_err(|e| Error::io(path, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp_h5);
+        let _ = std::fs::remove_file(&tmp_pack);
+    }
+    result.map(|()| pack_path)
 }

@@ -3,3 +3,4 @@
 mod cli_build;
 mod cli_deform_bench;
 mod cli_inspect;
+mod kill_safety;
