@@ -2,6 +2,7 @@
 
 pub mod beams;
 pub mod cubature_fixtures;
+pub mod fuzz;
 
 use std::path::PathBuf;
 

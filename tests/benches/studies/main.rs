@@ -9,6 +9,7 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
+mod fuzz;
 mod mechanics;
 mod reduced;
 mod spot_gaussians;
@@ -86,6 +87,12 @@ const STUDIES: &[Study] = &[
         name: "spot_gaussians",
         about: "generator: write a 40k-splat 3DGS capture of Spot to $SPOT_3DGS",
         run: spot_gaussians::spot_gaussians,
+    },
+    Study {
+        name: "fuzz",
+        about: "check: mutation-fuzz every file reader for $PIENERF_FUZZ_SECONDS (default 60) \
+                each; asserts no panic, no slow input, one-line errors",
+        run: fuzz::fuzz,
     },
 ];
 

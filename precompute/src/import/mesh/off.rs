@@ -127,7 +127,7 @@ impl<'a, R: BufRead> OffLines<'a, R> {
         let n: usize = tokens[0]
             .parse()
             .map_err(|_| self.error("expected a face vertex count"))?;
-        if n < 3 || tokens.len() < n + 1 {
+        if n < 3 || tokens.len() - 1 < n {
             return Err(self.error(format!("a face needs at least 3 indices (got count {n})")));
         }
         tokens[1..=n]

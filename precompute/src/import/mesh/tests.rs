@@ -317,6 +317,13 @@ fn bad_inputs_are_typed_errors() {
     assert_input_error(read_obj(&p), &p, "no volume");
     let p = write(d, "range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n");
     assert_input_error(read_off(&p), &p, "only 3");
+    // Fuzz finding: a face count of usize::MAX overflowed the length check.
+    let p = write(
+        d,
+        "huge_count.off",
+        "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n18446744073709551615 0 1 2\n",
+    );
+    assert_input_error(read_off(&p), &p, "at least 3 indices");
     let p = write(d, "short.off", "OFF\n4 4 0\n0 0 0\n1 0 0\n");
     assert_input_error(read_off(&p), &p, "end of file");
     let p = write(d, "bad.off", "PLY\n");
