@@ -58,7 +58,7 @@ fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
-            let _ = e.print();
+            print_usage_error(&e);
             return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
         }
     };
@@ -121,4 +121,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(args) => render::run(&args, &load(&args.model)?)?,
     }
     Ok(())
+}
+
+/// Help and version go to standard output as clap renders them; a usage error is reduced to
+/// its first line (`error: …`), the one-line form of every other error.
+fn print_usage_error(e: &clap::Error) {
+    if e.use_stderr() {
+        let text = e.render().to_string();
+        eprintln!(
+            "{}",
+            text.lines().next().unwrap_or("error: invalid arguments")
+        );
+    } else {
+        let _ = e.print();
+    }
 }

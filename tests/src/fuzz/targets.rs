@@ -10,6 +10,8 @@ use nalgebra::Point3;
 use pienerf_precompute::import::mesh::TriangleMesh;
 use pienerf_precompute::import::mesh::{obj, off, ply as mesh_ply};
 use pienerf_precompute::import::{pointcloud, scene};
+use pienerf_precompute::limits::Budget;
+use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::sampling::Material;
 use pienerf_runtime::field::Aabb;
 use pienerf_runtime::field::grid::RadianceGrid;
@@ -48,6 +50,12 @@ pub const TARGETS: &[Target] = &[
         name: "scene_ply",
         extension: "ply",
         read: read_scene_ply,
+        seeds: ply_seeds,
+    },
+    Target {
+        name: "scene_sample",
+        extension: "ply",
+        read: sample_scene_ply,
         seeds: ply_seeds,
     },
     Target {
@@ -109,6 +117,27 @@ fn read_scene_ply(path: &Path) -> Result<(), String> {
         }
         _ => Ok(()),
     }
+}
+
+/// What `build SCENE --ip-spacing 0.1 --kernels 20 --modes 8` does before the kernels (the
+/// issue's slow case): load, screen, check the memory estimate (2 GB), sample the IPs.
+fn sample_scene_ply(path: &Path) -> Result<(), String> {
+    let loaded = scene::load(path).map_err(msg)?;
+    let settings = scene::SampleSettings {
+        spacing: Some(0.1),
+        scale: 1.0,
+        material: Material::default(),
+        pins: Vec::new(),
+        budget: Some(Budget {
+            max_memory: 2_000_000_000,
+            kernels: Some(20),
+            basis: Basis::Quadratic,
+            modes: 8,
+        }),
+    };
+    scene::integration_points(loaded, path, &settings)
+        .map(drop)
+        .map_err(msg)
 }
 
 fn save(dir: &Path, name: &str, bytes: Vec<u8>) -> Vec<u8> {

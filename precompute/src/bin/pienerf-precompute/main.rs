@@ -169,7 +169,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
-            let _ = e.print();
+            print_usage_error(&e);
             return ExitCode::from(code);
         }
     };
@@ -284,4 +284,18 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
         .map(|(k, v)| format!("{k} {v:.2}"))
         .collect();
     println!("seconds: {}", stages.join(", "));
+}
+
+/// Help and version go to standard output as clap renders them; a usage error is reduced to
+/// its first line (`error: …`), the one-line form of every other error.
+fn print_usage_error(e: &clap::Error) {
+    if e.use_stderr() {
+        let text = e.render().to_string();
+        eprintln!(
+            "{}",
+            text.lines().next().unwrap_or("error: invalid arguments")
+        );
+    } else {
+        let _ = e.print();
+    }
 }
