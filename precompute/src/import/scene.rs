@@ -100,7 +100,9 @@ fn load_gaussians(path: &Path) -> Result<Scene> {
         s.check()
             .map_err(|r| Error::input(path, format!("vertex {i}: {r}")))?;
     }
+    let total = splats.len();
     let (kept, report) = screen(splats);
+    report.check(total).map_err(|r| Error::input(path, r))?;
     let field = GaussianField::new(&kept).map_err(|e| Error::input(path, e.to_string()))?;
     Ok(Scene::Gaussians(Box::new(field), report))
 }
@@ -113,6 +115,17 @@ impl Scene {
             _ => 0,
         }
     }
+}
+
+/// Cells of the estimate pass, [`crate::sampling::ESTIMATE_CELLS_ALONG_LONGEST`]³ at most.
+const ESTIMATE_PASS_CELLS: f64 = (crate::sampling::ESTIMATE_CELLS_ALONG_LONGEST
+    * crate::sampling::ESTIMATE_CELLS_ALONG_LONGEST
+    * crate::sampling::ESTIMATE_CELLS_ALONG_LONGEST) as f64;
+
+/// Lattice cells covering `field`'s box at spacing `h` (as `f64`: it may be astronomical).
+fn lattice_cells(field: &dyn RadianceField, h: f64) -> f64 {
+    let ext = field.bbox().extent();
+    (0..3).map(|a| (ext[a] / h).ceil().max(1.0)).product()
 }
 
 /// Integration points of a loaded scene.
@@ -129,6 +142,13 @@ pub fn integration_points(
         ..SamplingOptions::default()
     };
     let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {
+        if options
+            .spacing
+            .is_some_and(|h| lattice_cells(field, h) <= ESTIMATE_PASS_CELLS)
+        {
+            // No more cells than the estimate would sample: sample them and check the exact count.
+            return crate::sampling::sample_field(field, options).map(|(ips, _)| ips);
+        }
         let volume = crate::sampling::occupied_volume(field, options)?;
         let spacing = *options
             .spacing

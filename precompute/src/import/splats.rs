@@ -10,19 +10,27 @@
 //! - its centre lies more than [`FAR_FACTOR`]·L outside the robust box on some axis, or
 //! - its truncated half-width `CUTOFF_SIGMAS · exp(max log scale)` exceeds [`WIDE_FACTOR`]·L.
 //!
+//! More than [`MAX_REJECTED_FRACTION`] dropped refuses the file ([`ScreenReport::check`]).
 //! Non-finite values are not screened here: the reader rejects such a file as corrupt.
 //! Positions are in scene units.
 
 use pienerf_runtime::field::gaussians::{CUTOFF_SIGMAS, Splat};
 
-/// Lower percentile of the splat centres that bounds the robust box, per axis.
-pub const LOW_PERCENTILE: f64 = 0.02;
+/// Lower percentile of the splat centres that bounds the robust box, per axis (the box is
+/// robust to a tenth of the splats being garbage on either side: a fuzzed 40-splat file with
+/// 3 shifted splats passed a 2–98% box and gave 39,000 IPs instead of 3,000).
+pub const LOW_PERCENTILE: f64 = 0.10;
 /// Upper percentile of the splat centres that bounds the robust box, per axis.
-pub const HIGH_PERCENTILE: f64 = 0.98;
+pub const HIGH_PERCENTILE: f64 = 0.90;
 /// A centre farther than this × L outside the robust box is absurd.
 pub const FAR_FACTOR: f64 = 1.0;
 /// A truncated half-width above this × L is absurd.
 pub const WIDE_FACTOR: f64 = 1.0;
+
+/// A file in which more than this fraction of the splats is absurd is refused as corrupt: the
+/// robust box itself is then made of garbage (a fuzzed 40-splat file with 22 such splats gave
+/// 60,000 IPs).
+pub const MAX_REJECTED_FRACTION: f64 = 0.25;
 
 /// What [`screen`] dropped.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -37,6 +45,24 @@ impl ScreenReport {
     /// Splats dropped for either reason.
     pub fn rejected(&self) -> usize {
         self.far + self.wide
+    }
+
+    /// Refuses a file of `total` splats in which more than [`MAX_REJECTED_FRACTION`] were
+    /// dropped (the reason names the counts).
+    pub fn check(&self, total: usize) -> Result<(), String> {
+        let fraction = self.rejected() as f64 / total.max(1) as f64;
+        if fraction > MAX_REJECTED_FRACTION {
+            return Err(format!(
+                "{} of {total} splats ({:.0}%) lie far outside the scene ({}) or are wider than \
+                 it ({}): more than {:.0}%, the file looks corrupt",
+                self.rejected(),
+                100.0 * fraction,
+                self.far,
+                self.wide,
+                100.0 * MAX_REJECTED_FRACTION
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -132,12 +158,20 @@ mod tests {
         splats.push(splat([1e6, 0.0, 0.0], 1e-3));
         splats.push(splat([0.1, 0.2, 0.3], 1.0));
         // Just inside both limits: kept.
-        splats.push(splat([0.0, 2.5, 0.0], 0.3));
+        splats.push(splat([0.0, 2.3, 0.0], 0.3));
         let (kept, report) = screen(splats);
         assert_eq!(report, ScreenReport { far: 2, wide: 1 });
         assert_eq!(report.rejected(), 3);
         assert_eq!(kept.len(), 501);
-        assert!(kept.iter().any(|s| s.position == [0.0, 2.5, 0.0]));
+        assert!(kept.iter().any(|s| s.position == [0.0, 2.3, 0.0]));
+    }
+
+    #[test]
+    fn a_file_of_mostly_absurd_splats_is_refused() {
+        let report = ScreenReport { far: 8, wide: 3 };
+        assert!(report.check(100).is_ok());
+        let msg = report.check(40).unwrap_err();
+        assert!(msg.contains("11 of 40") && msg.contains("corrupt"), "{msg}");
     }
 
     #[test]

@@ -198,6 +198,17 @@ impl Frame {
     }
 }
 
+/// Bytes per grid cell [`voxelize`] holds at its peak: density and rgb (16), the surface-cell
+/// marks and region labels (8), ×1.25 for the allocator.
+pub const BYTES_PER_CELL: f64 = 30.0;
+
+/// Cells and estimated peak memory (bytes, [`BYTES_PER_CELL`]) of voxelizing a mesh with
+/// bounding box `bbox` at `resolution`, without doing it.
+pub fn estimate(bbox: &Aabb, resolution: usize) -> (usize, f64) {
+    let cells = Frame::new(bbox, resolution.max(1)).cell_count();
+    (cells, cells as f64 * BYTES_PER_CELL)
+}
+
 /// Voxelizes `mesh` (see [`voxelize_with_progress`]) without progress reports.
 pub fn voxelize(mesh: &TriangleMesh, resolution: usize) -> Result<RadianceGrid> {
     voxelize_with_progress(mesh, resolution, None)

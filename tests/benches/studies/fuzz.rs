@@ -61,3 +61,41 @@ pub fn fuzz() {
     println!("findings in {}", findings.display());
     assert_eq!(total, 0, "the fuzzer found {total} misbehaving inputs");
 }
+
+/// Reads every file of `$PIENERF_FUZZ_REPLAY` (default: the findings folder) with the target
+/// its name starts with (`TARGET-KIND-N.EXT`), three times, and prints the outcome and the
+/// times: a slow finding is real when it is slow every time on an idle machine.
+pub fn fuzz_replay() {
+    let dir = std::env::var_os("PIENERF_FUZZ_REPLAY")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join("pienerf-fuzz-findings"));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    files.sort();
+    for file in files {
+        let name = file.file_name().unwrap().to_string_lossy().into_owned();
+        let Some(target) = TARGETS
+            .iter()
+            .filter(|t| name.starts_with(&format!("{}-", t.name)))
+            .max_by_key(|t| t.name.len())
+        else {
+            println!("{name}: no target");
+            continue;
+        };
+        let mut times = Vec::new();
+        let mut outcome = String::new();
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let r = std::panic::catch_unwind(|| (target.read)(&file));
+            times.push(t.elapsed().as_secs_f64());
+            outcome = match r {
+                Ok(Ok(())) => "accepted".into(),
+                Ok(Err(e)) => format!("rejected: {e}"),
+                Err(_) => "panicked".into(),
+            };
+        }
+        println!("{name} [{}]: {times:.3?} s, {outcome}", target.name);
+    }
+}

@@ -94,6 +94,12 @@ const STUDIES: &[Study] = &[
                 each; asserts no panic, no slow input, one-line errors",
         run: fuzz::fuzz,
     },
+    Study {
+        name: "fuzz_replay",
+        about: "check: re-read the fuzz findings in $PIENERF_FUZZ_REPLAY three times each, \
+                printing outcome and times",
+        run: fuzz::fuzz_replay,
+    },
 ];
 
 fn main() -> ExitCode {

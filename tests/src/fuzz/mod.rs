@@ -3,8 +3,9 @@
 //! For each [`targets::Target`], the seed files are mutated ([`mutate::mutate`], seeded by
 //! [`SplitMix64`]) and the mutant is written to a scratch file and handed to the reader **in
 //! process**, on a worker thread under [`std::panic::catch_unwind`]. An execution is a
-//! *finding* when the reader panics, takes longer than [`Settings::slow`], or rejects the
-//! file with an error message of more than one line. Mutants the reader accepts join the pool
+//! *finding* when the reader panics, takes longer than [`Settings::slow`] (twice in a row: a
+//! loaded machine stalls short executions too), or rejects the file with an error message of
+//! more than one line. Mutants the reader accepts join the pool
 //! that later mutants are drawn from (at most [`POOL_LIMIT`]), so mutations stack. A reader that
 //! does not return within [`HANG`] stops its target (the worker thread is abandoned).
 //!
@@ -207,7 +208,11 @@ pub fn run(target: &Target, settings: &Settings, scratch: &Path) -> Report {
             Outcome::Hung => kind = Some(Kind::Slow(seconds)),
         }
         if kind.is_none() && seconds > settings.slow.as_secs_f64() {
-            kind = Some(Kind::Slow(seconds));
+            // Confirm on a second run: a loaded machine stalls short executions too.
+            let (_, again) = execute(target.read, &current);
+            if again > settings.slow.as_secs_f64() {
+                kind = Some(Kind::Slow(seconds.min(again)));
+            }
         }
         if let Some(kind) = kind {
             let path = settings.findings.as_ref().map(|dir| {

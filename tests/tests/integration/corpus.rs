@@ -307,7 +307,7 @@ fn bad_build_parameters_and_limits_are_refused() {
         let r = run("pienerf-precompute", &args);
         assert_clean_rejection(&r, &format!("build {extra:?}"), &[&out, &pien]);
     }
-    for resolution in ["0", "100000"] {
+    for resolution in ["0", "100000", "2048"] {
         let grid = work.join("grid.h5");
         let r = run(
             "pienerf-precompute",
@@ -460,4 +460,47 @@ fn absurd_splats_are_dropped_and_counted_and_the_build_stays_small() {
         ips(&clean)
     );
     assert!(ips(&shifted) as f64 > 0.95 * ips(&clean) as f64);
+}
+
+/// Slow fuzz findings that are valid once their absurd splats are dropped
+/// (`tests/data/corpus/slow/`): each builds with the settings within the bounds.
+#[test]
+fn slow_findings_now_build_within_the_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.h5");
+    let slow = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/corpus/slow");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(slow)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty());
+    for scene in files {
+        let r = run(
+            "pienerf-precompute",
+            &[
+                "build",
+                scene.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+                "--ip-spacing",
+                "0.1",
+                "--kernels",
+                "20",
+                "--modes",
+                "8",
+                "--json",
+            ],
+        );
+        let what = scene.display();
+        assert_eq!(r.code, Some(0), "{what}: {}", r.stderr);
+        let v: serde_json::Value = serde_json::from_str(&r.stdout).unwrap();
+        assert!(v["rejected_splats"].as_u64().unwrap() > 0, "{what}: {v}");
+        assert!(r.seconds < MAX_SECONDS, "{what}: {:.1} s", r.seconds);
+        assert!(
+            r.peak_memory < MAX_MEMORY,
+            "{what}: {} bytes",
+            r.peak_memory
+        );
+    }
 }

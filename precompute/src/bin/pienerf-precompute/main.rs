@@ -41,6 +41,10 @@ enum Command {
         /// Cells along the longest bounding-box edge.
         #[arg(long, default_value_t = 128)]
         resolution: usize,
+        /// Refuse when the grid's estimated peak memory exceeds this (bytes, or with a unit:
+        /// 4GB, 512MiB) [default: 75% of the available memory].
+        #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
+        max_memory: Option<u64>,
     },
     /// Summarise a model file: counts, memory, frequency table, provenance.
     Inspect {
@@ -206,8 +210,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             mesh,
             output,
             resolution,
+            max_memory,
         } => {
             let mesh = pienerf_precompute::import::scene::load_mesh(&mesh)?;
+            check_voxel_memory(&mesh, resolution, max_memory)?;
             let reporter = progress::reporter(false);
             let t = Instant::now();
             reporter.report(Progress::Started { stage: "voxelize" });
@@ -244,6 +250,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// Refuses a voxelization whose grid would not fit the memory limit.
+fn check_voxel_memory(
+    mesh: &pienerf_precompute::import::mesh::TriangleMesh,
+    resolution: usize,
+    max_memory: Option<u64>,
+) -> Result<(), Error> {
+    use pienerf_precompute::limits::{gigabytes, machine_memory};
+    let limit = max_memory.unwrap_or_else(machine_memory);
+    let (cells, bytes) = pienerf_precompute::import::voxelize::estimate(&mesh.bbox(), resolution);
+    if bytes > limit as f64 {
+        return Err(Error::Invalid(format!(
+            "--resolution {resolution} gives {cells} cells, an estimated {} of memory, over the \
+             limit of {}: lower --resolution or raise --max-memory",
+            gigabytes(bytes),
+            gigabytes(limit as f64)
+        )));
     }
     Ok(())
 }
