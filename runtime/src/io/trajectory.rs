@@ -286,7 +286,8 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(good.first_non_finite(), None);
-        let cases: [(&str, fn(&mut Trajectory)); 4] = [
+        type Spoil = fn(&mut Trajectory);
+        let cases: [(&str, Spoil); 4] = [
             ("z", |t| t.states[2].z[1] = f64::NAN),
             ("rotation", |t| {
                 t.states[2].frame.rotation[0] = f64::INFINITY
