@@ -43,6 +43,14 @@ pub enum Error {
     /// A grab handle that does not name a current grab.
     #[error("no grab with id {0}")]
     UnknownGrab(u64),
+    /// A value that must be finite is not (e.g. a trajectory frame after a blow-up); nothing
+    /// was written.
+    #[error("{path}: non-finite {what} in frame {frame}; nothing written")]
+    NonFinite {
+        path: PathBuf,
+        what: &'static str,
+        frame: usize,
+    },
     #[error("{0}")]
     Other(String),
 }

@@ -57,6 +57,7 @@ fn fixture() -> &'static Fixture {
             progress: pienerf_precompute::progress::Reporter::none(),
             modal_derivatives: false,
             cubature: None,
+            max_memory: None,
         };
         pipeline::build(&opts).unwrap();
         let mesh = scene::load_mesh(&obj).unwrap();

@@ -10,6 +10,7 @@
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
 mod embedding;
+mod fuzz;
 mod mechanics;
 mod reduced;
 mod spot_gaussians;
@@ -97,6 +98,18 @@ const STUDIES: &[Study] = &[
         name: "spot_gaussians",
         about: "generator: write a 40k-splat 3DGS capture of Spot to $SPOT_3DGS",
         run: spot_gaussians::spot_gaussians,
+    },
+    Study {
+        name: "fuzz",
+        about: "check: mutation-fuzz every file reader for $PIENERF_FUZZ_SECONDS (default 60) \
+                each; asserts no panic, no slow input, one-line errors",
+        run: fuzz::fuzz,
+    },
+    Study {
+        name: "fuzz_replay",
+        about: "check: re-read the fuzz findings in $PIENERF_FUZZ_REPLAY three times each, \
+                printing outcome and times",
+        run: fuzz::fuzz_replay,
     },
 ];
 

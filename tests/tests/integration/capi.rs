@@ -52,6 +52,7 @@ fn spot_model(dir: &Path) -> PathBuf {
             max_points: 60,
             error_target: 0.05,
         }),
+        max_memory: None,
     };
     pipeline::build(&opts).expect("build Spot");
     dir.join("spot.pien")

@@ -2,9 +2,11 @@
 
 mod assembly;
 mod capi;
+mod corpus;
 mod cubature;
 mod dynamics;
 mod frequencies;
+mod fuzz_smoke;
 mod h5_interop;
 mod live;
 mod mode_shapes;

@@ -41,6 +41,10 @@ enum Command {
         /// Cells along the longest bounding-box edge.
         #[arg(long, default_value_t = 128)]
         resolution: usize,
+        /// Refuse when the grid's estimated peak memory exceeds this (bytes, or with a unit:
+        /// 4GB, 512MiB) [default: 75% of the available memory].
+        #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
+        max_memory: Option<u64>,
     },
     /// Summarise a model file: counts, memory, frequency table, provenance.
     Inspect {
@@ -113,6 +117,10 @@ struct BuildArgs {
     /// Print a machine-readable JSON summary on standard output.
     #[arg(long)]
     json: bool,
+    /// Refuse the build when its estimated peak memory exceeds this (bytes, or with a unit:
+    /// 4GB, 512MiB) [default: 75% of the available memory].
+    #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
+    max_memory: Option<u64>,
 }
 
 impl BuildArgs {
@@ -150,6 +158,7 @@ impl BuildArgs {
                 max_points,
                 error_target: self.cubature_error,
             }),
+            max_memory: self.max_memory,
         }
     }
 }
@@ -164,7 +173,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
-            let _ = e.print();
+            print_usage_error(&e);
             return ExitCode::from(code);
         }
     };
@@ -201,8 +210,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             mesh,
             output,
             resolution,
+            max_memory,
         } => {
             let mesh = pienerf_precompute::import::scene::load_mesh(&mesh)?;
+            check_voxel_memory(&mesh, resolution, max_memory)?;
             let reporter = progress::reporter(false);
             let t = Instant::now();
             reporter.report(Progress::Started { stage: "voxelize" });
@@ -243,6 +254,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Refuses a voxelization whose grid would not fit the memory limit.
+fn check_voxel_memory(
+    mesh: &pienerf_precompute::import::mesh::TriangleMesh,
+    resolution: usize,
+    max_memory: Option<u64>,
+) -> Result<(), Error> {
+    use pienerf_precompute::limits::{gigabytes, machine_memory};
+    let limit = max_memory.unwrap_or_else(machine_memory);
+    let (cells, bytes) = pienerf_precompute::import::voxelize::estimate(&mesh.bbox(), resolution);
+    if bytes > limit as f64 {
+        return Err(Error::Invalid(format!(
+            "--resolution {resolution} gives {cells} cells, an estimated {} of memory, over the \
+             limit of {}: lower --resolution or raise --max-memory",
+            gigabytes(bytes),
+            gigabytes(limit as f64)
+        )));
+    }
+    Ok(())
+}
+
 fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
     println!(
         "{}: {} IPs ({} pinned, {:.6} m³), {} kernels, {} DOFs, K nnz {}",
@@ -279,4 +310,18 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
         .map(|(k, v)| format!("{k} {v:.2}"))
         .collect();
     println!("seconds: {}", stages.join(", "));
+}
+
+/// Help and version go to standard output as clap renders them; a usage error is reduced to
+/// its first line (`error: …`), the one-line form of every other error.
+fn print_usage_error(e: &clap::Error) {
+    if e.use_stderr() {
+        let text = e.render().to_string();
+        eprintln!(
+            "{}",
+            text.lines().next().unwrap_or("error: invalid arguments")
+        );
+    } else {
+        let _ = e.print();
+    }
 }
