@@ -17,8 +17,9 @@
 //!
 //! Each splat is truncated outside its [`CUTOFF_SIGMAS`] ellipsoid, so a query only visits the
 //! splats listed in one cell of a uniform acceleration grid; the bounding box is the union of
-//! the truncated ellipsoids' boxes. Higher SH bands (`f_rest_*`, any number of them) are ignored:
-//! the colour is view-independent.
+//! the truncated ellipsoids' boxes. Higher SH bands (`f_rest_*`) are read ([`Splat::sh_rest`],
+//! for the splat rasterizer, `render::splat`) but ignored here: the field's colour is
+//! view-independent.
 
 use std::path::Path;
 
@@ -39,6 +40,12 @@ pub const CUTOFF_SIGMAS: f64 = 3.0;
 /// Ray step δ to use in the sampler's `α = 1 − exp(−σδ)` for Gaussian scenes, scene units
 /// (see the module documentation).
 pub const SUGGESTED_ALPHA_STEP: f64 = 1.0;
+
+/// Highest SH degree read from `f_rest_*`.
+pub const MAX_SH_DEGREE: usize = 3;
+
+/// Number of SH coefficients per channel above degree 0 at [`MAX_SH_DEGREE`]: (3 + 1)² − 1.
+pub const SH_REST: usize = 15;
 
 /// Largest |log standard deviation| accepted: e^±50 keeps every product in the quadratic form
 /// finite for points inside a splat's box.
@@ -76,6 +83,12 @@ pub struct Splat {
     pub opacity_logit: f64,
     /// Degree-0 SH coefficients per channel (r, g, b).
     pub f_dc: [f64; 3],
+    /// SH degree of the file, 0..=[`MAX_SH_DEGREE`].
+    pub sh_degree: usize,
+    /// Higher SH coefficients: `sh_rest[k − 1][c]` is coefficient k (1..16, in the standard
+    /// real-SH order l = 1: y, z, x; l = 2; l = 3) of channel c; zero above `sh_degree`. The
+    /// file stores them channel-major: `f_rest_{c·K + k − 1}` with K = (degree + 1)² − 1.
+    pub sh_rest: [[f64; 3]; SH_REST],
 }
 
 /// A splat prepared for evaluation.
@@ -93,19 +106,7 @@ struct Kernel {
 
 impl Kernel {
     fn new(s: &Splat) -> std::result::Result<Self, String> {
-        let all = s
-            .position
-            .iter()
-            .chain(&s.log_scale)
-            .chain(&s.rotation)
-            .chain(&s.f_dc);
-        if !all.chain([&s.opacity_logit]).all(|v| v.is_finite()) {
-            return Err(format!("non-finite value in {s:?}"));
-        }
-        if let Some(v) = s.log_scale.iter().find(|v| v.abs() > MAX_ABS_LOG_SCALE) {
-            return Err(format!("log scale {v} outside ±{MAX_ABS_LOG_SCALE}"));
-        }
-        let r = rotation_matrix(s.rotation)?;
+        let r = validate(s)?;
         let var = s.log_scale.map(|l| (2.0 * l).exp());
         let cov = |i: usize, j: usize| (0..3).map(|k| r[i][k] * var[k] * r[j][k]).sum::<f64>();
         let inv = |i: usize, j: usize| (0..3).map(|k| r[i][k] / var[k] * r[j][k]).sum::<f64>();
@@ -148,6 +149,41 @@ impl Kernel {
             0.0
         }
     }
+}
+
+/// Checks a splat's values (finite, |log scale| ≤ [`MAX_ABS_LOG_SCALE`], a non-degenerate
+/// quaternion) and returns its rotation matrix (row-major).
+fn validate(s: &Splat) -> std::result::Result<[[f64; 3]; 3], String> {
+    let all = s
+        .position
+        .iter()
+        .chain(&s.log_scale)
+        .chain(&s.rotation)
+        .chain(&s.f_dc)
+        .chain(s.sh_rest.iter().flatten());
+    if !all.chain([&s.opacity_logit]).all(|v| v.is_finite()) {
+        return Err(format!("non-finite value in {s:?}"));
+    }
+    if let Some(v) = s.log_scale.iter().find(|v| v.abs() > MAX_ABS_LOG_SCALE) {
+        return Err(format!("log scale {v} outside ±{MAX_ABS_LOG_SCALE}"));
+    }
+    rotation_matrix(s.rotation)
+}
+
+/// A splat's covariance `Σ = R S Sᵀ Rᵀ` (scene units²) as (xx, yy, zz, xy, xz, yz), after the
+/// checks of [`GaussianField::new`] (the error says what is wrong).
+pub fn covariance(s: &Splat) -> std::result::Result<[f64; 6], String> {
+    let r = validate(s)?;
+    let var = s.log_scale.map(|l| (2.0 * l).exp());
+    let cov = |i: usize, j: usize| (0..3).map(|k| r[i][k] * var[k] * r[j][k]).sum::<f64>();
+    Ok([
+        cov(0, 0),
+        cov(1, 1),
+        cov(2, 2),
+        cov(0, 1),
+        cov(0, 2),
+        cov(1, 2),
+    ])
 }
 
 /// Rotation matrix of the normalised quaternion (w, x, y, z), row-major.
@@ -324,26 +360,53 @@ impl RadianceField for GaussianField {
 
 /// Reads the splats of a 3DGS PLY file: a `vertex` element with at least
 /// `x y z f_dc_0..2 opacity scale_0..2 rot_0..3` (any scalar type; extra properties such as
-/// normals and `f_rest_*` are skipped). Values must be finite.
+/// normals are skipped) and optionally `f_rest_0..` with 3·((d + 1)² − 1) coefficients for an
+/// SH degree d ≤ [`MAX_SH_DEGREE`] (see [`Splat::sh_rest`]). Values must be finite.
 pub fn read_splats(path: &Path) -> Result<Vec<Splat>> {
-    let ply = read_ply_filtered(path, &|e, p| e == "vertex" && REQUIRED.contains(&p))?;
+    let ply = read_ply_filtered(path, &|e, p| {
+        e == "vertex" && (REQUIRED.contains(&p) || p.starts_with("f_rest_"))
+    })?;
     let cols: Vec<&[f64]> = REQUIRED
         .iter()
         .map(|name| ply.finite_scalar("vertex", name))
         .collect::<Result<_>>()?;
-    let n = ply.element("vertex")?.count;
+    let vertex = ply.element("vertex")?;
+    let n = vertex.count;
     if n == 0 {
         return Err(Error::invalid(path, "the vertex element is empty"));
     }
+    let rest_count = vertex
+        .properties
+        .iter()
+        .filter(|p| p.name.starts_with("f_rest_"))
+        .count();
+    let degree = (0..=MAX_SH_DEGREE)
+        .find(|d| 3 * ((d + 1) * (d + 1) - 1) == rest_count)
+        .ok_or_else(|| {
+            Error::invalid(
+                path,
+                format!("{rest_count} f_rest properties: expected 0, 9, 24 or 45 (SH degree ≤ 3)"),
+            )
+        })?;
+    let per_channel = rest_count / 3;
+    let rest: Vec<&[f64]> = (0..rest_count)
+        .map(|j| ply.finite_scalar("vertex", &format!("f_rest_{j}")))
+        .collect::<Result<_>>()?;
     Ok((0..n)
         .map(|i| {
             let v = |j: usize| cols[j][i];
+            let mut sh_rest = [[0.0; 3]; SH_REST];
+            for (k, coeff) in sh_rest.iter_mut().enumerate().take(per_channel) {
+                *coeff = std::array::from_fn(|c| rest[c * per_channel + k][i]);
+            }
             Splat {
                 position: [v(0), v(1), v(2)],
                 f_dc: [v(3), v(4), v(5)],
                 opacity_logit: v(6),
                 log_scale: [v(7), v(8), v(9)],
                 rotation: [v(10), v(11), v(12), v(13)],
+                sh_degree: degree,
+                sh_rest,
             }
         })
         .collect())
@@ -368,6 +431,8 @@ mod tests {
             rotation,
             opacity_logit,
             f_dc: [0.0; 3],
+            sh_degree: 0,
+            sh_rest: [[0.0; 3]; SH_REST],
         }
     }
 
@@ -530,6 +595,9 @@ mod tests {
             "rot_2" => -0.5,
             "rot_3" => 0.125 * t,
             "opacity" => 1.5 - 0.1 * t,
+            r if r.starts_with("f_rest_") => {
+                0.01 * r["f_rest_".len()..].parse::<f64>().unwrap() - 0.001 * t
+            }
             _ => 0.3,
         }
     }
@@ -550,6 +618,18 @@ mod tests {
                 assert_eq!(s.rotation, [v("rot_0"), v("rot_1"), v("rot_2"), v("rot_3")]);
                 assert_eq!(s.opacity_logit, v("opacity"));
                 assert_eq!(s.f_dc, [v("f_dc_0"); 3]);
+                let per_channel = rest / 3;
+                assert_eq!((s.sh_degree + 1).pow(2) - 1, per_channel);
+                for k in 0..SH_REST {
+                    for c in 0..3 {
+                        let expect = if k < per_channel {
+                            v(&format!("f_rest_{}", c * per_channel + k))
+                        } else {
+                            0.0
+                        };
+                        assert_eq!(s.sh_rest[k][c], expect, "coefficient {k}, channel {c}");
+                    }
+                }
             }
             let f = GaussianField::from_ply(&path).unwrap();
             assert_eq!(f.len(), 20);
@@ -607,6 +687,13 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("scale_1")
+        );
+        let odd = dir.path().join("odd_rest.ply");
+        write_inria(&odd, 5, 12, inria_value);
+        let msg = read_splats(&odd).unwrap_err().to_string();
+        assert!(
+            msg.contains("12 f_rest") && msg.contains("odd_rest.ply"),
+            "{msg}"
         );
         let missing = dir.path().join("missing.ply");
         let vertex = Element::new("vertex", 1).with_scalar("x", ScalarType::F32, vec![0.0]);

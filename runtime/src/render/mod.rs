@@ -16,6 +16,7 @@
 
 pub mod camera;
 pub mod modes;
+pub mod splat;
 
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;

@@ -54,6 +54,31 @@ impl<'a> Deformer<'a> {
     /// `R (I + Σ_m z_m G_m)` and `∇F[c][j][l] = scale · Σ_a R[c][a] Σ_m z_m H_m[a][j][l]`.
     /// Errors if `z` has more coordinates than the model has elastic modes, or is non-finite.
     pub fn deform(&self, state: &State) -> Result<Vec<DeformedIp>> {
+        let frame = self.frame(state)?;
+        Ok((0..self.model.ips.len())
+            .into_par_iter()
+            .map(|k| self.deform_ip(k, &frame, &state.z))
+            .collect())
+    }
+
+    /// Like [`Deformer::deform`] for the IPs `indices` only: `out[i]` is IP `indices[i]`
+    /// (`out` is resized; no allocation once it has grown). Panics on an index out of range.
+    pub fn deform_subset(
+        &self,
+        state: &State,
+        indices: &[u32],
+        out: &mut Vec<DeformedIp>,
+    ) -> Result<()> {
+        let frame = self.frame(state)?;
+        out.resize(indices.len(), rest_ip([0.0; 3]));
+        out.par_iter_mut()
+            .zip(indices)
+            .for_each(|(o, &k)| *o = self.deform_ip(k as usize, &frame, &state.z));
+        Ok(())
+    }
+
+    /// Checks the state and returns its rigid frame (rotation, translation, centre of mass).
+    fn frame(&self, state: &State) -> Result<(Matrix3<f64>, Vector3<f64>, Vector3<f64>)> {
         let m = self.model;
         let r = m.modes.count();
         let elastic = r - m.modes.rigid_modes;
@@ -71,28 +96,32 @@ impl<'a> Deformer<'a> {
         }
         let rot = state.frame.rotation_matrix();
         let t = state.frame.translation_vector();
-        let com = Vector3::from(m.rigid.center_of_mass);
-        let first = m.modes.rigid_modes;
-        Ok((0..m.ips.len())
-            .into_par_iter()
-            .map(|k| {
-                let (u, g, h) = self.modal_sum(k, first, &state.z);
-                let rest = m.ips.position[k];
-                let body = Vector3::from(rest) + Vector3::from(u) / m.scale - com;
-                let x = t + rot * body;
-                let fb = Matrix3::from_fn(|c, j| g[c][j] + if c == j { 1.0 } else { 0.0 });
-                let fw = rot * fb;
-                let f: [[f64; 3]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| fw[(c, j)]));
-                let grad_f = std::array::from_fn(|c| {
-                    std::array::from_fn(|j| {
-                        std::array::from_fn(|l| {
-                            m.scale * (0..3).map(|a| rot[(c, a)] * h[a][j][l]).sum::<f64>()
-                        })
-                    })
-                });
-                DeformedIp::new(x.into(), rest, &f, &grad_f)
+        Ok((rot, t, Vector3::from(m.rigid.center_of_mass)))
+    }
+
+    /// IP k deformed by elastic coordinates `z` in the rigid frame `(rot, t, com)`.
+    fn deform_ip(
+        &self,
+        k: usize,
+        &(rot, t, com): &(Matrix3<f64>, Vector3<f64>, Vector3<f64>),
+        z: &[f64],
+    ) -> DeformedIp {
+        let m = self.model;
+        let (u, g, h) = self.modal_sum(k, m.modes.rigid_modes, z);
+        let rest = m.ips.position[k];
+        let body = Vector3::from(rest) + Vector3::from(u) / m.scale - com;
+        let x = t + rot * body;
+        let fb = Matrix3::from_fn(|c, j| g[c][j] + if c == j { 1.0 } else { 0.0 });
+        let fw = rot * fb;
+        let f: [[f64; 3]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| fw[(c, j)]));
+        let grad_f = std::array::from_fn(|c| {
+            std::array::from_fn(|j| {
+                std::array::from_fn(|l| {
+                    m.scale * (0..3).map(|a| rot[(c, a)] * h[a][j][l]).sum::<f64>()
+                })
             })
-            .collect())
+        });
+        DeformedIp::new(x.into(), rest, &f, &grad_f)
     }
 
     /// `u` (m), `G[c][j]` and `H[c][j][l]` (1/m) of IP k for elastic coordinates `z`.
@@ -128,14 +157,13 @@ impl<'a> Deformer<'a> {
 
 /// The rest-state IPs of a model as [`DeformedIp`]s (F = I, ∇F = 0), without a state.
 pub fn rest_ips(model: &ReducedModel) -> Vec<DeformedIp> {
+    model.ips.position.iter().map(|&p| rest_ip(p)).collect()
+}
+
+/// An IP at rest at `p` (F = I, ∇F = 0).
+fn rest_ip(p: [f64; 3]) -> DeformedIp {
     let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let zero = [[[0.0; 3]; 3]; 3];
-    model
-        .ips
-        .position
-        .iter()
-        .map(|&p| DeformedIp::new(p, p, &eye, &zero))
-        .collect()
+    DeformedIp::new(p, p, &eye, &[[[0.0; 3]; 3]; 3])
 }
 
 /// A typical rest distance between neighbouring IPs, scene units: the median of each IP's

@@ -14,7 +14,7 @@ use pienerf_precompute::meshless::qgmls::{self, Basis};
 use pienerf_precompute::reduction::modal::testing::kronecker_pencil;
 use pienerf_precompute::reduction::modal::{self, ModalOptions, m_orthonormality_error};
 use pienerf_precompute::sampling::{SamplingOptions, sample_field};
-use pienerf_runtime::field::gaussians::{GaussianField, SUGGESTED_ALPHA_STEP, Splat};
+use pienerf_runtime::field::gaussians::{GaussianField, SH_REST, SUGGESTED_ALPHA_STEP, Splat};
 use pienerf_runtime::math::fd::relative_error;
 use pienerf_runtime::math::rng::SplitMix64;
 use pienerf_runtime::warp::testing::{ball_lattice, deformed_ips, twist};
@@ -100,6 +100,8 @@ pub fn sampling_gaussians() {
                 rotation: [r(), r(), r(), r()],
                 opacity_logit: 2.0,
                 f_dc: [0.0; 3],
+                sh_degree: 0,
+                sh_rest: [[0.0; 3]; SH_REST],
             }
         })
         .collect();

@@ -1,0 +1,242 @@
+//! Binding splats to the model once, and moving them per frame.
+//!
+//! **Bind** (at rest, once): splat s with rest centre X is bound to its [`NEIGHBOURS`] nearest
+//! IPs k (rest space, scene units) with offsets `d_k = X − X_k` and weights
+//! `w_k ∝ (1 − (|d_k|/ρ)²)²`, ρ the distance to the next-nearest IP, normalised to sum 1 (equal
+//! weights if they all vanish): a weight fades to zero before its IP leaves the set, so the
+//! binding is continuous in X.
+//!
+//! **Per frame**: each bound IP's local quadratic map `x_k + F_k d + ½(∇F_k·d)d` (the index
+//! convention of [`crate::warp`]) is blended,
+//!
+//! ```text
+//! x' = X + Σ_k w_k (u_k + (F_k − I) d_k + ½ G_k d_k),   F' = I + Σ_k w_k (F_k − I + G_k),
+//! G_k[c][j] = Σ_l ∇F_k[c][j][l] d_kl,   u_k = x_k − X_k,
+//! ```
+//!
+//! so a rest state gives back every splat exactly. Only the IPs some splat is bound to are
+//! deformed ([`SplatBinding::ips`]). All per-splat data is f32.
+
+use rayon::prelude::*;
+
+use super::{DeformedSplats, SplatCloud};
+use crate::error::{Error, Result};
+use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box, distance_squared};
+use crate::model::ReducedModel;
+use crate::model::state::State;
+use crate::warp::deformer::{DeformedIp, Deformer};
+
+/// IPs blended per splat.
+pub const NEIGHBOURS: usize = 4;
+/// Splats per parallel task.
+const CHUNK: usize = 2048;
+/// Upper bound on the cells of the nearest-IP search grid.
+const MAX_SEARCH_CELLS: usize = 1 << 21;
+
+/// One splat's bound IPs: slots in [`SplatBinding::ips`], weights, rest offsets (scene units).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Bound {
+    slot: [u32; NEIGHBOURS],
+    weight: [f32; NEIGHBOURS],
+    offset: [[f32; 3]; NEIGHBOURS],
+}
+
+/// The splats' fixed binding to IPs, and the buffer of the deformed bound IPs.
+#[derive(Clone, Debug)]
+pub struct SplatBinding {
+    /// Model indices of the bound IPs, ascending.
+    pub ips: Vec<u32>,
+    bound: Vec<Bound>,
+    rest: Vec<[f32; 3]>,
+    deformed_ips: Vec<DeformedIp>,
+}
+
+impl SplatBinding {
+    /// Binds the splats of `cloud` to the model's IPs.
+    pub fn from_model(model: &ReducedModel, cloud: &SplatCloud) -> Result<Self> {
+        Self::new(&model.ips.position, &cloud.position)
+    }
+
+    /// Binds splats with rest centres `splats` to IPs at rest positions `ips` (scene units).
+    /// Errors without IPs or with a non-finite position.
+    pub fn new(ips: &[[f64; 3]], splats: &[[f32; 3]]) -> Result<Self> {
+        if ips.is_empty() {
+            return Err(Error::Other("splat binding: the model has no IPs".into()));
+        }
+        let finite = ips.iter().flatten().all(|v| v.is_finite())
+            && splats.iter().flatten().all(|v| v.is_finite());
+        if !finite {
+            return Err(Error::Other("splat binding: non-finite position".into()));
+        }
+        let grid = search_grid(ips);
+        let nearest: Vec<Vec<(f64, u32)>> = splats
+            .par_iter()
+            .map(|s| nearest_ips(&grid, ips, s.map(f64::from), NEIGHBOURS + 1))
+            .collect();
+        let mut used = vec![false; ips.len()];
+        nearest
+            .iter()
+            .flat_map(|n| n.iter().take(NEIGHBOURS))
+            .for_each(|&(_, k)| used[k as usize] = true);
+        let bound_ips: Vec<u32> = (0..ips.len() as u32)
+            .filter(|&k| used[k as usize])
+            .collect();
+        let mut slot_of = vec![0u32; ips.len()];
+        for (s, &k) in bound_ips.iter().enumerate() {
+            slot_of[k as usize] = s as u32;
+        }
+        let bound = nearest
+            .iter()
+            .zip(splats)
+            .map(|(n, s)| bind_one(n, s, ips, &slot_of))
+            .collect();
+        Ok(SplatBinding {
+            ips: bound_ips,
+            bound,
+            rest: splats.to_vec(),
+            deformed_ips: Vec::new(),
+        })
+    }
+
+    /// Number of bound splats.
+    pub fn len(&self) -> usize {
+        self.bound.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.bound.is_empty()
+    }
+
+    /// Deforms the bound IPs for `state` and moves the splats into `out` (reusing its buffers).
+    pub fn deform(
+        &mut self,
+        deformer: &Deformer,
+        state: &State,
+        out: &mut DeformedSplats,
+    ) -> Result<()> {
+        let mut ips = std::mem::take(&mut self.deformed_ips);
+        let r = deformer.deform_subset(state, &self.ips, &mut ips);
+        if r.is_ok() {
+            self.apply(&ips, out);
+        }
+        self.deformed_ips = ips;
+        r
+    }
+
+    /// The bound IPs out of every IP of the model (`all[k]` for model IP k), in slot order.
+    pub fn gather(&self, all: &[DeformedIp]) -> Vec<DeformedIp> {
+        self.ips.iter().map(|&k| all[k as usize]).collect()
+    }
+
+    /// Moves the splats given the deformed bound IPs (`ips[slot]`, see [`SplatBinding::ips`]).
+    pub fn apply(&self, ips: &[DeformedIp], out: &mut DeformedSplats) {
+        assert_eq!(ips.len(), self.ips.len());
+        let n = self.len();
+        out.position.resize(n, [0.0; 3]);
+        out.f.resize(n, [0.0; 9]);
+        out.position
+            .par_chunks_mut(CHUNK)
+            .zip(out.f.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(c, (pos, f))| {
+                for (j, (p, fo)) in pos.iter_mut().zip(f).enumerate() {
+                    let i = c * CHUNK + j;
+                    (*p, *fo) = blend(&self.bound[i], self.rest[i], ips);
+                }
+            });
+    }
+}
+
+/// Centre and F of one splat from its bound IPs (see the module documentation).
+#[inline]
+fn blend(b: &Bound, rest: [f32; 3], ips: &[DeformedIp]) -> ([f32; 3], [f32; 9]) {
+    let mut u = [0.0f32; 3];
+    let mut f = [0.0f32; 9];
+    for n in 0..NEIGHBOURS {
+        let w = b.weight[n];
+        if w == 0.0 {
+            continue;
+        }
+        let ip = &ips[b.slot[n] as usize];
+        let d = b.offset[n];
+        for c in 0..3 {
+            let mut du = ip.displacement[c];
+            for j in 0..3 {
+                let g = (0..3)
+                    .map(|l| ip.grad_f[9 * c + 3 * j + l] * d[l])
+                    .sum::<f32>();
+                let eye = if c == j { 1.0 } else { 0.0 };
+                du += (ip.f[3 * c + j] - eye + 0.5 * g) * d[j];
+                f[3 * c + j] += w * (ip.f[3 * c + j] - eye + g);
+            }
+            u[c] += w * du;
+        }
+    }
+    for c in 0..3 {
+        f[4 * c] += 1.0;
+    }
+    (std::array::from_fn(|c| rest[c] + u[c]), f)
+}
+
+/// The binding of one splat from its nearest IPs (ascending distance, up to NEIGHBOURS + 1).
+fn bind_one(nearest: &[(f64, u32)], s: &[f32; 3], ips: &[[f64; 3]], slot_of: &[u32]) -> Bound {
+    let used = nearest.len().min(NEIGHBOURS);
+    let rho2 = nearest
+        .get(NEIGHBOURS)
+        .map_or(4.0 * nearest[used - 1].0 + f64::MIN_POSITIVE, |n| n.0);
+    let mut w: Vec<f64> = nearest[..used]
+        .iter()
+        .map(|&(d2, _)| (1.0 - d2 / rho2).max(0.0).powi(2))
+        .collect();
+    let sum: f64 = w.iter().sum();
+    if sum > 0.0 {
+        w.iter_mut().for_each(|v| *v /= sum);
+    } else {
+        w.iter_mut().for_each(|v| *v = 1.0 / used as f64);
+    }
+    let mut b = Bound::default();
+    for (n, &(_, k)) in nearest[..used].iter().enumerate() {
+        b.slot[n] = slot_of[k as usize];
+        b.weight[n] = w[n] as f32;
+        let x = ips[k as usize];
+        b.offset[n] = std::array::from_fn(|a| (f64::from(s[a]) - x[a]) as f32);
+    }
+    b
+}
+
+/// A grid over the IPs with about one IP per cell.
+fn search_grid(ips: &[[f64; 3]]) -> CellGrid {
+    let (lo, hi) = bounding_box(ips.iter().map(|&p| (p, p))).unwrap_or_default();
+    let ext: [f64; 3] = std::array::from_fn(|a| (hi[a] - lo[a]).max(0.0));
+    let longest = ext.iter().fold(f64::MIN_POSITIVE, |a, &b| a.max(b));
+    let volume: f64 = ext.iter().map(|e| e.max(1e-3 * longest)).product();
+    let cell = (volume / ips.len() as f64).cbrt();
+    CellGrid::from_points(CellLayout::new(lo, hi, cell, MAX_SEARCH_CELLS), ips)
+}
+
+/// The `count` IPs nearest to x (fewer if there are fewer), as (squared distance, index) by
+/// ascending distance, then index.
+fn nearest_ips(grid: &CellGrid, ips: &[[f64; 3]], x: [f64; 3], count: usize) -> Vec<(f64, u32)> {
+    let home = grid.layout().coords(x);
+    let cell = grid.layout().cell();
+    let reach = grid.shell_reach(home);
+    let mut found: Vec<(f64, u32)> = Vec::new();
+    for s in 0..=reach {
+        grid.for_each_in_shell(home, s, |k| {
+            found.push((distance_squared(x, ips[k as usize]), k));
+        });
+        // Points in later shells are at least (s + 1 − 1)·cell away from x's cell, i.e. at
+        // least s·cell from x once x lies in its home cell; outside the grid, keep going.
+        let inside = grid.layout().contains(home);
+        if found.len() >= count && inside {
+            found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let bound = s as f64 * cell;
+            if found[count - 1].0 <= bound * bound {
+                break;
+            }
+        }
+    }
+    found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    found.truncate(count);
+    found
+}
