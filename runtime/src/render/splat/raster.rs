@@ -179,8 +179,8 @@ fn shade_tile(
                     continue;
                 }
                 let w = t * alpha;
-                for c in 0..3 {
-                    rgb[k][c] += w * p.colour[c];
+                for (acc, col) in rgb[k].iter_mut().zip(p.colour) {
+                    *acc += w * col;
                 }
                 let next = t * (1.0 - alpha);
                 trans[k] = next;

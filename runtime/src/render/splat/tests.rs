@@ -64,8 +64,8 @@ fn one_splat_has_the_ewa_footprint_and_alpha() {
     for j in 0..48 {
         for i in 0..64 {
             let e = pixel(i, j);
-            for c in 0..3 {
-                worst = worst.max((img.rgb[(j * 64 + i) * 3 + c] as f64 - e[c]).abs());
+            for (c, ec) in e.iter().enumerate() {
+                worst = worst.max((img.rgb[(j * 64 + i) * 3 + c] as f64 - ec).abs());
             }
         }
     }
@@ -237,8 +237,8 @@ fn binding_is_exact_at_rest_and_follows_a_twist() {
         let (x, f, _) = map(s.map(f64::from));
         for c in 0..3 {
             worst_x = worst_x.max((out.position[i][c] as f64 - x[c]).abs());
-            for j in 0..3 {
-                worst_f = worst_f.max((out.f[i][3 * c + j] as f64 - f[c][j]).abs());
+            for (j, fj) in f[c].iter().enumerate() {
+                worst_f = worst_f.max((out.f[i][3 * c + j] as f64 - fj).abs());
             }
         }
     }
