@@ -28,7 +28,7 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
         return Err(Error::invalid(&args.output, "the output is a directory").into());
     }
     let (field, density_scale) = load_scene(&args.scene)?;
-    let cam = cameras(args, field.as_ref(), w, h)?.remove(0);
+    let cam = cameras(args, &field.bbox(), w, h)?.remove(0);
     let opts = RenderOptions {
         density_scale,
         ..RenderOptions::for_bounds(&field.bbox())

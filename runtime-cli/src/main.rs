@@ -14,6 +14,7 @@ use pienerf_runtime::{Error, ReducedModel};
 
 mod contact_sheet;
 mod render;
+mod render_splat;
 
 #[derive(Parser)]
 #[command(

@@ -1,11 +1,12 @@
 //! `pienerf-runtime render`: frames of a model's radiance field, at rest or along a simulated
-//! trajectory, through the ray warp.
+//! trajectory, by the 3DGS splat rasterizer (`render_splat`) or by ray marching through the
+//! ray warp.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
-use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::field::gaussians::{GaussianField, read_splats};
 use pienerf_runtime::io::grid_h5;
 use pienerf_runtime::io::trajectory;
@@ -53,15 +54,49 @@ pub struct RenderArgs {
     /// Image width and height in pixels.
     #[arg(long, num_args = 2, value_names = ["W", "H"], default_values_t = [DEFAULT_SIZE, DEFAULT_SIZE])]
     pub size: Vec<usize>,
-    /// How rays are warped into rest space.
+    /// How rays are warped into rest space (march renderer).
     #[arg(long, default_value = "quadratic", value_parser = parse_warp)]
     pub warp: WarpKind,
+    /// `splat` (3DGS scenes: deform the splats, rasterize them) or `march` (volume ray march
+    /// through the ray warp) [default: splat for a .ply scene, march for a grid .h5].
+    #[arg(long, value_enum)]
+    pub renderer: Option<Renderer>,
     /// Output: a directory of PNGs (frame_FFFF_view_VVV.png), or an animated .gif.
     #[arg(short, long)]
     pub output: PathBuf,
     /// Print a JSON summary on standard output.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Which renderer draws the frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Renderer {
+    Splat,
+    March,
+}
+
+impl Renderer {
+    pub fn name(self) -> &'static str {
+        match self {
+            Renderer::Splat => "splat",
+            Renderer::March => "march",
+        }
+    }
+}
+
+/// The renderer asked for, or the default for the scene; `splat` needs a 3DGS .ply.
+fn renderer(args: &RenderArgs) -> Result<Renderer, Error> {
+    let is_ply = args.scene.extension().and_then(|e| e.to_str()) == Some("ply");
+    match args.renderer {
+        Some(Renderer::Splat) if !is_ply => Err(Error::invalid(
+            &args.scene,
+            "--renderer splat draws 3DGS scenes (.ply); use --renderer march for a grid",
+        )),
+        Some(r) => Ok(r),
+        None if is_ply => Ok(Renderer::Splat),
+        None => Ok(Renderer::March),
+    }
 }
 
 fn parse_warp(s: &str) -> Result<WarpKind, String> {
@@ -102,12 +137,8 @@ pub fn load_scene(path: &Path) -> Result<(Box<dyn RadianceField>, f64), Error> {
     }
 }
 
-pub fn cameras(
-    args: &RenderArgs,
-    field: &dyn RadianceField,
-    w: usize,
-    h: usize,
-) -> Result<Vec<Camera>, Error> {
+/// The cameras of `--camera`, or `--orbit` cameras around `bbox` (scene units).
+pub fn cameras(args: &RenderArgs, bbox: &Aabb, w: usize, h: usize) -> Result<Vec<Camera>, Error> {
     if let Some(p) = &args.camera {
         let text = std::fs::read_to_string(p).map_err(|e| Error::io(p, e))?;
         return camera::from_transforms_json(&text, p, w, h);
@@ -116,10 +147,10 @@ pub fn cameras(
     if n == 0 {
         return Err(Error::Other("--orbit must be at least 1".into()));
     }
-    Ok(camera::orbit(&field.bbox(), n, w, h))
+    Ok(camera::orbit(bbox, n, w, h))
 }
 
-fn states(args: &RenderArgs, model: &ReducedModel) -> Result<Vec<State>, Error> {
+pub fn states(args: &RenderArgs, model: &ReducedModel) -> Result<Vec<State>, Error> {
     if let Some(ModeArg::One(k)) = args.mode {
         return modes::oscillation(
             model,
@@ -161,25 +192,113 @@ fn check_output(path: &Path, gif: bool) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
-    let [w, h] = [args.size[0], args.size[1]];
-    if !(1..=MAX_SIZE).contains(&w) || !(1..=MAX_SIZE).contains(&h) {
-        return Err(Error::Other(format!("--size {w} {h}: each must be in 1..={MAX_SIZE}")).into());
+/// Writes each image as it comes (PNG) or keeps it (GIF), with the progress bar.
+pub struct Sink<'a> {
+    args: &'a RenderArgs,
+    gif: bool,
+    frames: Vec<Image>,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Sink<'_> {
+    /// Image `v` of frame `f`.
+    pub fn put(&mut self, f: usize, v: usize, img: &Image) -> Result<(), Error> {
+        if self.gif {
+            self.frames.push(img.clone());
+        } else {
+            let p = self.args.output.join(format!("frame_{f:04}_view_{v:03}.png"));
+            output::write_png(&p, img)?;
+        }
+        if let Some(b) = &self.bar {
+            b.inc(1);
+        }
+        Ok(())
     }
-    if let Some(ModeArg::All) = args.mode {
-        return crate::contact_sheet::run(args, model);
+
+    fn finish(self) -> Result<(), Error> {
+        if self.gif {
+            output::write_gif(&self.args.output, &self.frames)?;
+        }
+        if let Some(b) = self.bar {
+            b.finish_and_clear();
+        }
+        Ok(())
     }
-    let gif = args.output.extension().and_then(|e| e.to_str()) == Some("gif");
-    check_output(&args.output, gif)?;
+}
+
+/// Rendering seconds summed over all images, by stage (march: `deform` = IP deformation and
+/// warp build, `shade` = the march).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Timing {
+    pub deform: f64,
+    pub project: f64,
+    pub bin_sort: f64,
+    pub shade: f64,
+}
+
+impl Timing {
+    fn total(&self) -> f64 {
+        self.deform + self.project + self.bin_sort + self.shade
+    }
+}
+
+/// The march renderer's frames; returns the timing and the number of ray samples.
+fn march(
+    args: &RenderArgs,
+    model: &ReducedModel,
+    states: &[State],
+    cams: &[Camera],
+    sink: &mut Sink,
+) -> Result<(Timing, usize), Error> {
     let (field, density_scale) = load_scene(&args.scene)?;
-    let cams = cameras(args, field.as_ref(), w, h)?;
-    let states = states(args, model)?;
     let deformer = Deformer::new(model);
     let spacing = ip_spacing(model);
     let opts = RenderOptions {
         density_scale,
         ..RenderOptions::for_bounds(&field.bbox())
     };
+    let mut timing = Timing::default();
+    let mut samples = 0usize;
+    for (f, state) in states.iter().enumerate() {
+        let t = Instant::now();
+        let ips = deformer.deform(state)?;
+        let warp = Warp::new(&ips, spacing, WarpOptions::with_kind(args.warp))?;
+        timing.deform += t.elapsed().as_secs_f64();
+        for (v, cam) in cams.iter().enumerate() {
+            let t = Instant::now();
+            let (img, stats) = render::render(field.as_ref(), &warp, cam, &opts);
+            timing.shade += t.elapsed().as_secs_f64();
+            samples += stats.samples;
+            sink.put(f, v, &img)?;
+        }
+    }
+    Ok((timing, samples))
+}
+
+/// The scene's box for orbit cameras: the field's (march) or the splat centres' (splat).
+fn scene_box(args: &RenderArgs, renderer: Renderer) -> Result<Aabb, Error> {
+    Ok(match renderer {
+        Renderer::March => load_scene(&args.scene)?.0.bbox(),
+        Renderer::Splat => crate::render_splat::load(&args.scene)?.bounds(),
+    })
+}
+
+pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
+    let [w, h] = [args.size[0], args.size[1]];
+    if !(1..=MAX_SIZE).contains(&w) || !(1..=MAX_SIZE).contains(&h) {
+        return Err(Error::Other(format!("--size {w} {h}: each must be in 1..={MAX_SIZE}")).into());
+    }
+    let renderer = renderer(args)?;
+    if let Some(ModeArg::All) = args.mode {
+        if args.renderer == Some(Renderer::Splat) {
+            return Err(Error::Other("--mode all draws with --renderer march".into()).into());
+        }
+        return crate::contact_sheet::run(args, model);
+    }
+    let gif = args.output.extension().and_then(|e| e.to_str()) == Some("gif");
+    check_output(&args.output, gif)?;
+    let cams = cameras(args, &scene_box(args, renderer)?, w, h)?;
+    let states = states(args, model)?;
     if !gif {
         std::fs::create_dir_all(&args.output).map_err(|e| Error::io(&args.output, e))?;
     }
@@ -191,54 +310,48 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
         );
         b
     });
-    let start = Instant::now();
-    let mut frames: Vec<Image> = Vec::new();
-    let mut samples = 0usize;
-    for (f, state) in states.iter().enumerate() {
-        let ips = deformer.deform(state)?;
-        let warp = Warp::new(&ips, spacing, WarpOptions::with_kind(args.warp))?;
-        for (v, cam) in cams.iter().enumerate() {
-            let (img, stats) = render::render(field.as_ref(), &warp, cam, &opts);
-            samples += stats.samples;
-            if gif {
-                frames.push(img);
-            } else {
-                let p = args.output.join(format!("frame_{f:04}_view_{v:03}.png"));
-                output::write_png(&p, &img)?;
-            }
-            if let Some(b) = &bar {
-                b.inc(1);
-            }
-        }
-    }
-    if gif {
-        output::write_gif(&args.output, &frames)?;
-    }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    let seconds = start.elapsed().as_secs_f64();
+    let mut sink = Sink {
+        args,
+        gif,
+        frames: Vec::new(),
+        bar,
+    };
+    let (timing, samples) = match renderer {
+        Renderer::March => march(args, model, &states, &cams, &mut sink)?,
+        Renderer::Splat => crate::render_splat::frames(args, model, &states, &cams, &mut sink)?,
+    };
+    sink.finish()?;
     let images = states.len() * cams.len();
+    let per = |s: f64| s / images as f64;
     if args.json {
         let v = serde_json::json!({
+            "renderer": renderer.name(),
             "frames": states.len(),
             "views": cams.len(),
             "images": images,
             "width": w,
             "height": h,
             "warp": args.warp.name(),
-            "step": opts.step,
             "samples": samples,
-            "seconds": seconds,
-            "seconds_per_image": seconds / images as f64,
+            "seconds": timing.total(),
+            "seconds_per_image": per(timing.total()),
+            "frames_per_second": images as f64 / timing.total().max(f64::MIN_POSITIVE),
+            "seconds_per_frame": {
+                "deform": per(timing.deform),
+                "project": per(timing.project),
+                "bin_sort": per(timing.bin_sort),
+                "shade": per(timing.shade),
+                "total": per(timing.total()),
+            },
+            "threads": rayon::current_num_threads(),
             "output": args.output.display().to_string(),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "wrote {} ({images} images, {:.3} s each)",
+            "wrote {} ({images} images, {:.1} frames/s)",
             args.output.display(),
-            seconds / images as f64
+            images as f64 / timing.total().max(f64::MIN_POSITIVE)
         );
     }
     Ok(())

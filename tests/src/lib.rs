@@ -2,6 +2,7 @@
 
 pub mod beams;
 pub mod cubature_fixtures;
+pub mod spot_splats;
 
 use std::path::PathBuf;
 

@@ -84,7 +84,7 @@ const STUDIES: &[Study] = &[
     },
     Study {
         name: "spot_gaussians",
-        about: "generator: write a 40k-splat 3DGS capture of Spot to $SPOT_3DGS",
+        about: "generator: write a 3DGS capture of Spot (SH degree 3) to $SPOT_3DGS, $SPOT_3DGS_SPLATS splats (40k)",
         run: spot_gaussians::spot_gaussians,
     },
 ];

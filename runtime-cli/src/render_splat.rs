@@ -1,0 +1,56 @@
+//! `render --renderer splat`: the 3DGS splats bound to the model once, moved per frame and
+//! rasterized (`pienerf_runtime::render::splat`).
+
+use std::path::Path;
+use std::time::Instant;
+
+use pienerf_runtime::field::gaussians::read_splats;
+use pienerf_runtime::model::state::State;
+use pienerf_runtime::render::Image;
+use pienerf_runtime::render::camera::Camera;
+use pienerf_runtime::render::splat::bind::SplatBinding;
+use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
+use pienerf_runtime::warp::deformer::Deformer;
+use pienerf_runtime::{Error, ReducedModel};
+
+use crate::render::{RenderArgs, Sink, Timing};
+
+/// Reads a 3DGS .ply as the rasterizer's cloud.
+pub fn load(path: &Path) -> Result<SplatCloud, Error> {
+    SplatCloud::new(&read_splats(path)?).map_err(|e| Error::invalid(path, e.to_string()))
+}
+
+/// Renders every state from every camera; returns the stage times (no ray samples: 0).
+pub fn frames(
+    args: &RenderArgs,
+    model: &ReducedModel,
+    states: &[State],
+    cams: &[Camera],
+    sink: &mut Sink,
+) -> Result<(Timing, usize), Error> {
+    let cloud = load(&args.scene)?;
+    let mut binding = SplatBinding::from_model(model, &cloud)?;
+    let deformer = Deformer::new(model);
+    let mut renderer = SplatRenderer::new();
+    let mut deformed = DeformedSplats::default();
+    let mut image = Image {
+        width: 0,
+        height: 0,
+        rgb: Vec::new(),
+    };
+    let opts = SplatOptions::default();
+    let mut timing = Timing::default();
+    for (f, state) in states.iter().enumerate() {
+        let t = Instant::now();
+        binding.deform(&deformer, state, &mut deformed)?;
+        timing.deform += t.elapsed().as_secs_f64();
+        for (v, cam) in cams.iter().enumerate() {
+            let s = renderer.render(&cloud, &deformed, cam, &opts, &mut image);
+            timing.project += s.project;
+            timing.bin_sort += s.bin_sort;
+            timing.shade += s.shade;
+            sink.put(f, v, &image)?;
+        }
+    }
+    Ok((timing, 0))
+}
