@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
-use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::field::gaussians::{GaussianField, read_splats};
+use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::io::grid_h5;
 use pienerf_runtime::io::trajectory;
 use pienerf_runtime::model::state::State;
@@ -206,7 +206,10 @@ impl Sink<'_> {
         if self.gif {
             self.frames.push(img.clone());
         } else {
-            let p = self.args.output.join(format!("frame_{f:04}_view_{v:03}.png"));
+            let p = self
+                .args
+                .output
+                .join(format!("frame_{f:04}_view_{v:03}.png"));
             output::write_png(&p, img)?;
         }
         if let Some(b) = &self.bar {

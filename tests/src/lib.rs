@@ -184,3 +184,34 @@ pub fn model_of_basis(
         pienerf_runtime::model::Cubature::default(),
     )
 }
+
+/// Builds a free Spot model (default material) into `dir/spot.h5` with `modes` modes (6 rigid),
+/// `kernels` kernels and IP spacing `ip_spacing` (scene units; `None`: the defaults, about
+/// 30 s); returns its path.
+pub fn build_spot_model(
+    dir: &std::path::Path,
+    modes: usize,
+    kernels: Option<usize>,
+    ip_spacing: Option<f64>,
+) -> PathBuf {
+    use pienerf_precompute::pipeline::{self, BuildOptions};
+    let out = dir.join("spot.h5");
+    let opts = BuildOptions {
+        scene: spot_obj(),
+        output: out.clone(),
+        modes,
+        kernels: KernelOptions::default(),
+        kernel_count: kernels,
+        ip_spacing,
+        material: Material::default(),
+        pins: Vec::new(),
+        basis: Basis::Quadratic,
+        scale: 1.0,
+        command_line: "pienerf-tests".into(),
+        progress: pienerf_precompute::progress::Reporter::none(),
+        modal_derivatives: false,
+        cubature: None,
+    };
+    pipeline::build(&opts).expect("build Spot");
+    out
+}

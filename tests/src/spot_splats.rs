@@ -25,13 +25,17 @@ pub const SH_AMPLITUDE: f64 = 0.15;
 
 /// The Inria property names with 45 `f_rest_*` (SH degree 3).
 fn property_names() -> Vec<String> {
-    let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
-        .map(String::from)
-        .to_vec();
+    let mut names: Vec<String> = [
+        "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+    ]
+    .map(String::from)
+    .to_vec();
     names.extend((0..3 * SH_REST).map(|i| format!("f_rest_{i}")));
     names.extend(
-        ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
-            .map(String::from),
+        [
+            "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+        ]
+        .map(String::from),
     );
     names
 }
@@ -57,7 +61,12 @@ fn cumulative_areas(mesh: &TriangleMesh) -> (Vec<f64>, f64) {
 }
 
 /// One splat's row in [`property_names`] order.
-fn splat_row(mesh: &TriangleMesh, cumulative: &[f64], sigma: f64, rng: &mut SplitMix64) -> Vec<f64> {
+fn splat_row(
+    mesh: &TriangleMesh,
+    cumulative: &[f64],
+    sigma: f64,
+    rng: &mut SplitMix64,
+) -> Vec<f64> {
     let t = cumulative
         .partition_point(|&c| c < rng.uniform())
         .min(cumulative.len() - 1);
@@ -79,7 +88,13 @@ fn splat_row(mesh: &TriangleMesh, cumulative: &[f64], sigma: f64, rng: &mut Spli
     // Channel-major f_rest, higher bands smaller.
     for _channel in 0..3 {
         for k in 0..SH_REST {
-            let band = if k < 3 { 1.0 } else if k < 8 { 0.6 } else { 0.35 };
+            let band = if k < 3 {
+                1.0
+            } else if k < 8 {
+                0.6
+            } else {
+                0.35
+            };
             row.push(SH_AMPLITUDE * band * rng.symmetric());
         }
     }
@@ -106,7 +121,10 @@ pub fn write_spot_splats(path: &Path, count: usize, seed: u64) -> f64 {
     let mut cols: Vec<Vec<f64>> = names.iter().map(|_| Vec::with_capacity(count)).collect();
     let mut rng = SplitMix64::new(seed);
     for _ in 0..count {
-        for (col, v) in cols.iter_mut().zip(splat_row(&mesh, &cumulative, sigma, &mut rng)) {
+        for (col, v) in cols
+            .iter_mut()
+            .zip(splat_row(&mesh, &cumulative, sigma, &mut rng))
+        {
             col.push(v);
         }
     }

@@ -11,6 +11,7 @@
 
 mod mechanics;
 mod reduced;
+mod splat_render;
 mod spot_gaussians;
 mod stages;
 
@@ -86,6 +87,12 @@ const STUDIES: &[Study] = &[
         name: "spot_gaussians",
         about: "generator: write a 3DGS capture of Spot (SH degree 3) to $SPOT_3DGS, $SPOT_3DGS_SPLATS splats (40k)",
         run: spot_gaussians::spot_gaussians,
+    },
+    Study {
+        name: "splat_render",
+        about: "timing: splat renderer frames/s by stage, 100k Spot splats, 512², mode 6 \
+                oscillating (RAYON_NUM_THREADS=2)",
+        run: splat_render::splat_render,
     },
 ];
 

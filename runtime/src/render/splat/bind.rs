@@ -217,26 +217,28 @@ fn search_grid(ips: &[[f64; 3]]) -> CellGrid {
 /// The `count` IPs nearest to x (fewer if there are fewer), as (squared distance, index) by
 /// ascending distance, then index.
 fn nearest_ips(grid: &CellGrid, ips: &[[f64; 3]], x: [f64; 3], count: usize) -> Vec<(f64, u32)> {
-    let home = grid.layout().coords(x);
-    let cell = grid.layout().cell();
-    let reach = grid.shell_reach(home);
+    let layout = grid.layout();
+    let dims = layout.dims();
+    // The nearest in-grid cell: a cell s + 1 shells from it is at least s cells from x, whether
+    // x lies inside the grid or beyond one of its faces.
+    let c = layout.coords(x);
+    let home: [isize; 3] = std::array::from_fn(|a| c[a].clamp(0, dims[a] as isize - 1));
+    let cell = layout.cell();
     let mut found: Vec<(f64, u32)> = Vec::new();
-    for s in 0..=reach {
+    let by_distance = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    for s in 0..=grid.shell_reach(home) {
         grid.for_each_in_shell(home, s, |k| {
             found.push((distance_squared(x, ips[k as usize]), k));
         });
-        // Points in later shells are at least (s + 1 − 1)·cell away from x's cell, i.e. at
-        // least s·cell from x once x lies in its home cell; outside the grid, keep going.
-        let inside = grid.layout().contains(home);
-        if found.len() >= count && inside {
-            found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        if found.len() >= count {
+            found.sort_unstable_by(by_distance);
+            found.truncate(count);
             let bound = s as f64 * cell;
             if found[count - 1].0 <= bound * bound {
                 break;
             }
         }
     }
-    found.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    found.truncate(count);
+    found.sort_unstable_by(by_distance);
     found
 }

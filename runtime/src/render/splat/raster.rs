@@ -161,20 +161,34 @@ fn shade_tile(
         let xb = (p.x1 as usize).min(px0 + tw - 1) - px0;
         let ya = (p.y0 as usize).max(py0) - py0;
         let yb = (p.y1 as usize).min(py0 + th - 1) - py0;
+        let [a, b, c] = p.conic;
         for ly in ya..=yb {
             let dy = (py0 + ly) as f32 + 0.5 - p.mean[1];
-            for lx in xa..=xb {
+            // The row's chord of the ellipse q ≤ cut, widened by a pixel against rounding;
+            // the exact test below decides.
+            let disc = b * b * dy * dy - a * (c * dy * dy - cut);
+            if disc < 0.0 {
+                continue;
+            }
+            let half = disc.sqrt() / a;
+            let centre = p.mean[0] - b * dy / a - 0.5 - px0 as f32;
+            let lo = ((centre - half).floor() as isize).max(xa as isize) as usize;
+            let hi = ((centre + half).ceil() as isize).min(xb as isize);
+            if hi < lo as isize {
+                continue;
+            }
+            for lx in lo..=hi as usize {
                 let k = ly * TILE + lx;
                 let t = trans[k];
                 if t < MIN_TRANSMITTANCE {
                     continue;
                 }
                 let dx = (px0 + lx) as f32 + 0.5 - p.mean[0];
-                let q = p.conic[0] * dx * dx + 2.0 * p.conic[1] * dx * dy + p.conic[2] * dy * dy;
+                let q = a * dx * dx + 2.0 * b * dx * dy + c * dy * dy;
                 if q > cut {
                     continue;
                 }
-                let alpha = (p.opacity * (-0.5 * q).exp()).min(MAX_ALPHA);
+                let alpha = (p.opacity * exp_neg(-0.5 * q)).min(MAX_ALPHA);
                 if alpha < MIN_ALPHA {
                     continue;
                 }
@@ -202,4 +216,20 @@ fn shade_tile(
             }
         }
     }
+}
+
+/// `eˣ` for x in [−5, 0] (the footprint's range) to a relative error of about 2e-7: x·log₂e is
+/// split into an integer n and f ∈ [−½, ½], 2ᶠ by its degree-6 Taylor polynomial, 2ⁿ through
+/// the exponent bits. Faster than the library `expf`, which dominates the compositing loop.
+#[inline]
+pub fn exp_neg(x: f32) -> f32 {
+    let y = x * std::f32::consts::LOG2_E;
+    let n = y.round();
+    let f = (y - n) * std::f32::consts::LN_2;
+    let p = 1.0
+        + f * (1.0
+            + f * (0.5
+                + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
+    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    p * scale
 }

@@ -24,7 +24,7 @@ const C3: [f32; 7] = [
 
 /// Polar-decomposition iterations at most, and the change (Frobenius) below which they stop.
 const POLAR_ITERATIONS: usize = 8;
-const POLAR_TOLERANCE: f32 = 1e-6;
+const POLAR_TOLERANCE: f32 = 1e-5;
 
 /// The SH basis `Y_k(d)` for k < (degree + 1)² at the unit direction d; higher entries 0.
 pub fn basis(d: [f32; 3], degree: usize) -> [f32; SH_COEFFS] {
@@ -76,7 +76,7 @@ pub fn polar_rotation(f: &[f32; 9]) -> Option<[f32; 9]> {
     let mut x = *f;
     for _ in 0..POLAR_ITERATIONS {
         let (inv_t, det) = inverse_transpose(&x)?;
-        let g = det.abs().powf(-1.0 / 3.0);
+        let g = 1.0 / det.abs().cbrt();
         let mut change = 0.0f32;
         let next: [f32; 9] = std::array::from_fn(|i| {
             let v = 0.5 * (g * x[i] + inv_t[i] / g);

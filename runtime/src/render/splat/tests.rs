@@ -246,3 +246,12 @@ fn binding_is_exact_at_rest_and_follows_a_twist() {
     assert!(worst_x < 2e-3 && worst_f < 3e-2, "{worst_x} {worst_f}");
     assert!(worst_x > 0.0);
 }
+
+#[test]
+fn fast_exp_matches_the_library_on_the_footprint_range() {
+    let worst = (0..=10_000)
+        .map(|i| -5.0 * i as f32 / 10_000.0)
+        .map(|x| ((raster::exp_neg(x) - x.exp()) / x.exp()).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "{worst}");
+}
