@@ -194,6 +194,17 @@ pub fn build_spot_model(
     kernels: Option<usize>,
     ip_spacing: Option<f64>,
 ) -> PathBuf {
+    build_spot_model_with_pins(dir, modes, kernels, ip_spacing, Vec::new())
+}
+
+/// [`build_spot_model`] with the IPs inside `pins` pinned.
+pub fn build_spot_model_with_pins(
+    dir: &std::path::Path,
+    modes: usize,
+    kernels: Option<usize>,
+    ip_spacing: Option<f64>,
+    pins: Vec<pienerf_precompute::sampling::PinBox>,
+) -> PathBuf {
     use pienerf_precompute::pipeline::{self, BuildOptions};
     let out = dir.join("spot.h5");
     let opts = BuildOptions {
@@ -204,7 +215,7 @@ pub fn build_spot_model(
         kernel_count: kernels,
         ip_spacing,
         material: Material::default(),
-        pins: Vec::new(),
+        pins,
         basis: Basis::Quadratic,
         scale: 1.0,
         command_line: "pienerf-tests".into(),

@@ -386,7 +386,7 @@ pub fn load_field(path: &Path) -> Result<(Box<dyn RadianceField>, f64)> {
 }
 
 /// What the projection needs from the model file beyond the [`ReducedModel`].
-struct Discretisation {
+pub(crate) struct Discretisation {
     /// IP rest positions, metres.
     points: Vec<[f64; 3]>,
     /// Kernels, metres.
@@ -398,7 +398,7 @@ struct Discretisation {
 }
 
 /// Reads `/kernels` and `/matrices/mass` (not the stiffness or the mode basis) of a model.
-fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
+pub(crate) fn discretisation(model: &ReducedModel, path: &Path) -> Result<Discretisation> {
     let missing = || {
         Error::input(
             path,
@@ -592,15 +592,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     let (field, density_scale) = load_field(&opts.scene)?;
     let disc = discretisation(&model, &opts.model)?;
     lap("load", &mut seconds);
-    let (points, kernels) = (&disc.points, &disc.kernels);
-    let (allowed, _) = supports::connected_supports(points, &model.ips.volume, kernels);
-    let (sf, _) = qgmls::shape_functions_restricted(kernels, points, disc.basis, Some(&allowed))?;
+    let sf = shape_functions(&model, &disc)?;
     lap("shape_functions", &mut seconds);
-    let rest_box = ip_box(&model);
-    let map = AnalyticMap::new(opts.deformation, &rest_box);
-    let b = projection_rhs(&sf, &model, &map, 3 * disc.scalar_mass.nrows);
-    let q = solve_mass(&disc.scalar_mass, &b)?;
-    let (ips, projection_error, projection_gradient_error) = projected_ips(&sf, &model, &map, &q);
+    let Projection {
+        ips,
+        map,
+        rest_box,
+        error: projection_error,
+        gradient_error: projection_gradient_error,
+    } = project(&model, &disc, &sf, opts.deformation)?;
     lap("projection", &mut seconds);
     let warp = Warp::new(&ips, ip_spacing(&model), WarpOptions::with_kind(opts.warp))?;
     lap("warp_build", &mut seconds);
@@ -660,6 +660,49 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     })
 }
 
+/// The analytic deformation projected onto the model's Q-GMLS space (steps 1–3).
+pub(crate) struct Projection {
+    /// Every IP of the model, deformed by the projected field.
+    pub ips: Vec<DeformedIp>,
+    pub map: AnalyticMap,
+    /// The rest IPs' box, the map's reference box.
+    pub rest_box: Aabb,
+    /// RMS |u_h − u| (scene units) and ‖F_h − F‖ over the IPs.
+    pub error: f64,
+    pub gradient_error: f64,
+}
+
+/// The shape functions at the model's IPs on connected supports.
+pub(crate) fn shape_functions(
+    model: &ReducedModel,
+    disc: &Discretisation,
+) -> Result<qgmls::ShapeFunctions> {
+    let (points, kernels) = (&disc.points, &disc.kernels);
+    let (allowed, _) = supports::connected_supports(points, &model.ips.volume, kernels);
+    Ok(qgmls::shape_functions_restricted(kernels, points, disc.basis, Some(&allowed))?.0)
+}
+
+/// Projects `deformation` (placed on the rest IPs' box) onto the model's space.
+pub(crate) fn project(
+    model: &ReducedModel,
+    disc: &Discretisation,
+    sf: &qgmls::ShapeFunctions,
+    deformation: Deformation,
+) -> Result<Projection> {
+    let rest_box = ip_box(model);
+    let map = AnalyticMap::new(deformation, &rest_box);
+    let b = projection_rhs(sf, model, &map, 3 * disc.scalar_mass.nrows);
+    let q = solve_mass(&disc.scalar_mass, &b)?;
+    let (ips, error, gradient_error) = projected_ips(sf, model, &map, &q);
+    Ok(Projection {
+        ips,
+        map,
+        rest_box,
+        error,
+        gradient_error,
+    })
+}
+
 /// The bounding box of the model's rest IPs, scene units (the deformations' reference box).
 pub fn ip_box(model: &ReducedModel) -> Aabb {
     let mut lo = Vector3::repeat(f64::INFINITY);
@@ -671,7 +714,7 @@ pub fn ip_box(model: &ReducedModel) -> Aabb {
     Aabb::new(Point3::from(lo), Point3::from(hi))
 }
 
-fn union(a: &Aabb, b: &Aabb) -> Aabb {
+pub(crate) fn union(a: &Aabb, b: &Aabb) -> Aabb {
     Aabb::new(
         Point3::from(a.min.coords.inf(&b.min.coords)),
         Point3::from(a.max.coords.sup(&b.max.coords)),

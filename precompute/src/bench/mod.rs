@@ -1,3 +1,4 @@
-//! Measurement tools: warp fidelity against analytic deformations (`deform-bench`).
+//! Measurement tools: warp and splat fidelity against analytic deformations (`deform-bench`).
 
 pub mod deform_bench;
+pub mod splat_bench;

@@ -6,4 +6,5 @@ mod dynamics;
 mod frequencies;
 mod h5_interop;
 mod mode_shapes;
+mod splat_deform;
 mod splat_reference;

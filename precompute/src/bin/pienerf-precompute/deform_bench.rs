@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use pienerf_precompute::bench::deform_bench::{BenchOptions, Deformation, run};
+use pienerf_precompute::bench::splat_bench;
 use pienerf_runtime::warp::WarpKind;
 
 /// Command-line arguments of `deform-bench`.
@@ -18,7 +19,11 @@ pub struct DeformBenchArgs {
     /// object's bounding box.
     #[arg(long, value_parser = |s: &str| s.parse::<Deformation>())]
     pub deformation: Deformation,
-    /// The warp to score.
+    /// `march`: the volume ray march through the warp; `splat`: the 3DGS splats moved by the
+    /// model and rasterized, against the same splats moved analytically (.ply scenes only).
+    #[arg(long, value_enum, default_value = "march")]
+    pub renderer: Renderer,
+    /// The warp to score (march renderer).
     #[arg(long, default_value = "quadratic", value_parser = |s: &str| s.parse::<WarpKind>())]
     pub warp: WarpKind,
     /// Image width and height in pixels.
@@ -35,6 +40,33 @@ pub struct DeformBenchArgs {
     pub json: bool,
 }
 
+/// Which path `deform-bench` scores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Renderer {
+    Splat,
+    March,
+}
+
+/// Runs `deform-bench --renderer splat` and prints its summary.
+fn run_splat(opts: &BenchOptions, json: bool) -> anyhow::Result<()> {
+    let report = splat_bench::run(opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report.to_json(opts))?);
+    } else {
+        println!(
+            "{}:{} splat: PSNR {:.2} dB, MSE {:.3e} (mean of {} views); {} splats on {} IPs",
+            opts.deformation.name(),
+            opts.deformation.amount(),
+            report.psnr,
+            report.mse,
+            report.views.len(),
+            report.splats,
+            report.bound_ips
+        );
+    }
+    Ok(())
+}
+
 /// Runs `deform-bench` and prints its summary.
 pub fn run_cli(args: &DeformBenchArgs) -> anyhow::Result<()> {
     let opts = BenchOptions {
@@ -47,6 +79,9 @@ pub fn run_cli(args: &DeformBenchArgs) -> anyhow::Result<()> {
         views: args.views,
         images: args.images.clone(),
     };
+    if args.renderer == Renderer::Splat {
+        return run_splat(&opts, args.json);
+    }
     let report = run(&opts)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report.to_json(&opts))?);
