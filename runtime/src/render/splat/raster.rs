@@ -153,7 +153,11 @@ fn shade_tile(
     let (tw, th) = (TILE.min(width - px0), TILE.min(height - py0));
     let mut trans = [1.0f32; TILE * TILE];
     let mut rgb = [[0.0f32; 3]; TILE * TILE];
-    let mut done = 0usize;
+    // Bit lx of `done[ly]`: that pixel has stopped (T < MIN_TRANSMITTANCE); a row span whose
+    // pixels have all stopped is skipped with one test (occluded splats cost almost nothing).
+    let mut done = [0u32; TILE];
+    let full_row = (1u32 << tw) - 1;
+    let mut rows_left = th;
     let cut = CUTOFF_SIGMAS * CUTOFF_SIGMAS;
     for &key in keys {
         let p = &projected[(key & 0xffff_ffff) as usize];
@@ -162,29 +166,43 @@ fn shade_tile(
         let ya = (p.y0 as usize).max(py0) - py0;
         let yb = (p.y1 as usize).min(py0 + th - 1) - py0;
         let [a, b, c] = p.conic;
+        let box_span = span_bits(xa, xb);
+        let (inv_a, b_over_a) = (1.0 / a, b / a);
+        let (disc_y, disc_0) = (b * b - a * c, a * cut);
+        let centre_0 = p.mean[0] - 0.5 - px0 as f32;
         for ly in ya..=yb {
+            if done[ly] & box_span == box_span {
+                continue;
+            }
             let dy = (py0 + ly) as f32 + 0.5 - p.mean[1];
             // The row's chord of the ellipse q ≤ cut, widened by a pixel against rounding;
             // the exact test below decides.
-            let disc = b * b * dy * dy - a * (c * dy * dy - cut);
+            let disc = disc_y * dy * dy + disc_0;
             if disc < 0.0 {
                 continue;
             }
-            let half = disc.sqrt() / a;
-            let centre = p.mean[0] - b * dy / a - 0.5 - px0 as f32;
-            let lo = ((centre - half).floor() as isize).max(xa as isize) as usize;
-            let hi = ((centre + half).ceil() as isize).min(xb as isize);
+            let half = disc.sqrt() * inv_a;
+            let centre = centre_0 - b_over_a * dy;
+            // Truncation toward zero, widened by one pixel each side.
+            let lo = (((centre - half) as isize) - 1).max(xa as isize) as usize;
+            let hi = (((centre + half) as isize) + 1).min(xb as isize);
             if hi < lo as isize {
                 continue;
             }
-            for lx in lo..=hi as usize {
+            let hi = hi as usize;
+            let span = span_bits(lo, hi);
+            if done[ly] & span == span {
+                continue;
+            }
+            let (qy, by) = (c * dy * dy, 2.0 * b * dy);
+            for lx in lo..=hi {
                 let k = ly * TILE + lx;
                 let t = trans[k];
                 if t < MIN_TRANSMITTANCE {
                     continue;
                 }
                 let dx = (px0 + lx) as f32 + 0.5 - p.mean[0];
-                let q = a * dx * dx + 2.0 * b * dx * dy + c * dy * dy;
+                let q = (a * dx + by) * dx + qy;
                 if q > cut {
                     continue;
                 }
@@ -199,11 +217,14 @@ fn shade_tile(
                 let next = t * (1.0 - alpha);
                 trans[k] = next;
                 if next < MIN_TRANSMITTANCE {
-                    done += 1;
+                    done[ly] |= 1 << lx;
+                    if done[ly] == full_row {
+                        rows_left -= 1;
+                    }
                 }
             }
         }
-        if done == tw * th {
+        if rows_left == 0 {
             break;
         }
     }
@@ -218,18 +239,25 @@ fn shade_tile(
     }
 }
 
-/// `eˣ` for x in [−5, 0] (the footprint's range) to a relative error of about 2e-7: x·log₂e is
+/// Bits lo..=hi set (hi < 32).
+#[inline]
+fn span_bits(lo: usize, hi: usize) -> u32 {
+    (((1u64 << (hi + 1)) - 1) as u32) & !((1u32 << lo) - 1)
+}
+
+/// `eˣ` for x in [−5, 0] (the footprint's range; any x ≤ 0 above −87) to a relative error of about 2e-7: x·log₂e is
 /// split into an integer n and f ∈ [−½, ½], 2ᶠ by its degree-6 Taylor polynomial, 2ⁿ through
 /// the exponent bits. Faster than the library `expf`, which dominates the compositing loop.
 #[inline]
 pub fn exp_neg(x: f32) -> f32 {
     let y = x * std::f32::consts::LOG2_E;
-    let n = y.round();
+    // Round half away from zero for y ≤ 0 (a cast, not the library `roundf`).
+    let n = (y - 0.5) as i32 as f32;
     let f = (y - n) * std::f32::consts::LN_2;
     let p = 1.0
         + f * (1.0
             + f * (0.5
                 + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
-    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    let scale = f32::from_bits((((n as i32) + 127).max(0) as u32) << 23);
     p * scale
 }

@@ -70,16 +70,15 @@ pub fn colour(sh: &[[f32; 3]; SH_COEFFS], d: [f32; 3], degree: usize) -> [f32; 3
 }
 
 /// The rotation R of the polar decomposition `F = R U` (F row-major, `det F > 0`), by Newton's
-/// iteration `X ← ½(γX + (γX)⁻ᵀ)` with the determinant scaling γ = |det X|^(−1/3); `None` when
-/// F is singular or the iteration meets a non-finite value.
+/// iteration `X ← ½(X + X⁻ᵀ)` (quadratic convergence; a few steps for the stretches of elastic
+/// objects); `None` when F is singular or the iteration meets a non-finite value.
 pub fn polar_rotation(f: &[f32; 9]) -> Option<[f32; 9]> {
     let mut x = *f;
     for _ in 0..POLAR_ITERATIONS {
-        let (inv_t, det) = inverse_transpose(&x)?;
-        let g = 1.0 / det.abs().cbrt();
+        let inv_t = inverse_transpose(&x)?;
         let mut change = 0.0f32;
         let next: [f32; 9] = std::array::from_fn(|i| {
-            let v = 0.5 * (g * x[i] + inv_t[i] / g);
+            let v = 0.5 * (x[i] + inv_t[i]);
             change += (v - x[i]) * (v - x[i]);
             v
         });
@@ -94,8 +93,8 @@ pub fn polar_rotation(f: &[f32; 9]) -> Option<[f32; 9]> {
     Some(x)
 }
 
-/// `(A⁻ᵀ, det A)` of a row-major 3×3, `None` when singular.
-fn inverse_transpose(a: &[f32; 9]) -> Option<([f32; 9], f32)> {
+/// `A⁻ᵀ` of a row-major 3×3, `None` when singular.
+fn inverse_transpose(a: &[f32; 9]) -> Option<[f32; 9]> {
     // Cofactor matrix C: A⁻ᵀ = C / det.
     let c = [
         a[4] * a[8] - a[5] * a[7],
@@ -109,7 +108,7 @@ fn inverse_transpose(a: &[f32; 9]) -> Option<([f32; 9], f32)> {
         a[0] * a[4] - a[1] * a[3],
     ];
     let det = a[0] * c[0] + a[1] * c[1] + a[2] * c[2];
-    (det.is_finite() && det != 0.0).then(|| (c.map(|v| v / det), det))
+    (det.is_finite() && det != 0.0).then(|| c.map(|v| v / det))
 }
 
 /// `Rᵀ d` for a row-major rotation R.
