@@ -13,6 +13,7 @@ use pienerf_runtime::io::trajectory;
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::render::camera::{self, Camera};
 use pienerf_runtime::render::modes;
+use pienerf_runtime::render::splat::SplatCloud;
 use pienerf_runtime::render::{self, Image, RenderOptions, output};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
@@ -245,15 +246,16 @@ impl Timing {
     }
 }
 
-/// The march renderer's frames; returns the timing and the number of ray samples.
+/// The march renderer's frames of `field` (density multiplier `density_scale`); returns the
+/// timing and the number of ray samples.
 fn march(
     args: &RenderArgs,
     model: &ReducedModel,
+    (field, density_scale): (&dyn RadianceField, f64),
     states: &[State],
     cams: &[Camera],
     sink: &mut Sink,
 ) -> Result<(Timing, usize), Error> {
-    let (field, density_scale) = load_scene(&args.scene)?;
     let deformer = Deformer::new(model);
     let spacing = ip_spacing(model);
     let opts = RenderOptions {
@@ -269,7 +271,7 @@ fn march(
         timing.deform += t.elapsed().as_secs_f64();
         for (v, cam) in cams.iter().enumerate() {
             let t = Instant::now();
-            let (img, stats) = render::render(field.as_ref(), &warp, cam, &opts);
+            let (img, stats) = render::render(field, &warp, cam, &opts);
             timing.shade += t.elapsed().as_secs_f64();
             samples += stats.samples;
             sink.put(f, v, &img)?;
@@ -278,12 +280,30 @@ fn march(
     Ok((timing, samples))
 }
 
-/// The scene's box for orbit cameras: the field's (march) or the splat centres' (splat).
-fn scene_box(args: &RenderArgs, renderer: Renderer) -> Result<Aabb, Error> {
-    Ok(match renderer {
-        Renderer::March => load_scene(&args.scene)?.0.bbox(),
-        Renderer::Splat => crate::render_splat::load(&args.scene)?.bounds(),
-    })
+/// A loaded scene: a field to march, or splats to rasterize.
+enum Scene {
+    Field(Box<dyn RadianceField>, f64),
+    Splats(SplatCloud),
+}
+
+impl Scene {
+    fn load(args: &RenderArgs, renderer: Renderer) -> Result<Self, Error> {
+        Ok(match renderer {
+            Renderer::March => {
+                let (f, s) = load_scene(&args.scene)?;
+                Scene::Field(f, s)
+            }
+            Renderer::Splat => Scene::Splats(crate::render_splat::load(&args.scene)?),
+        })
+    }
+
+    /// The box orbit cameras frame: the field's, or the splat centres'.
+    fn bbox(&self) -> Aabb {
+        match self {
+            Scene::Field(f, _) => f.bbox(),
+            Scene::Splats(c) => c.bounds(),
+        }
+    }
 }
 
 pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
@@ -300,7 +320,8 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     }
     let gif = args.output.extension().and_then(|e| e.to_str()) == Some("gif");
     check_output(&args.output, gif)?;
-    let cams = cameras(args, &scene_box(args, renderer)?, w, h)?;
+    let scene = Scene::load(args, renderer)?;
+    let cams = cameras(args, &scene.bbox(), w, h)?;
     let states = states(args, model)?;
     if !gif {
         std::fs::create_dir_all(&args.output).map_err(|e| Error::io(&args.output, e))?;
@@ -319,9 +340,11 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
         frames: Vec::new(),
         bar,
     };
-    let (timing, samples) = match renderer {
-        Renderer::March => march(args, model, &states, &cams, &mut sink)?,
-        Renderer::Splat => crate::render_splat::frames(args, model, &states, &cams, &mut sink)?,
+    let (timing, samples) = match &scene {
+        Scene::Field(f, s) => march(args, model, (f.as_ref(), *s), &states, &cams, &mut sink)?,
+        Scene::Splats(cloud) => {
+            crate::render_splat::frames(model, cloud, &states, &cams, &mut sink)?
+        }
     };
     sink.finish()?;
     let images = states.len() * cams.len();

@@ -13,23 +13,23 @@ use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, S
 use pienerf_runtime::warp::deformer::Deformer;
 use pienerf_runtime::{Error, ReducedModel};
 
-use crate::render::{RenderArgs, Sink, Timing};
+use crate::render::{Sink, Timing};
 
 /// Reads a 3DGS .ply as the rasterizer's cloud.
 pub fn load(path: &Path) -> Result<SplatCloud, Error> {
     SplatCloud::new(&read_splats(path)?).map_err(|e| Error::invalid(path, e.to_string()))
 }
 
-/// Renders every state from every camera; returns the stage times (no ray samples: 0).
+/// Renders `cloud` for every state from every camera; returns the stage times (no ray
+/// samples: 0).
 pub fn frames(
-    args: &RenderArgs,
     model: &ReducedModel,
+    cloud: &SplatCloud,
     states: &[State],
     cams: &[Camera],
     sink: &mut Sink,
 ) -> Result<(Timing, usize), Error> {
-    let cloud = load(&args.scene)?;
-    let mut binding = SplatBinding::from_model(model, &cloud)?;
+    let mut binding = SplatBinding::from_model(model, cloud)?;
     let deformer = Deformer::new(model);
     let mut renderer = SplatRenderer::new();
     let mut deformed = DeformedSplats::default();
@@ -45,7 +45,7 @@ pub fn frames(
         binding.deform(&deformer, state, &mut deformed)?;
         timing.deform += t.elapsed().as_secs_f64();
         for (v, cam) in cams.iter().enumerate() {
-            let s = renderer.render(&cloud, &deformed, cam, &opts, &mut image);
+            let s = renderer.render(cloud, &deformed, cam, &opts, &mut image);
             timing.project += s.project;
             timing.bin_sort += s.bin_sort;
             timing.shade += s.shade;
