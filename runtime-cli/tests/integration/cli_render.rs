@@ -71,6 +71,19 @@ fn render_writes_pngs_and_a_gif_atomically() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["images"], 2);
+    assert_eq!(v["renderer"], "march");
+    let per = &v["seconds_per_frame"];
+    let sum: f64 = ["deform", "project", "bin_sort", "shade"]
+        .iter()
+        .map(|k| per[k].as_f64().unwrap())
+        .sum();
+    assert!((sum - per["total"].as_f64().unwrap()).abs() < 1e-9, "{per}");
+    assert_eq!(per["bin_sort"], 0.0);
+    let fps = v["frames_per_second"].as_f64().unwrap();
+    assert!(
+        (fps * per["total"].as_f64().unwrap() - 1.0).abs() < 1e-9,
+        "{v}"
+    );
     let mut names: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -172,6 +185,19 @@ fn render_rejects_bad_input_with_one_line_and_exit_2() {
                 &model,
                 "--scene",
                 &grid,
+                "--renderer",
+                "splat",
+                "-o",
+                out,
+            ],
+            "--renderer splat",
+        ),
+        (
+            vec![
+                "render",
+                &model,
+                "--scene",
+                &grid,
                 "--trajectory",
                 "nope.h5",
                 "-o",
@@ -263,4 +289,66 @@ fn render_mode_animates_one_mode_and_all_makes_a_contact_sheet() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains(".png contact sheet"));
+}
+
+/// A 3DGS file of `n` small splats inside the unit cube (degree-0 colour, Inria names).
+fn splat_scene(path: &Path, n: usize) {
+    use pienerf_runtime::io::ply::write::write_ply;
+    use pienerf_runtime::io::ply::{Element, PlyFormat, ScalarType};
+    let names = [
+        "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+        "rot_0", "rot_1", "rot_2", "rot_3",
+    ];
+    let mut vertex = Element::new("vertex", n);
+    for (j, name) in names.iter().enumerate() {
+        let col = (0..n)
+            .map(|i| {
+                let t = (i as f64 + 0.5) / n as f64;
+                match j {
+                    0 => 0.2 + 0.6 * t,
+                    1 => 0.2 + 0.6 * ((7.0 * t) % 1.0),
+                    2 => 0.2 + 0.6 * ((13.0 * t) % 1.0),
+                    3..=5 => -1.0,
+                    6 => 3.0,
+                    7..=9 => (0.05f64).ln(),
+                    10 => 1.0,
+                    _ => 0.0,
+                }
+            })
+            .collect();
+        vertex = vertex.with_scalar(name, ScalarType::F32, col);
+    }
+    write_ply(path, PlyFormat::BinaryLittleEndian, &[], &[vertex]).unwrap();
+}
+
+#[test]
+fn render_draws_a_3dgs_scene_with_the_splat_renderer_by_default() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (model, _) = fixtures(dir.path());
+    let scene = dir.path().join("s.ply");
+    splat_scene(&scene, 200);
+    let out = dir.path().join("frames");
+    let o = runtime(&[
+        "render",
+        &model,
+        "--scene",
+        scene.to_str().unwrap(),
+        "--size",
+        "32",
+        "24",
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["renderer"], "splat");
+    let per = &v["seconds_per_frame"];
+    for k in ["deform", "project", "bin_sort", "shade", "total"] {
+        assert!(per[k].as_f64().unwrap() > 0.0, "{k}: {per}");
+    }
+    assert!(v["frames_per_second"].as_f64().unwrap() > 0.0);
+    let png = std::fs::read(out.join("frame_0000_view_000.png")).unwrap();
+    assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), 32);
 }
