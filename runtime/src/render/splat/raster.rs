@@ -170,8 +170,8 @@ fn shade_tile(
         let (inv_a, b_over_a) = (1.0 / a, b / a);
         let (disc_y, disc_0) = (b * b - a * c, a * cut);
         let centre_0 = p.mean[0] - 0.5 - px0 as f32;
-        for ly in ya..=yb {
-            if done[ly] & box_span == box_span {
+        for (ly, row_done) in done.iter_mut().enumerate().take(yb + 1).skip(ya) {
+            if *row_done & box_span == box_span {
                 continue;
             }
             let dy = (py0 + ly) as f32 + 0.5 - p.mean[1];
@@ -191,7 +191,7 @@ fn shade_tile(
             }
             let hi = hi as usize;
             let span = span_bits(lo, hi);
-            if done[ly] & span == span {
+            if *row_done & span == span {
                 continue;
             }
             let (qy, by) = (c * dy * dy, 2.0 * b * dy);
@@ -217,8 +217,8 @@ fn shade_tile(
                 let next = t * (1.0 - alpha);
                 trans[k] = next;
                 if next < MIN_TRANSMITTANCE {
-                    done[ly] |= 1 << lx;
-                    if done[ly] == full_row {
+                    *row_done |= 1 << lx;
+                    if *row_done == full_row {
                         rows_left -= 1;
                     }
                 }
