@@ -15,6 +15,7 @@ use pienerf_runtime::{Error, ReducedModel};
 
 mod contact_sheet;
 mod render;
+mod render_splat;
 mod view;
 
 #[derive(Parser)]

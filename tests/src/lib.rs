@@ -3,6 +3,7 @@
 pub mod beams;
 pub mod cubature_fixtures;
 pub mod fuzz;
+pub mod spot_splats;
 
 use std::path::PathBuf;
 
@@ -183,4 +184,47 @@ pub fn model_of_basis(
         pienerf_runtime::model::Provenance::default(),
         pienerf_runtime::model::Cubature::default(),
     )
+}
+
+/// Builds a free Spot model (default material) into `dir/spot.h5` with `modes` modes (6 rigid),
+/// `kernels` kernels and IP spacing `ip_spacing` (scene units; `None`: the defaults, about
+/// 30 s); returns its path.
+pub fn build_spot_model(
+    dir: &std::path::Path,
+    modes: usize,
+    kernels: Option<usize>,
+    ip_spacing: Option<f64>,
+) -> PathBuf {
+    build_spot_model_with_pins(dir, modes, kernels, ip_spacing, Vec::new())
+}
+
+/// [`build_spot_model`] with the IPs inside `pins` pinned.
+pub fn build_spot_model_with_pins(
+    dir: &std::path::Path,
+    modes: usize,
+    kernels: Option<usize>,
+    ip_spacing: Option<f64>,
+    pins: Vec<pienerf_precompute::sampling::PinBox>,
+) -> PathBuf {
+    use pienerf_precompute::pipeline::{self, BuildOptions};
+    let out = dir.join("spot.h5");
+    let opts = BuildOptions {
+        scene: spot_obj(),
+        output: out.clone(),
+        modes,
+        kernels: KernelOptions::default(),
+        kernel_count: kernels,
+        ip_spacing,
+        material: Material::default(),
+        pins,
+        basis: Basis::Quadratic,
+        scale: 1.0,
+        command_line: "pienerf-tests".into(),
+        progress: pienerf_precompute::progress::Reporter::none(),
+        modal_derivatives: false,
+        cubature: None,
+        max_memory: None,
+    };
+    pipeline::build(&opts).expect("build Spot");
+    out
 }

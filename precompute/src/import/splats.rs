@@ -130,6 +130,8 @@ mod tests {
             rotation: [1.0, 0.0, 0.0, 0.0],
             opacity_logit: 2.0,
             f_dc: [0.0; 3],
+            sh_degree: 0,
+            sh_rest: [[0.0; 3]; pienerf_runtime::field::gaussians::SH_REST],
         }
     }
 

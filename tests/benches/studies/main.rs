@@ -13,6 +13,7 @@ mod embedding;
 mod fuzz;
 mod mechanics;
 mod reduced;
+mod splat_render;
 mod spot_gaussians;
 mod stages;
 
@@ -96,7 +97,7 @@ const STUDIES: &[Study] = &[
     },
     Study {
         name: "spot_gaussians",
-        about: "generator: write a 40k-splat 3DGS capture of Spot to $SPOT_3DGS",
+        about: "generator: write a 3DGS capture of Spot (SH degree 3) to $SPOT_3DGS, $SPOT_3DGS_SPLATS splats (40k)",
         run: spot_gaussians::spot_gaussians,
     },
     Study {
@@ -110,6 +111,12 @@ const STUDIES: &[Study] = &[
         about: "check: re-read the fuzz findings in $PIENERF_FUZZ_REPLAY three times each, \
                 printing outcome and times",
         run: fuzz::fuzz_replay,
+    },
+    Study {
+        name: "splat_render",
+        about: "timing: splat renderer frames/s by stage, 100k Spot splats, 512², mode 6 \
+                oscillating (RAYON_NUM_THREADS=2)",
+        run: splat_render::splat_render,
     },
 ];
 

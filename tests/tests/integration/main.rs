@@ -10,3 +10,5 @@ mod fuzz_smoke;
 mod h5_interop;
 mod live;
 mod mode_shapes;
+mod splat_deform;
+mod splat_reference;
