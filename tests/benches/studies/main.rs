@@ -9,6 +9,7 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
+mod grid_render;
 mod mechanics;
 mod reduced;
 mod spot_gaussians;
@@ -55,6 +56,12 @@ const STUDIES: &[Study] = &[
         name: "warp_throughput",
         about: "timing: nearest / linear / quadratic warps per second, 14.5k-IP twisted ball",
         run: stages::warp_throughput,
+    },
+    Study {
+        name: "grid_frame_rate",
+        about: "timing: frames/s of the warped Spot grid at 256² and 512², per stage \
+                ($PIENERF_SPOT_MODEL, $PIENERF_SPOT_GRID, [$PIENERF_TRAJECTORY])",
+        run: grid_render::grid_frame_rate,
     },
     Study {
         name: "locking",

@@ -1,0 +1,114 @@
+//! Frame rate of the ray-warped radiance-grid renderer along a deforming trajectory, per stage.
+//!
+//! ```sh
+//! PIENERF_SPOT_MODEL=/abs/spot.pien PIENERF_SPOT_GRID=/abs/spot_grid.h5 \
+//! PIENERF_TRAJECTORY=/abs/traj.h5 RAYON_NUM_THREADS=2 \
+//!     cargo bench -p pienerf-tests --bench studies -- grid_frame_rate
+//! ```
+//!
+//! Without `PIENERF_TRAJECTORY` the frames are one oscillation of mode 6. Each frame is
+//! deformed, warped and rendered from the first orbit camera (as `pienerf-runtime render`
+//! does, without writing images), at 256² and 512², quadratic warp; the whole trajectory is
+//! rendered twice and the second pass is timed.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use pienerf_runtime::ReducedModel;
+use pienerf_runtime::field::RadianceField;
+use pienerf_runtime::io::{grid_h5, model_h5, pack, trajectory};
+use pienerf_runtime::model::state::State;
+use pienerf_runtime::render::{self, RenderOptions, camera, modes};
+use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
+use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
+
+/// Image edges timed, pixels.
+const SIZES: [usize; 2] = [256, 512];
+
+fn env_path(name: &str) -> Option<PathBuf> {
+    std::env::var(name).ok().map(PathBuf::from)
+}
+
+fn read_model(path: &Path) -> ReducedModel {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("pien") => pack::read(path).unwrap(),
+        _ => model_h5::read_model(path).unwrap(),
+    }
+}
+
+fn frames(model: &ReducedModel) -> Vec<State> {
+    match env_path("PIENERF_TRAJECTORY") {
+        Some(p) => trajectory::read(&p).unwrap().states,
+        None => modes::oscillation(
+            model,
+            6,
+            modes::DEFAULT_AMPLITUDE,
+            modes::DEFAULT_FRAMES_PER_CYCLE,
+            1,
+        )
+        .unwrap(),
+    }
+}
+
+/// Seconds per stage summed over one pass of the trajectory.
+#[derive(Default)]
+struct Pass {
+    deform: f64,
+    warp: f64,
+    render: f64,
+    samples: usize,
+}
+
+pub fn grid_frame_rate() {
+    let (Some(model_path), Some(grid_path)) =
+        (env_path("PIENERF_SPOT_MODEL"), env_path("PIENERF_SPOT_GRID"))
+    else {
+        panic!("grid_frame_rate needs PIENERF_SPOT_MODEL and PIENERF_SPOT_GRID");
+    };
+    let model = read_model(&model_path);
+    let grid = grid_h5::read_grid(&grid_path).unwrap();
+    let states = frames(&model);
+    let deformer = Deformer::new(&model);
+    let spacing = ip_spacing(&model);
+    let opts = RenderOptions::for_bounds(&grid.bbox());
+    println!(
+        "{} IPs, grid {:?}, {} frames, {} threads",
+        model.ips.len(),
+        grid.dims,
+        states.len(),
+        rayon::current_num_threads()
+    );
+    for size in SIZES {
+        let cam = camera::orbit(&grid.bbox(), 1, size, size)[0];
+        let mut pass = Pass::default();
+        for _ in 0..2 {
+            pass = Pass::default();
+            for state in &states {
+                let t = Instant::now();
+                let ips = deformer.deform(state).unwrap();
+                pass.deform += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let warp =
+                    Warp::new(&ips, spacing, WarpOptions::with_kind(WarpKind::Quadratic)).unwrap();
+                pass.warp += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                let (img, stats) = render::render(&grid, &warp, &cam, &opts);
+                pass.render += t.elapsed().as_secs_f64();
+                pass.samples += stats.samples;
+                std::hint::black_box(img);
+            }
+        }
+        let n = states.len() as f64;
+        let total = pass.deform + pass.warp + pass.render;
+        println!(
+            "{size}x{size}: {:.2} frames/s ({:.1} ms/frame): deform {:.2} ms, warp build {:.2} ms, \
+             render {:.2} ms; {:.2} M samples/frame",
+            n / total,
+            1e3 * total / n,
+            1e3 * pass.deform / n,
+            1e3 * pass.warp / n,
+            1e3 * pass.render / n,
+            pass.samples as f64 / n / 1e6
+        );
+    }
+}
