@@ -222,6 +222,14 @@ impl RadianceField for RadianceGrid {
         self.stencil(x).map_or([0.0; 3], |s| self.rgb_at(&s))
     }
 
+    /// One trilinear stencil for both (the same values as [`Self::density`], [`Self::rgb`]).
+    fn density_then_rgb(&self, x: &Point3<f64>) -> (f64, Option<[f64; 3]>) {
+        self.stencil(x).map_or((0.0, None), |s| {
+            let sigma = self.density_at(&s);
+            (sigma, (sigma > 0.0).then(|| self.rgb_at(&s)))
+        })
+    }
+
     fn bbox(&self) -> Aabb {
         self.bbox
     }

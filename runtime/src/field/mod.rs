@@ -54,6 +54,14 @@ pub trait RadianceField: Send + Sync {
         None
     }
 
+    /// σ(x) and, where σ(x) > 0, the colour c(x): what a renderer needs of one sample, in one
+    /// lookup where the field can share the work (the default asks [`Self::density`], then
+    /// [`Self::rgb`] only where σ > 0).
+    fn density_then_rgb(&self, x: &Point3<f64>) -> (f64, Option<[f64; 3]>) {
+        let sigma = self.density(x);
+        (sigma, (sigma > 0.0).then(|| self.rgb(x)))
+    }
+
     /// Bounding box of the region where the density may be non-zero.
     fn bbox(&self) -> Aabb;
 

@@ -128,11 +128,12 @@ impl CellLayout {
     pub fn flat_of(&self, x: [f64; 3]) -> Option<usize> {
         let mut flat = 0;
         for a in (0..3).rev() {
-            let c = ((x[a] - self.origin[a]) / self.cell).floor();
-            if !(c >= 0.0 && c < self.dims[a] as f64) {
+            // For u ≥ 0 truncation is ⌊u⌋, and `u < dims` is `⌊u⌋ < dims`: no libm call.
+            let u = (x[a] - self.origin[a]) / self.cell;
+            if !(u >= 0.0 && u < self.dims[a] as f64) {
                 return None;
             }
-            flat = flat * self.dims[a] + c as usize;
+            flat = flat * self.dims[a] + u as usize;
         }
         Some(flat)
     }

@@ -37,6 +37,12 @@ pub trait RestMap: Sync {
     fn to_rest(&self, x: &Point3<f64>) -> Option<Point3<f64>>;
     /// A box outside which every sample is empty.
     fn bounds(&self) -> Aabb;
+    /// A distance s ≥ 0 such that every point `x + u·d`, `0 ≤ u < s`, is empty (`d` a unit
+    /// vector), for empty-space skipping; 0 (the default) when the map cannot tell cheaply.
+    fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        let _ = (x, d);
+        0.0
+    }
 }
 
 /// The undeformed render: every point is its own rest point, inside `bounds`.
@@ -58,6 +64,9 @@ impl RestMap for Warp {
     }
     fn bounds(&self) -> Aabb {
         Warp::bounds(self)
+    }
+    fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        Warp::empty_run(self, x, d)
     }
 }
 
@@ -160,43 +169,70 @@ pub fn psnr(mse: f64) -> f64 {
     -10.0 * mse.log10()
 }
 
-/// Counts of one render.
+/// Counts and time of one render.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RenderStats {
-    /// Samples inside the map's bounds (each one [`RestMap::to_rest`] call).
+    /// Samples inside the map's bounds that were looked up (each one [`RestMap::to_rest`] call).
     pub samples: usize,
     /// Samples the map explained.
     pub explained: usize,
+    /// Lattice samples inside the bounds skipped as empty ([`RestMap::empty_run`]).
+    pub skipped: usize,
+    /// Wall-clock seconds of the render (the march: every ray, sampled and shaded).
+    pub seconds: f64,
 }
 
-/// Renders `field` through `map` from `camera` (parallel over rows).
+impl RenderStats {
+    fn add(&mut self, other: &RenderStats) {
+        self.samples += other.samples;
+        self.explained += other.explained;
+        self.skipped += other.skipped;
+    }
+}
+
+/// Edge of the square pixel tiles that are the renderer's parallel tasks (rays of a tile stay
+/// close in space, so their cell lists and field voxels stay in cache).
+pub const TILE: usize = 8;
+
+/// Renders `field` through `map` from `camera` (parallel over [`TILE`]² pixel tiles).
 pub fn render(
     field: &dyn RadianceField,
     map: &dyn RestMap,
     camera: &Camera,
     opts: &RenderOptions,
 ) -> (Image, RenderStats) {
+    let start = std::time::Instant::now();
     let (w, h) = (camera.width, camera.height);
     let bounds = map.bounds();
-    let rows: Vec<(Vec<f32>, RenderStats)> = (0..h)
+    let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+    let tiles: Vec<(Vec<[f32; 3]>, RenderStats)> = (0..tiles_x * tiles_y)
         .into_par_iter()
-        .map(|j| {
-            let mut row = Vec::with_capacity(w * 3);
+        .map(|t| {
+            let (i0, j0) = ((t % tiles_x) * TILE, (t / tiles_x) * TILE);
+            let mut px = Vec::with_capacity(TILE * TILE);
             let mut stats = RenderStats::default();
-            for i in 0..w {
-                let (o, d) = camera.ray(i, j);
-                row.extend(march(field, map, &bounds, o, d, opts, &mut stats).map(|v| v as f32));
+            for j in j0..(j0 + TILE).min(h) {
+                for i in i0..(i0 + TILE).min(w) {
+                    let (o, d) = camera.ray(i, j);
+                    let c = march(field, map, &bounds, o, d, opts, &mut stats);
+                    px.push(c.map(|v| v as f32));
+                }
             }
-            (row, stats)
+            (px, stats)
         })
         .collect();
     let mut stats = RenderStats::default();
-    let mut rgb = Vec::with_capacity(w * h * 3);
-    for (row, s) in rows {
-        rgb.extend(row);
-        stats.samples += s.samples;
-        stats.explained += s.explained;
+    let mut rgb = vec![0.0f32; w * h * 3];
+    for (t, (px, s)) in tiles.iter().enumerate() {
+        let (i0, j0) = ((t % tiles_x) * TILE, (t / tiles_x) * TILE);
+        let tw = (i0 + TILE).min(w) - i0;
+        for (n, c) in px.iter().enumerate() {
+            let (i, j) = (i0 + n % tw, j0 + n / tw);
+            rgb[(j * w + i) * 3..(j * w + i) * 3 + 3].copy_from_slice(c);
+        }
+        stats.add(s);
     }
+    stats.seconds = start.elapsed().as_secs_f64();
     (
         Image {
             width: w,
@@ -207,7 +243,8 @@ pub fn render(
     )
 }
 
-/// Colour of one ray (see the module documentation).
+/// Colour of one ray (see the module documentation). Runs of samples that the map reports
+/// empty ([`RestMap::empty_run`]) are stepped over; the others are composited in order.
 fn march(
     field: &dyn RadianceField,
     map: &dyn RestMap,
@@ -221,24 +258,42 @@ fn march(
     let mut t_rem = 1.0;
     if let Some((t0, t1)) = slab(bounds, &o, &d) {
         let first = (t0 / opts.step - 0.5).ceil().max(0.0) as u64;
+        let last = (t1 / opts.step - 0.5).floor();
         let mut i = first;
+        // Only after an unexplained sample can an empty run begin.
+        let mut probe = true;
         loop {
             let t = (i as f64 + 0.5) * opts.step;
             if t > t1 || t_rem < opts.min_transmittance {
                 break;
             }
+            let x = o + t * d;
+            let run = if probe { map.empty_run(&x, &d) } else { 0.0 };
+            if run > 0.0 {
+                // The first lattice sample at or beyond t + run.
+                let next = ((t + run) / opts.step - 0.5)
+                    .ceil()
+                    .min(last + 1.0)
+                    .max(i as f64 + 1.0);
+                stats.skipped += (next as u64 - i) as usize;
+                i = next as u64;
+                continue;
+            }
             i += 1;
             stats.samples += 1;
-            let Some(rest) = map.to_rest(&(o + t * d)) else {
+            let rest = map.to_rest(&x);
+            probe = rest.is_none();
+            let Some(rest) = rest else {
                 continue;
             };
             stats.explained += 1;
-            let sigma = field.density(&rest) * opts.density_scale;
+            let (density, rgb) = field.density_then_rgb(&rest);
+            let sigma = density * opts.density_scale;
             if sigma <= 0.0 {
                 continue;
             }
             let alpha = 1.0 - (-sigma * opts.step).exp();
-            let c = field.rgb(&rest);
+            let c = rgb.unwrap_or_else(|| field.rgb(&rest));
             let weight = t_rem * alpha;
             (0..3).for_each(|k| colour[k] += weight * c[k]);
             t_rem *= 1.0 - alpha;

@@ -54,37 +54,57 @@ impl WarpIp {
         std::array::from_fn(|c| (0..3).map(|j| self.f_inv[3 * c + j] as f64 * d[j]).sum())
     }
 
+    /// `(∇F·q)[c][j] = Σ_l ∇F[c][j][l] q_l` (symmetrised ∇F), shared by g and J.
+    #[inline]
+    fn grad_f_times(&self, q: [f64; 3]) -> [[f64; 3]; 3] {
+        std::array::from_fn(|c| {
+            std::array::from_fn(|j| {
+                let s = &self.grad_f[9 * c + 3 * j..9 * c + 3 * j + 3];
+                (0..3).map(|l| s[l] as f64 * q[l]).sum()
+            })
+        })
+    }
+
+    /// `g(q) = F q + ½ (∇F·q) q − d` from `sq = ∇F·q`.
+    #[inline]
+    fn residual(&self, q: [f64; 3], d: [f64; 3], sq: &[[f64; 3]; 3]) -> [f64; 3] {
+        std::array::from_fn(|c| {
+            let mut gc = -d[c];
+            for j in 0..3 {
+                gc += (self.f[3 * c + j] as f64 + 0.5 * sq[c][j]) * q[j];
+            }
+            gc
+        })
+    }
+
+    /// `J[c][m] = F[c][m] + (∇F·q)[c][m]` from `sq = ∇F·q`.
+    #[inline]
+    fn jacobian(&self, sq: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+        std::array::from_fn(|c| std::array::from_fn(|j| self.f[3 * c + j] as f64 + sq[c][j]))
+    }
+
     /// `g(q) = F q + ½ (∇F·q) q − d` and its Jacobian `J[c][m]` (see the module docs).
+    #[cfg(test)]
     pub(super) fn residual_and_jacobian(
         &self,
         q: [f64; 3],
         d: [f64; 3],
     ) -> ([f64; 3], [[f64; 3]; 3]) {
-        let mut g = [0.0; 3];
-        let mut jac = [[0.0; 3]; 3];
-        for c in 0..3 {
-            let mut gc = -d[c];
-            for j in 0..3 {
-                let s = &self.grad_f[9 * c + 3 * j..9 * c + 3 * j + 3];
-                let sq: f64 = (0..3).map(|l| s[l] as f64 * q[l]).sum();
-                let fcj = self.f[3 * c + j] as f64;
-                gc += (fcj + 0.5 * sq) * q[j];
-                jac[c][j] = fcj + sq;
-            }
-            g[c] = gc;
-        }
-        (g, jac)
+        let sq = self.grad_f_times(q);
+        (self.residual(q, d, &sq), self.jacobian(&sq))
     }
 
     /// Newton from the linear solution; `None` when it does not converge (see the fallback).
+    /// The Jacobian is formed only for the steps taken.
     pub(super) fn quadratic(&self, d: [f64; 3], tol: f64, iterations: usize) -> Option<[f64; 3]> {
         let mut q = self.linear(d);
         for _ in 0..=iterations {
-            let (g, jac) = self.residual_and_jacobian(q, d);
+            let sq = self.grad_f_times(q);
+            let g = self.residual(q, d, &sq);
             if norm(g) <= tol {
                 return Some(q);
             }
-            let step = solve3(&jac, g)?;
+            let step = solve3(&self.jacobian(&sq), g)?;
             (0..3).for_each(|c| q[c] -= step[c]);
             if !q.iter().all(|v| v.is_finite()) {
                 return None;

@@ -46,7 +46,7 @@ pub mod testing;
 #[cfg(test)]
 mod tests;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -197,7 +197,7 @@ impl Warp {
             .collect();
         let hash = SpatialHash::build(ips, radii)?;
         let radius = hash.radius.iter().copied().fold(0.0, f64::max);
-        let layout = hash.grid.layout();
+        let layout = &hash.layout;
         let bounds = Aabb::new(Point3::from(layout.origin()), Point3::from(layout.upper()));
         Ok(Warp {
             options,
@@ -249,10 +249,27 @@ impl Warp {
         })
     }
 
-    /// How many IPs a warp of `x` scans: the candidate list of its cell in the spatial hash (0
-    /// outside it). The scan dominates a warp's cost, so this is its cost measure for profiling.
+    /// How many IPs a warp of `x` reads from the candidate list of its cell, which it leaves
+    /// early once no later IP can be nearer (0 outside the grid): the scan's cost measure for
+    /// profiling. [`Warp::list_length`] is the whole list.
     pub fn candidate_count(&self, x: &Point3<f64>) -> usize {
-        self.hash.candidate_count([x.x, x.y, x.z])
+        self.hash
+            .candidate_count([x.x, x.y, x.z], self.options.neighbours)
+            .0
+    }
+
+    /// The length of the candidate list of `x`'s cell (0 outside the grid).
+    pub fn list_length(&self, x: &Point3<f64>) -> usize {
+        self.hash
+            .candidate_count([x.x, x.y, x.z], self.options.neighbours)
+            .1
+    }
+
+    /// A distance s ≥ 0 such that every point `x + u·d`, `0 ≤ u < s`, is empty (`d` a unit
+    /// vector): the run of empty occupancy blocks (module `search`) from x's block on, 0 when
+    /// x's block holds candidates, infinite when the run leaves the grid.
+    pub fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        self.hash.empty_run([x.x, x.y, x.z], [d.x, d.y, d.z])
     }
 
     /// Warps many points (sequentially; parallelise over batches).

@@ -1,21 +1,45 @@
-//! The warp's candidate search: the deformed IPs' search balls in a [`CellGrid`], rebuilt
-//! per frame, and the selection of the nearest IPs that explain a sample.
+//! The warp's candidate search: per cell of a uniform grid over the deformed IPs, a short
+//! list of the IPs that can be among a sample's nearest, rebuilt per frame; the selection of
+//! the nearest IPs that explain a sample; and the coarse occupancy of the grid that lets a
+//! ray skip empty space.
+//!
+//! # Sorted cell lists with early exit
+//! A query at p needs the (up to) k IPs nearest to p among those with `|p − x_j| < r_j`, ties
+//! going to the lower IP index: the k smallest `(d², j)` pairs, whatever order they are met
+//! in. Cell c lists every IP whose ball reaches the cell (as [`CellGrid::from_balls`] lists
+//! them), sorted by `b_j = max(|x_j − centre_c| − e − m, 0)²`, a lower bound on `|p − x_j|²`
+//! for every p in the cell (e the cell's half-diagonal, m a margin of [`BOUND_MARGIN`] cell
+//! edges, far above the f32 rounding of the scan). Once k IPs are found the scan stops at the
+//! first `b_j` above the k-th squared distance: every later IP is farther. The result is
+//! exactly that of a scan of the whole list; most queries read a third of it.
+//!
+//! # Occupancy
+//! Blocks of [`BLOCK_CELLS`]³ cells, aligned with the grid: a block is empty when every cell
+//! in it has an empty list, so every sample in it is empty (no IP explains it).
+//!
+//! [`CellGrid::from_balls`]: crate::math::cell_grid::CellGrid::from_balls
 
 use rayon::prelude::*;
 
 use super::deformer::DeformedIp;
 use super::local_map::WarpIp;
 use super::{MAX_HASH_CELLS, MAX_NEIGHBOURS};
-use crate::error::Result;
-use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box};
+use crate::error::{Error, Result};
+use crate::math::cell_grid::{CellLayout, bounding_box};
 
-/// Cells per search radius along each axis: smaller cells give shorter candidate lists (a
-/// query scans the IPs within R of its cell, ≈ (1/n + 2)³·(π/6)… of the R-ball's volume) but
-/// list each IP in more cells (≈ (2n + 1)³ at most).
+/// Cells per search radius along each axis: smaller cells give shorter lists but list each IP
+/// in more cells before pruning (≈ (2n + 1)³ at most), which the per-frame build pays.
 const CELLS_PER_RADIUS: f64 = 2.0;
+/// Cells per occupancy block along each axis.
+pub(super) const BLOCK_CELLS: usize = 4;
+/// Margin of the distance bounds, in cell edges (see the module documentation).
+const BOUND_MARGIN: f64 = 1e-4;
+/// Grid z-layers per parallel build task.
+const LAYERS_PER_TASK: usize = 2;
 
 /// One entry of a cell's candidate list: an IP's deformed position and radius (copied, so
-/// that a query streams one contiguous list) and its index into the IP array.
+/// that a query streams one contiguous list), its index into the IP array and its distance
+/// bound in this cell.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C)]
 struct Candidate {
@@ -23,22 +47,30 @@ struct Candidate {
     index: u32,
     /// The IP's own squared search radius `r_k²`.
     radius2: f32,
+    /// Lower bound on the squared distance from any point of the cell to the IP.
+    bound: f32,
 }
 
-/// Uniform grid over the deformed IPs ([`CellGrid`] from their search balls). Cell c lists
-/// every IP k whose own radius `r_k` reaches some point of the cell; `candidates` holds, per
-/// grid entry, that IP's position and radius, so a query scans one contiguous list.
+/// The per-frame search structure (see the module documentation).
 #[derive(Clone, Debug)]
 pub(super) struct SpatialHash {
-    pub(super) grid: CellGrid,
-    /// One per entry of `grid.items()`, in the same order.
+    pub(super) layout: CellLayout,
+    /// Candidates of cell c: `candidates[start[c]..start[c + 1]]`. `[cells + 1]`.
+    start: Vec<u32>,
     candidates: Vec<Candidate>,
+    /// Block counts along x, y, z (`⌈dims / BLOCK_CELLS⌉`).
+    block_dims: [usize; 3],
+    /// `[bz][by][bx]`: whether any cell of the block has candidates.
+    occupied: Vec<bool>,
     /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
     pub(super) position: Vec<[f32; 3]>,
     /// Per-IP deformed-space radii `r_k`, scene units.
     pub(super) radius: Vec<f64>,
     pub(super) ips: Vec<WarpIp>,
 }
+
+/// The cells (per axis, inclusive) that IP k's ball may reach.
+type CellBox = [[usize; 2]; 3];
 
 impl SpatialHash {
     /// `radius[k]` is IP k's deformed-space radius; the cells are sized by the largest
@@ -52,53 +84,116 @@ impl SpatialHash {
             .map(|p| (p.map(|v| v - radius), p.map(|v| v + radius)));
         let (lo, hi) = bounding_box(balls).unwrap_or_default();
         let layout = CellLayout::new(lo, hi, radius / CELLS_PER_RADIUS, MAX_HASH_CELLS);
-        let grid = CellGrid::from_balls(layout, &centres, &radii)?;
-        let candidates = grid
-            .items()
+        let boxes: Vec<Option<CellBox>> = centres
             .iter()
-            .map(|&k| Candidate {
-                position: ips[k as usize].position,
-                index: k,
-                radius2: (radii[k as usize] * radii[k as usize]) as f32,
+            .zip(&radii)
+            .map(|(p, &r)| {
+                let range = layout.overlapping(p.map(|v| v - r), p.map(|v| v + r))?;
+                Some(range.map(|r| [*r.start(), *r.end()]))
             })
             .collect();
+        let builder = ListBuilder {
+            layout: &layout,
+            centres: &centres,
+            radii: &radii,
+            boxes: &boxes,
+        };
+        let [nx, ny, nz] = layout.dims();
+        let tasks: Vec<std::ops::Range<usize>> = (0..nz.div_ceil(LAYERS_PER_TASK))
+            .map(|t| t * LAYERS_PER_TASK..((t + 1) * LAYERS_PER_TASK).min(nz))
+            .collect();
+        // Counting pass, then one prefix sum over every cell.
+        let counts: Vec<Vec<u32>> = tasks.par_iter().map(|zs| builder.count(zs)).collect();
+        let mut start = Vec::with_capacity(nx * ny * nz + 1);
+        let mut total = 0u64;
+        start.push(0u32);
+        for &c in counts.iter().flatten() {
+            total += c as u64;
+            start.push(total.min(u32::MAX as u64) as u32);
+        }
+        if total > u32::MAX as u64 || ips.len() > u32::MAX as usize {
+            return Err(Error::Other(format!(
+                "warp: {} IPs with {total} candidate entries exceed u32 ids",
+                ips.len()
+            )));
+        }
+        // Filling pass: each task writes its own slice of the one array.
+        let mut candidates = vec![Candidate::default(); total as usize];
+        let mut slices = Vec::with_capacity(tasks.len());
+        let mut rest = candidates.as_mut_slice();
+        for zs in &tasks {
+            let len = (start[zs.end * nx * ny] - start[zs.start * nx * ny]) as usize;
+            let (head, tail) = rest.split_at_mut(len);
+            slices.push(head);
+            rest = tail;
+        }
+        tasks
+            .par_iter()
+            .zip(slices)
+            .for_each(|(zs, out)| builder.fill(zs, &start[zs.start * nx * ny..], out));
+        let (block_dims, occupied) = occupancy(&layout, &start);
         Ok(SpatialHash {
-            grid,
+            layout,
+            start,
             candidates,
+            block_dims,
+            occupied,
             position: ips.iter().map(|ip| ip.position).collect(),
             radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),
         })
     }
 
-    /// The length of the candidate list that a query at `p` scans (0 outside the grid).
-    pub(super) fn candidate_count(&self, p: [f64; 3]) -> usize {
-        self.grid
-            .layout()
-            .flat_of(p)
-            .map_or(0, |c| self.grid.entries(c).len())
+    /// The candidate list of cell `flat`.
+    #[inline]
+    fn list(&self, flat: usize) -> &[Candidate] {
+        &self.candidates[self.start[flat] as usize..self.start[flat + 1] as usize]
+    }
+
+    /// How many list entries a query at `p` for `k` IPs reads, and the length of the list
+    /// (0 and 0 outside the grid).
+    pub(super) fn candidate_count(&self, p: [f64; 3], k: usize) -> (usize, usize) {
+        let mut out = [(0, 0.0); MAX_NEIGHBOURS];
+        let read = self.scan(p, k, &mut out).1;
+        (
+            read,
+            self.layout.flat_of(p).map_or(0, |c| self.list(c).len()),
+        )
     }
 
     /// The (up to) `k` IPs nearest to `p` strictly within their own radius, nearest first, as
     /// (index into `ips`, squared distance); returns how many were found.
+    #[inline]
     pub(super) fn nearest(&self, p: [f64; 3], k: usize, out: &mut [(u32, f64); 3]) -> usize {
-        let Some(c) = self.grid.layout().flat_of(p) else {
-            return 0;
+        self.scan(p, k, out).0
+    }
+
+    /// [`Self::nearest`], also returning how many list entries were read.
+    #[inline]
+    fn scan(&self, p: [f64; 3], k: usize, out: &mut [(u32, f64); 3]) -> (usize, usize) {
+        let Some(c) = self.layout.flat_of(p) else {
+            return (0, 0);
         };
-        let list = &self.candidates[self.grid.entries(c)];
+        let list = self.list(c);
         // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
         let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
-        let mut worst = f32::INFINITY;
+        let (mut worst, mut worst_index) = (f32::INFINITY, u32::MAX);
         let pf = p.map(|v| v as f32);
-        for cand in list {
+        let mut read = list.len();
+        for (n, cand) in list.iter().enumerate() {
+            if cand.bound > worst {
+                read = n;
+                break;
+            }
             let q = cand.position;
             let (dx, dy, dz) = (pf[0] - q[0], pf[1] - q[1], pf[2] - q[2]);
             let d2 = dx * dx + dy * dy + dz * dz;
-            if d2 < worst && d2 < cand.radius2 {
+            let better = d2 < worst || (d2 == worst && cand.index < worst_index);
+            if better && d2 < cand.radius2 {
                 insert_sorted(&mut best, &mut found, k, (cand.index, d2));
                 if found == k {
-                    worst = best[k - 1].1;
+                    (worst_index, worst) = best[k - 1];
                 }
             }
         }
@@ -106,11 +201,173 @@ impl SpatialHash {
             let q = self.position[i as usize];
             *o = (i, (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum());
         }
-        found
+        (found, read)
+    }
+
+    /// A distance s ≥ 0 along the unit direction `d` from `p` such that no IP explains any
+    /// point `p + u·d`, `0 ≤ u < s`: the run of empty occupancy blocks from p's block on (0
+    /// when p's block is occupied or p is outside the grid; infinite when the run leaves the
+    /// grid).
+    pub(super) fn empty_run(&self, p: [f64; 3], d: [f64; 3]) -> f64 {
+        let cell = self.layout.cell();
+        let margin = 1e-6 * cell;
+        let edge = BLOCK_CELLS as f64 * cell;
+        let origin = self.layout.origin();
+        let (mut s, mut safe) = (0.0, 0.0);
+        loop {
+            let y: [f64; 3] = std::array::from_fn(|a| p[a] + s * d[a]);
+            let Some(b) = self.block_of(y) else {
+                // Outside the (convex) grid: beyond the start nothing is explained.
+                return if s == 0.0 { 0.0 } else { f64::INFINITY };
+            };
+            if self.occupied[(b[2] * self.block_dims[1] + b[1]) * self.block_dims[0] + b[0]] {
+                return safe;
+            }
+            let exit = (0..3)
+                .filter(|&a| d[a] != 0.0)
+                .map(|a| {
+                    let lo = origin[a] + b[a] as f64 * edge;
+                    let face = if d[a] > 0.0 { lo + edge } else { lo };
+                    (face - y[a]) / d[a]
+                })
+                .fold(f64::INFINITY, f64::min)
+                .max(0.0);
+            safe = (s + exit - margin).max(safe);
+            s += exit + margin;
+        }
+    }
+
+    /// Block coordinates of p (through its cell, as [`CellLayout::flat_of`] finds it).
+    #[inline]
+    fn block_of(&self, p: [f64; 3]) -> Option<[usize; 3]> {
+        let (origin, cell, dims) = (self.layout.origin(), self.layout.cell(), self.layout.dims());
+        let mut b = [0; 3];
+        for a in 0..3 {
+            let u = (p[a] - origin[a]) / cell;
+            if !(u >= 0.0 && u < dims[a] as f64) {
+                return None;
+            }
+            b[a] = u as usize / BLOCK_CELLS;
+        }
+        Some(b)
     }
 }
 
-/// Inserts `item` into the first `found` sorted entries of `out`, keeping at most `k`.
+/// Builds the sorted lists of a range of grid z-layers.
+struct ListBuilder<'a> {
+    layout: &'a CellLayout,
+    centres: &'a [[f64; 3]],
+    radii: &'a [f64],
+    boxes: &'a [Option<CellBox>],
+}
+
+impl ListBuilder<'_> {
+    /// Calls `visit(local cell, k)` for every cell of layers `zs` that IP k's ball reaches
+    /// (strictly: distance² from the centre to the cell's box below r²), IPs ascending.
+    fn cover(&self, zs: &std::ops::Range<usize>, mut visit: impl FnMut(usize, u32)) {
+        let [nx, ny, _] = self.layout.dims();
+        let (origin, size) = (self.layout.origin(), self.layout.cell());
+        let gap2 = |a: usize, p: f64, i: usize| {
+            let lo = origin[a] + i as f64 * size;
+            let gap = (lo - p).max(p - lo - size).max(0.0);
+            gap * gap
+        };
+        for (k, b) in self.boxes.iter().enumerate() {
+            let Some(b) = b else { continue };
+            let (z0, z1) = (b[2][0].max(zs.start), b[2][1].min(zs.end - 1));
+            if z0 > z1 {
+                continue;
+            }
+            let r2 = self.radii[k] * self.radii[k];
+            let p = self.centres[k];
+            for z in z0..=z1 {
+                let gz = gap2(2, p[2], z);
+                for y in b[1][0]..=b[1][1] {
+                    let gyz = gap2(1, p[1], y) + gz;
+                    if gyz >= r2 {
+                        continue;
+                    }
+                    let row = ((z - zs.start) * ny + y) * nx;
+                    for x in b[0][0]..=b[0][1] {
+                        if gap2(0, p[0], x) + gyz < r2 {
+                            visit(row + x, k as u32);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// List lengths of the cells of layers `zs` (x fastest).
+    fn count(&self, zs: &std::ops::Range<usize>) -> Vec<u32> {
+        let [nx, ny, _] = self.layout.dims();
+        let mut count = vec![0u32; nx * ny * zs.len()];
+        self.cover(zs, |c, _| count[c] += 1);
+        count
+    }
+
+    /// Fills the lists of layers `zs` into `out`, given `start` from their first cell on
+    /// (global offsets), and sorts each by its bound.
+    fn fill(&self, zs: &std::ops::Range<usize>, start: &[u32], out: &mut [Candidate]) {
+        let [nx, ny, _] = self.layout.dims();
+        let base = start[0];
+        let mut next: Vec<u32> = start[..nx * ny * zs.len()]
+            .iter()
+            .map(|&s| s - base)
+            .collect();
+        self.cover(zs, |c, k| {
+            let cell = [c % nx, (c / nx) % ny, zs.start + c / (nx * ny)];
+            out[next[c] as usize] = self.candidate(cell, k);
+            next[c] += 1;
+        });
+        for c in 0..nx * ny * zs.len() {
+            let list = &mut out[(start[c] - base) as usize..(start[c + 1] - base) as usize];
+            list.sort_unstable_by(|a, b| a.bound.total_cmp(&b.bound));
+        }
+    }
+
+    /// IP k's entry in cell `cell`'s list.
+    fn candidate(&self, cell: [usize; 3], k: u32) -> Candidate {
+        let size = self.layout.cell();
+        let origin = self.layout.origin();
+        let p = self.centres[k as usize];
+        let centre: [f64; 3] = std::array::from_fn(|a| origin[a] + (cell[a] as f64 + 0.5) * size);
+        let dc = (0..3)
+            .map(|a| (p[a] - centre[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let gap = (dc - 0.5 * 3f64.sqrt() * size - BOUND_MARGIN * size).max(0.0);
+        let r = self.radii[k as usize];
+        Candidate {
+            position: p.map(|v| v as f32),
+            index: k,
+            radius2: (r * r) as f32,
+            bound: (gap * gap) as f32,
+        }
+    }
+}
+
+/// Block counts and per-block occupancy of the lists `start` (CSR over `layout`'s cells).
+fn occupancy(layout: &CellLayout, start: &[u32]) -> ([usize; 3], Vec<bool>) {
+    let dims = layout.dims();
+    let block_dims = dims.map(|n| n.div_ceil(BLOCK_CELLS));
+    let mut occupied = vec![false; block_dims.iter().product()];
+    for z in 0..dims[2] {
+        for y in 0..dims[1] {
+            let row = (z * dims[1] + y) * dims[0];
+            let b_row = ((z / BLOCK_CELLS) * block_dims[1] + y / BLOCK_CELLS) * block_dims[0];
+            for x in 0..dims[0] {
+                if start[row + x + 1] > start[row + x] {
+                    occupied[b_row + x / BLOCK_CELLS] = true;
+                }
+            }
+        }
+    }
+    (block_dims, occupied)
+}
+
+/// Inserts `item` into the first `found` entries of `out`, sorted by (distance, index),
+/// keeping at most `k`.
 fn insert_sorted<T: PartialOrd + Copy>(
     out: &mut [(u32, T); MAX_NEIGHBOURS],
     found: &mut usize,
@@ -121,7 +378,7 @@ fn insert_sorted<T: PartialOrd + Copy>(
     if *found < k {
         *found += 1;
     }
-    while i > 0 && out[i - 1].1 > item.1 {
+    while i > 0 && (out[i - 1].1 > item.1 || (out[i - 1].1 == item.1 && out[i - 1].0 > item.0)) {
         out[i] = out[i - 1];
         i -= 1;
     }

@@ -243,3 +243,92 @@ fn warp_options_are_validated() {
     assert_eq!("linear".parse::<WarpKind>(), Ok(WarpKind::Linear));
     assert!("cubic".parse::<WarpKind>().is_err());
 }
+
+/// The f32 selection of the unpruned scan: the `k` nearest IPs with `d² < r²`, ties to the
+/// lower index, over every IP.
+fn brute_force_selection(warp: &Warp, p: [f64; 3], k: usize) -> Vec<u32> {
+    let pf = p.map(|v| v as f32);
+    let mut all: Vec<(f32, u32)> = warp
+        .hash
+        .position
+        .iter()
+        .zip(&warp.hash.radius)
+        .enumerate()
+        .filter_map(|(i, (q, &r))| {
+            let d2: f32 = (0..3).map(|a| (pf[a] - q[a]) * (pf[a] - q[a])).sum();
+            (d2 < (r * r) as f32).then_some((d2, i as u32))
+        })
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    all.iter().take(k).map(|v| v.1).collect()
+}
+
+#[test]
+fn early_exit_selects_exactly_what_a_full_scan_selects() {
+    let h = 0.08;
+    let pts = ball_lattice(h);
+    for (map, name) in [(twist(1.0), "twist"), (twist(0.0), "rest")] {
+        let ips = deformed_ips(&pts, &map);
+        for k in 1..=MAX_NEIGHBOURS {
+            let opts = WarpOptions {
+                neighbours: k,
+                ..WarpOptions::default()
+            };
+            let warp = Warp::new(&ips, h, opts).unwrap();
+            let (mut read, mut listed) = (0, 0);
+            for i in 0..4000 {
+                let t = i as f64;
+                let p = [
+                    2.2 * (t * 0.618_034).fract() - 1.1,
+                    2.2 * (t * 0.414_214).fract() - 1.1,
+                    2.2 * (t * 0.732_051).fract() - 1.1,
+                ];
+                let mut near = [(0u32, 0.0); 3];
+                let n = warp.hash.nearest(p, k, &mut near);
+                let got: Vec<u32> = near[..n].iter().map(|v| v.0).collect();
+                assert_eq!(
+                    got,
+                    brute_force_selection(&warp, p, k),
+                    "{name}, k {k}, {p:?}"
+                );
+                read += warp.candidate_count(&Point3::from(p));
+                listed += warp.list_length(&Point3::from(p));
+            }
+            assert!(
+                4 * read < 3 * listed,
+                "{name}, k {k}: read {read} of {listed} entries"
+            );
+        }
+    }
+}
+
+#[test]
+fn empty_runs_cover_only_unexplained_points() {
+    let h = 0.08;
+    let ips = deformed_ips(&ball_lattice(h), &twist(1.0));
+    let warp = Warp::new(&ips, h, WarpOptions::default()).unwrap();
+    let b = warp.bounds();
+    let mut skipped = 0.0;
+    for i in 0..300 {
+        let t = i as f64;
+        let o = Point3::new(
+            b.min.x + (b.max.x - b.min.x) * (t * 0.618_034).fract(),
+            b.min.y + (b.max.y - b.min.y) * (t * 0.414_214).fract(),
+            b.min.z,
+        );
+        let d = Vector3::new(0.3 * (t * 0.732_051).fract() - 0.15, 0.1, 1.0).normalize();
+        let run = warp.empty_run(&o, &d);
+        let end = run.min((b.max.z - b.min.z) * 2.0);
+        skipped += end;
+        let steps = (end / (0.1 * h)).ceil() as usize;
+        for s in 0..steps {
+            let x = o + (s as f64 * 0.1 * h).min(end * (1.0 - 1e-9)) * d;
+            assert_eq!(
+                warp.warp(&x),
+                None,
+                "ray {i} at {s}: skipped an explained point"
+            );
+        }
+    }
+    assert!(skipped > 0.0, "no empty space was skipped");
+}

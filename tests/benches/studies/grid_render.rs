@@ -57,12 +57,14 @@ struct Pass {
     warp: f64,
     render: f64,
     samples: usize,
+    explained: usize,
 }
 
 pub fn grid_frame_rate() {
-    let (Some(model_path), Some(grid_path)) =
-        (env_path("PIENERF_SPOT_MODEL"), env_path("PIENERF_SPOT_GRID"))
-    else {
+    let (Some(model_path), Some(grid_path)) = (
+        env_path("PIENERF_SPOT_MODEL"),
+        env_path("PIENERF_SPOT_GRID"),
+    ) else {
         panic!("grid_frame_rate needs PIENERF_SPOT_MODEL and PIENERF_SPOT_GRID");
     };
     let model = read_model(&model_path);
@@ -95,6 +97,7 @@ pub fn grid_frame_rate() {
                 let (img, stats) = render::render(&grid, &warp, &cam, &opts);
                 pass.render += t.elapsed().as_secs_f64();
                 pass.samples += stats.samples;
+                pass.explained += stats.explained;
                 std::hint::black_box(img);
             }
         }
@@ -102,13 +105,14 @@ pub fn grid_frame_rate() {
         let total = pass.deform + pass.warp + pass.render;
         println!(
             "{size}x{size}: {:.2} frames/s ({:.1} ms/frame): deform {:.2} ms, warp build {:.2} ms, \
-             render {:.2} ms; {:.2} M samples/frame",
+             render {:.2} ms; {:.2} M samples/frame, {:.3} M explained",
             n / total,
             1e3 * total / n,
             1e3 * pass.deform / n,
             1e3 * pass.warp / n,
             1e3 * pass.render / n,
-            pass.samples as f64 / n / 1e6
+            pass.samples as f64 / n / 1e6,
+            pass.explained as f64 / n / 1e6
         );
     }
 }
