@@ -157,6 +157,19 @@ pub struct Warp {
     /// Newton tolerance, scene units.
     tolerance: f64,
     bounds: Aabb,
+    timings: WarpTimings,
+}
+
+/// Wall-clock seconds of one [`Warp::new`], by stage (the per-frame "bin" cost of the grid
+/// renderer).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WarpTimings {
+    /// The whole build.
+    pub total: f64,
+    /// The sorted candidate lists (count, fill, sort) and the per-IP local-map data.
+    pub lists: f64,
+    /// The coarse occupancy blocks in deformed space (part of `total`, not of `lists`).
+    pub occupancy: f64,
 }
 
 impl Warp {
@@ -190,6 +203,7 @@ impl Warp {
         if !finite {
             return Err(Error::Other("warp: non-finite deformed IP data".into()));
         }
+        let start = std::time::Instant::now();
         let trust = options.reach * spacing;
         let radii: Vec<f64> = ips
             .par_iter()
@@ -199,7 +213,14 @@ impl Warp {
         let radius = hash.radius.iter().copied().fold(0.0, f64::max);
         let layout = &hash.layout;
         let bounds = Aabb::new(Point3::from(layout.origin()), Point3::from(layout.upper()));
+        let total = start.elapsed().as_secs_f64();
+        let timings = WarpTimings {
+            total,
+            lists: total - hash.occupancy_seconds,
+            occupancy: hash.occupancy_seconds,
+        };
         Ok(Warp {
+            timings,
             options,
             hash,
             radius,
@@ -211,6 +232,11 @@ impl Warp {
 
     pub fn options(&self) -> &WarpOptions {
         &self.options
+    }
+
+    /// How long [`Warp::new`] took, by stage.
+    pub fn timings(&self) -> &WarpTimings {
+        &self.timings
     }
 
     /// The largest deformed-space IP radius `max_k r_k`, scene units.

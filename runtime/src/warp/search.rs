@@ -62,6 +62,8 @@ pub(super) struct SpatialHash {
     block_dims: [usize; 3],
     /// `[bz][by][bx]`: whether any cell of the block has candidates.
     occupied: Vec<bool>,
+    /// Wall-clock seconds of the occupancy pass.
+    pub(super) occupancy_seconds: f64,
     /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
     pub(super) position: Vec<[f32; 3]>,
     /// Per-IP deformed-space radii `r_k`, scene units.
@@ -131,13 +133,16 @@ impl SpatialHash {
             .par_iter()
             .zip(slices)
             .for_each(|(zs, out)| builder.fill(zs, &start[zs.start * nx * ny..], out));
+        let clock = std::time::Instant::now();
         let (block_dims, occupied) = occupancy(&layout, &start);
+        let occupancy_seconds = clock.elapsed().as_secs_f64();
         Ok(SpatialHash {
             layout,
             start,
             candidates,
             block_dims,
             occupied,
+            occupancy_seconds,
             position: ips.iter().map(|ip| ip.position).collect(),
             radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),

@@ -55,9 +55,41 @@ fn frames(model: &ReducedModel) -> Vec<State> {
 struct Pass {
     deform: f64,
     warp: f64,
+    /// Part of `warp`.
+    occupancy: f64,
     render: f64,
     samples: usize,
     explained: usize,
+}
+
+/// PSNR of renders with early termination at `1e-3` against the default threshold, for the
+/// first, middle and last frame at 256².
+fn termination_psnr(grid: &dyn RadianceField, model: &ReducedModel, states: &[State]) {
+    let deformer = Deformer::new(model);
+    let cam = camera::orbit(&grid.bbox(), 1, 256, 256)[0];
+    let opts = RenderOptions::for_bounds(&grid.bbox());
+    let loose = RenderOptions {
+        min_transmittance: 1e-3,
+        ..opts
+    };
+    for f in [0, states.len() / 2, states.len() - 1] {
+        let ips = deformer.deform(&states[f]).unwrap();
+        let warp = Warp::new(&ips, ip_spacing(model), WarpOptions::default()).unwrap();
+        let (a, sa) = render::render(grid, &warp, &cam, &opts);
+        let (b, sb) = render::render(grid, &warp, &cam, &loose);
+        println!(
+            "frame {f}: min transmittance 1e-3 vs {:e}: PSNR {:.1} dB, max |Δ| {:.2e}, \
+             samples {} vs {}",
+            opts.min_transmittance,
+            render::psnr(a.mse(&b)),
+            a.rgb
+                .iter()
+                .zip(&b.rgb)
+                .fold(0.0f32, |m, (x, y)| m.max((x - y).abs())),
+            sb.samples,
+            sa.samples
+        );
+    }
 }
 
 pub fn grid_frame_rate() {
@@ -80,6 +112,7 @@ pub fn grid_frame_rate() {
         states.len(),
         rayon::current_num_threads()
     );
+    termination_psnr(&grid, &model, &states);
     for size in SIZES {
         let cam = camera::orbit(&grid.bbox(), 1, size, size)[0];
         let mut pass = Pass::default();
@@ -93,6 +126,7 @@ pub fn grid_frame_rate() {
                 let warp =
                     Warp::new(&ips, spacing, WarpOptions::with_kind(WarpKind::Quadratic)).unwrap();
                 pass.warp += t.elapsed().as_secs_f64();
+                pass.occupancy += warp.timings().occupancy;
                 let t = Instant::now();
                 let (img, stats) = render::render(&grid, &warp, &cam, &opts);
                 pass.render += t.elapsed().as_secs_f64();
@@ -104,12 +138,13 @@ pub fn grid_frame_rate() {
         let n = states.len() as f64;
         let total = pass.deform + pass.warp + pass.render;
         println!(
-            "{size}x{size}: {:.2} frames/s ({:.1} ms/frame): deform {:.2} ms, warp build {:.2} ms, \
-             render {:.2} ms; {:.2} M samples/frame, {:.3} M explained",
+            "{size}x{size}: {:.2} frames/s ({:.1} ms/frame): deform {:.2} ms, warp build {:.2} ms \
+             (occupancy {:.2} ms), render {:.2} ms; {:.2} M samples/frame, {:.3} M explained",
             n / total,
             1e3 * total / n,
             1e3 * pass.deform / n,
             1e3 * pass.warp / n,
+            1e3 * pass.occupancy / n,
             1e3 * pass.render / n,
             pass.samples as f64 / n / 1e6,
             pass.explained as f64 / n / 1e6

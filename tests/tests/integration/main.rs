@@ -6,3 +6,4 @@ mod dynamics;
 mod frequencies;
 mod h5_interop;
 mod mode_shapes;
+mod warped_render;
