@@ -1,5 +1,6 @@
 //! A uniform grid of cubic cells listing item ids per cell: the one spatial index behind the
-//! precompute's point and kernel grids, the warp's candidate search and the splat field.
+//! precompute's point and kernel grids and the splat field; the warp's candidate search uses
+//! its [`CellLayout`] with lists of its own (distance-sorted, built in parallel).
 //!
 //! # Layout ([`CellLayout`])
 //! Cell `(i, j, k)` is the box `origin + [i, i+1]×[j, j+1]×[k, k+1] · cell`; there are

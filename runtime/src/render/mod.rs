@@ -12,6 +12,14 @@
 //! `T <` [`RenderOptions::min_transmittance`]. Colours are composited in the field's own
 //! encoding (usually sRGB), as NeRF and 3DGS do.
 //!
+//! # Speed without changing the image
+//! After an unexplained sample the renderer asks the map for an empty run
+//! ([`RestMap::empty_run`]; the warp answers from its deformed-space occupancy blocks) and
+//! steps over the lattice samples inside it, which the map would have left unexplained anyway:
+//! the image is the same as marching every sample (tested). Rays are traced in [`TILE`]²
+//! pixel tiles, one parallel task each, and a grid answers σ and c from one trilinear stencil
+//! ([`RadianceField::density_then_rgb`]).
+//!
 //! Images are row-major from the top row, `rgb[(j·W + i)·3 + c]` in [0, 1].
 
 pub mod camera;

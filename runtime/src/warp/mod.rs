@@ -6,8 +6,11 @@
 //!    deformed position `x_k`, deformation gradient `F_k` and its gradient `∇F_k`
 //!    ([`DeformedIp`], compact `f32`).
 //! 2. [`Warp::new`]: a uniform grid ("spatial hash", module `search`) over the deformed IPs,
-//!    rebuilt per frame; each cell lists the IPs that can explain its samples, together with
-//!    the per-IP data the candidate scan needs.
+//!    rebuilt per frame (in parallel over z-slabs); each cell lists the IPs that can explain
+//!    its samples, sorted by a lower bound on their distance from the cell, so that a query
+//!    stops reading once no later IP can be nearer (exact: the selection equals a full scan);
+//!    and coarse occupancy blocks from which [`Warp::empty_run`] tells a ray how far it may
+//!    skip. [`Warp::timings`] reports the build's stages.
 //! 3. [`Warp::warp`]: for a deformed sample `x`, the (up to) [`WarpOptions::neighbours`] IPs
 //!    nearest to `x` **in deformed space**, among those within their radius `r_k`, each give a rest point
 //!    `X_k + q_k` by solving their local map for `q_k`; the accepted ones are blended with

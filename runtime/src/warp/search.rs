@@ -11,7 +11,8 @@
 //! for every p in the cell (e the cell's half-diagonal, m a margin of [`BOUND_MARGIN`] cell
 //! edges, far above the f32 rounding of the scan). Once k IPs are found the scan stops at the
 //! first `b_j` above the k-th squared distance: every later IP is farther. The result is
-//! exactly that of a scan of the whole list; most queries read a third of it.
+//! exactly that of a scan of the whole list, and a query reads about half of it (13.6 of 30.4
+//! entries in the `warp_throughput` study).
 //!
 //! # Occupancy
 //! Blocks of [`BLOCK_CELLS`]³ cells, aligned with the grid: a block is empty when every cell
@@ -28,7 +29,7 @@ use crate::error::{Error, Result};
 use crate::math::cell_grid::{CellLayout, bounding_box};
 
 /// Cells per search radius along each axis: smaller cells give shorter lists but list each IP
-/// in more cells before pruning (≈ (2n + 1)³ at most), which the per-frame build pays.
+/// in more cells (≈ (2n + 1)³ at most), which the per-frame build pays.
 const CELLS_PER_RADIUS: f64 = 2.0;
 /// Cells per occupancy block along each axis.
 pub(super) const BLOCK_CELLS: usize = 4;

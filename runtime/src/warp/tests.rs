@@ -244,7 +244,7 @@ fn warp_options_are_validated() {
     assert!("cubic".parse::<WarpKind>().is_err());
 }
 
-/// The f32 selection of the unpruned scan: the `k` nearest IPs with `d² < r²`, ties to the
+/// The f32 selection of a full scan: the `k` nearest IPs with `d² < r²`, ties to the
 /// lower index, over every IP.
 fn brute_force_selection(warp: &Warp, p: [f64; 3], k: usize) -> Vec<u32> {
     let pf = p.map(|v| v as f32);
