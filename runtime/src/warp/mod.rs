@@ -6,8 +6,11 @@
 //!    deformed position `x_k`, deformation gradient `F_k` and its gradient `∇F_k`
 //!    ([`DeformedIp`], compact `f32`).
 //! 2. [`Warp::new`]: a uniform grid ("spatial hash", module `search`) over the deformed IPs,
-//!    rebuilt per frame; each cell lists the IPs that can explain its samples, together with
-//!    the per-IP data the candidate scan needs.
+//!    rebuilt per frame (in parallel over z-slabs); each cell lists the IPs that can explain
+//!    its samples, sorted by a lower bound on their distance from the cell, so that a query
+//!    stops reading once no later IP can be nearer (exact: the selection equals a full scan);
+//!    and coarse occupancy blocks from which [`Warp::empty_run`] tells a ray how far it may
+//!    skip. [`Warp::timings`] reports the build's stages.
 //! 3. [`Warp::warp`]: for a deformed sample `x`, the (up to) [`WarpOptions::neighbours`] IPs
 //!    nearest to `x` **in deformed space**, among those within their radius `r_k`, each give a rest point
 //!    `X_k + q_k` by solving their local map for `q_k`; the accepted ones are blended with
@@ -46,7 +49,7 @@ pub mod testing;
 #[cfg(test)]
 mod tests;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -157,6 +160,19 @@ pub struct Warp {
     /// Newton tolerance, scene units.
     tolerance: f64,
     bounds: Aabb,
+    timings: WarpTimings,
+}
+
+/// Wall-clock seconds of one [`Warp::new`], by stage (the per-frame "bin" cost of the grid
+/// renderer).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WarpTimings {
+    /// The whole build.
+    pub total: f64,
+    /// The sorted candidate lists (count, fill, sort) and the per-IP local-map data.
+    pub lists: f64,
+    /// The coarse occupancy blocks in deformed space (part of `total`, not of `lists`).
+    pub occupancy: f64,
 }
 
 impl Warp {
@@ -190,6 +206,7 @@ impl Warp {
         if !finite {
             return Err(Error::Other("warp: non-finite deformed IP data".into()));
         }
+        let start = std::time::Instant::now();
         let trust = options.reach * spacing;
         let radii: Vec<f64> = ips
             .par_iter()
@@ -197,9 +214,16 @@ impl Warp {
             .collect();
         let hash = SpatialHash::build(ips, radii)?;
         let radius = hash.radius.iter().copied().fold(0.0, f64::max);
-        let layout = hash.grid.layout();
+        let layout = &hash.layout;
         let bounds = Aabb::new(Point3::from(layout.origin()), Point3::from(layout.upper()));
+        let total = start.elapsed().as_secs_f64();
+        let timings = WarpTimings {
+            total,
+            lists: total - hash.occupancy_seconds,
+            occupancy: hash.occupancy_seconds,
+        };
         Ok(Warp {
+            timings,
             options,
             hash,
             radius,
@@ -211,6 +235,11 @@ impl Warp {
 
     pub fn options(&self) -> &WarpOptions {
         &self.options
+    }
+
+    /// How long [`Warp::new`] took, by stage.
+    pub fn timings(&self) -> &WarpTimings {
+        &self.timings
     }
 
     /// The largest deformed-space IP radius `max_k r_k`, scene units.
@@ -249,10 +278,27 @@ impl Warp {
         })
     }
 
-    /// How many IPs a warp of `x` scans: the candidate list of its cell in the spatial hash (0
-    /// outside it). The scan dominates a warp's cost, so this is its cost measure for profiling.
+    /// How many IPs a warp of `x` reads from the candidate list of its cell, which it leaves
+    /// early once no later IP can be nearer (0 outside the grid): the scan's cost measure for
+    /// profiling. [`Warp::list_length`] is the whole list.
     pub fn candidate_count(&self, x: &Point3<f64>) -> usize {
-        self.hash.candidate_count([x.x, x.y, x.z])
+        self.hash
+            .candidate_count([x.x, x.y, x.z], self.options.neighbours)
+            .0
+    }
+
+    /// The length of the candidate list of `x`'s cell (0 outside the grid).
+    pub fn list_length(&self, x: &Point3<f64>) -> usize {
+        self.hash
+            .candidate_count([x.x, x.y, x.z], self.options.neighbours)
+            .1
+    }
+
+    /// A distance s ≥ 0 such that every point `x + u·d`, `0 ≤ u < s`, is empty (`d` a unit
+    /// vector): the run of empty occupancy blocks (module `search`) from x's block on, 0 when
+    /// x's block holds candidates, infinite when the run leaves the grid.
+    pub fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        self.hash.empty_run([x.x, x.y, x.z], [d.x, d.y, d.z])
     }
 
     /// Warps many points (sequentially; parallelise over batches).

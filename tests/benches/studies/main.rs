@@ -11,6 +11,7 @@
 
 mod embedding;
 mod fuzz;
+mod grid_render;
 mod mechanics;
 mod reduced;
 mod splat_render;
@@ -58,6 +59,12 @@ const STUDIES: &[Study] = &[
         name: "warp_throughput",
         about: "timing: nearest / linear / quadratic warps per second, 14.5k-IP twisted ball",
         run: stages::warp_throughput,
+    },
+    Study {
+        name: "grid_frame_rate",
+        about: "timing: frames/s of the warped Spot grid at 256² and 512², per stage \
+                ($PIENERF_SPOT_MODEL, $PIENERF_SPOT_GRID, [$PIENERF_TRAJECTORY])",
+        run: grid_render::grid_frame_rate,
     },
     Study {
         name: "locking",

@@ -12,3 +12,4 @@ mod live;
 mod mode_shapes;
 mod splat_deform;
 mod splat_reference;
+mod warped_render;
