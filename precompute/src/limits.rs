@@ -5,7 +5,7 @@
 //! of (IP, kernel) shape-function entries, the DOFs, the non-zeros of K and M, and the peak
 //! memory; [`Budget::check`] refuses a build whose estimate exceeds the memory limit with a
 //! one-line error naming the figure and the options that change it. The limit defaults to
-//! [`DEFAULT_MEMORY_FRACTION`] of the machine's available memory ([`machine_memory`]);
+//! [`DEFAULT_MEMORY_FRACTION`] of the machine's total memory ([`machine_memory`]);
 //! `build --max-memory` overrides it.
 //!
 //! **The memory model** (bytes), calibrated on measured builds (docs/RELIABILITY.md):
@@ -13,12 +13,14 @@
 //! S slots per kernel, and the kernel index), with `entries = IPs × coverage`, coverage =
 //! min(kernels, [`TYPICAL_COVERAGE`]); plus the mode data `IPs × r × 39 × 8` (f32 export and
 //! its f64 accumulation), plus K and M (`2 × nnz × 12`) and their factorisation
-//! ([`FACTOR_FILL`] × nnz × 12), all × [`OVERHEAD`] for the allocator and the smaller arrays.
+//! ([`FACTOR_FILL`] × nnz × 12, at most a dense lower triangle `DOFs²/2 × 8`), all ×
+//! [`OVERHEAD`] for the allocator and the smaller arrays. The shape-function and mode-data
+//! terms are calibrated on 20-kernel builds; the matrix terms are bounds, not measurements.
 
 use crate::error::{Error, Result};
 use crate::meshless::qgmls::Basis;
 
-/// Fraction of the available memory a build may use by default.
+/// Fraction of the machine's memory a build may use by default.
 pub const DEFAULT_MEMORY_FRACTION: f64 = 0.75;
 
 /// Memory assumed when `/proc/meminfo` cannot be read, bytes (8 GiB).
@@ -64,7 +66,9 @@ pub fn estimate(ips: usize, kernels: usize, basis: Basis, modes: usize) -> Estim
         .saturating_mul(kernels.clamp(1, TYPICAL_KERNEL_NEIGHBOURS));
     let shape = entries as f64 * (13 * s * 8 + 4) as f64;
     let mode_data = ips as f64 * modes as f64 * 39.0 * 8.0;
-    let matrices = stiffness_nnz as f64 * 12.0 * (2 + FACTOR_FILL) as f64;
+    let factor = (stiffness_nnz as f64 * 12.0 * FACTOR_FILL as f64)
+        .min(dofs as f64 * dofs as f64 * 0.5 * 8.0);
+    let matrices = stiffness_nnz as f64 * 12.0 * 2.0 + factor;
     Estimate {
         ips,
         kernels,
@@ -81,8 +85,9 @@ pub fn gigabytes(bytes: f64) -> String {
     format!("{:.2} GB", bytes / 1e9)
 }
 
-/// The memory available to a build: [`DEFAULT_MEMORY_FRACTION`] of `MemAvailable` in
-/// `/proc/meminfo` (else of `MemTotal`, else [`FALLBACK_MEMORY`]), bytes.
+/// The memory a build may use by default: [`DEFAULT_MEMORY_FRACTION`] of `MemTotal` in
+/// `/proc/meminfo` (else [`FALLBACK_MEMORY`]), bytes. The total, not what is free at the
+/// moment: the limit is a bound against absurd requests and should not change with the load.
 pub fn machine_memory() -> u64 {
     let text = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
     let field = |name: &str| {
@@ -97,9 +102,7 @@ pub fn machine_memory() -> u64 {
             })
             .map(|kb| kb * 1024)
     };
-    let bytes = field("MemAvailable:")
-        .or_else(|| field("MemTotal:"))
-        .unwrap_or(FALLBACK_MEMORY);
+    let bytes = field("MemTotal:").unwrap_or(FALLBACK_MEMORY);
     (bytes as f64 * DEFAULT_MEMORY_FRACTION) as u64
 }
 

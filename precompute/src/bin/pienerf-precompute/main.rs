@@ -42,7 +42,7 @@ enum Command {
         #[arg(long, default_value_t = 128)]
         resolution: usize,
         /// Refuse when the grid's estimated peak memory exceeds this (bytes, or with a unit:
-        /// 4GB, 512MiB) [default: 75% of the available memory].
+        /// 4GB, 512MiB) [default: 75% of the machine's memory].
         #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
         max_memory: Option<u64>,
     },
@@ -118,7 +118,7 @@ struct BuildArgs {
     #[arg(long)]
     json: bool,
     /// Refuse the build when its estimated peak memory exceeds this (bytes, or with a unit:
-    /// 4GB, 512MiB) [default: 75% of the available memory].
+    /// 4GB, 512MiB) [default: 75% of the machine's memory].
     #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
     max_memory: Option<u64>,
 }
