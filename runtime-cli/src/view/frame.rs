@@ -1,9 +1,7 @@
-//! How the viewer turns a simulation state into a picture: the [`FrameRenderer`] trait, and its
-//! implementation by the volume ray march through the ray warp ([`MarchRenderer`]), which
-//! draws both scene kinds (radiance grids and 3DGS fields).
-//!
-//! Another renderer (e.g. a splat rasterizer of the deformed Gaussians) implements
-//! [`FrameRenderer`] and is chosen in [`for_scene`].
+//! How the viewer turns a simulation state into a picture: the [`FrameRenderer`] trait and its
+//! two implementations, the tile rasterizer of the deformed 3DGS splats ([`SplatFrames`], for
+//! `.ply` scenes) and the volume ray march through the ray warp ([`MarchRenderer`], for
+//! radiance grids), chosen in [`for_scene`].
 
 use std::path::Path;
 use std::sync::Arc;
@@ -12,6 +10,8 @@ use std::time::Instant;
 use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::render::camera::Camera;
+use pienerf_runtime::render::splat::bind::SplatBinding;
+use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
 use pienerf_runtime::render::{self, Image, RenderOptions};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
@@ -75,12 +75,16 @@ pub trait FrameRenderer: Send {
     fn set_warp(&mut self, kind: WarpKind);
 }
 
-/// The renderer for a scene file: a radiance grid `.h5` or a 3DGS `.ply`, both by the march.
+/// The renderer for a scene file: the splat rasterizer for a 3DGS `.ply`, the ray march for a
+/// radiance grid `.h5`.
 pub fn for_scene(
     model: Arc<ReducedModel>,
     scene: &Path,
     warp: WarpKind,
 ) -> Result<Box<dyn FrameRenderer>, Error> {
+    if scene.extension().and_then(|e| e.to_str()) == Some("ply") {
+        return Ok(Box::new(SplatFrames::new(model, scene)?));
+    }
     let (field, density_scale) = crate::render::load_scene(scene)?;
     Ok(Box::new(MarchRenderer::new(
         model,
@@ -150,4 +154,70 @@ impl FrameRenderer for MarchRenderer {
     fn set_warp(&mut self, kind: WarpKind) {
         self.warp = kind;
     }
+}
+
+/// The 3DGS path: the splats bound to the model once, moved by the state every frame and
+/// rasterized (`pienerf_runtime::render::splat`); no ray warp.
+pub struct SplatFrames {
+    model: Arc<ReducedModel>,
+    cloud: SplatCloud,
+    binding: SplatBinding,
+    deformed: DeformedSplats,
+    renderer: SplatRenderer,
+    opts: SplatOptions,
+}
+
+impl SplatFrames {
+    pub fn new(model: Arc<ReducedModel>, scene: &Path) -> Result<Self, Error> {
+        let cloud = crate::render_splat::load(scene)?;
+        let binding = SplatBinding::from_model(&model, &cloud)?;
+        Ok(SplatFrames {
+            model,
+            cloud,
+            binding,
+            deformed: DeformedSplats::default(),
+            renderer: SplatRenderer::new(),
+            opts: SplatOptions::default(),
+        })
+    }
+}
+
+impl FrameRenderer for SplatFrames {
+    fn render(
+        &mut self,
+        state: &State,
+        camera: &Camera,
+        out: &mut Image,
+    ) -> Result<StageTimes, Error> {
+        let mut times = StageTimes::default();
+        let deformer = Deformer::new(&self.model);
+        times.time("deform", false, || {
+            self.binding.deform(&deformer, state, &mut self.deformed)
+        })?;
+        let s = self
+            .renderer
+            .render(&self.cloud, &self.deformed, camera, &self.opts, out);
+        for (name, seconds, per_pixel) in [
+            ("project", s.project, false),
+            ("bin/sort", s.bin_sort, true),
+            ("shade", s.shade, true),
+        ] {
+            times.0.push(Stage {
+                name,
+                seconds,
+                per_pixel,
+            });
+        }
+        Ok(times)
+    }
+
+    fn bounds(&self) -> Aabb {
+        self.cloud.bounds()
+    }
+
+    fn warp(&self) -> Option<WarpKind> {
+        None
+    }
+
+    fn set_warp(&mut self, _kind: WarpKind) {}
 }
