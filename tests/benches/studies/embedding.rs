@@ -28,8 +28,10 @@ pub fn embed_costs() {
         !model.cubature.ip_index.is_empty(),
         "the model needs a cubature"
     );
-    let mut newton = pienerf_runtime::sim::newton::NewtonOptions::default();
-    newton.reuse_tangent = std::env::var("PIENERF_EXACT_NEWTON").is_err();
+    let newton = pienerf_runtime::sim::newton::NewtonOptions {
+        reuse_tangent: std::env::var("PIENERF_EXACT_NEWTON").is_err(),
+        ..Default::default()
+    };
     let opts = SimulationOptions {
         dt: 1.0 / 240.0,
         newton,
