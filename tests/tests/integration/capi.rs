@@ -22,10 +22,14 @@ fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
-/// `target/release` (or the profile folder this test binary was built in).
-fn profile_dir() -> PathBuf {
+/// A target folder of its own for the C library, beside the one this test was built in
+/// (`target/capi`). The runtime builds a `cdylib`, so cargo names its artifacts without a hash:
+/// a `--features capi` build into the shared folder would overwrite the workspace's own
+/// `libpienerf_runtime.rlib` (built with other features) under the crates that depend on it.
+fn capi_target_dir() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().to_path_buf()
+    let target = exe.ancestors().nth(3).unwrap();
+    target.join("capi")
 }
 
 /// A coarse Spot model (`.pien`) with a cubature, built in a few seconds.
@@ -100,6 +104,7 @@ fn the_c_example_matches_the_rust_api_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let model = spot_model(dir.path());
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let target = capi_target_dir();
     let built = Command::new(cargo)
         .args([
             "build",
@@ -109,11 +114,13 @@ fn the_c_example_matches_the_rust_api_exactly() {
             "--features",
             "capi",
         ])
+        .arg("--target-dir")
+        .arg(&target)
         .current_dir(workspace())
         .status()
         .expect("run cargo");
     assert!(built.success(), "building the C library failed");
-    let lib = profile_dir().join("libpienerf_runtime.a");
+    let lib = target.join("release/libpienerf_runtime.a");
     assert!(lib.is_file(), "{} missing", lib.display());
     let exe = dir.path().join("embed");
     let cc = Command::new("cc")
