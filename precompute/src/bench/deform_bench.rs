@@ -313,6 +313,23 @@ pub struct ViewScore {
     pub render_seconds: f64,
 }
 
+/// The per-view scores as the `per_view` array of a report's JSON.
+pub fn per_view_json(views: &[ViewScore]) -> Vec<serde_json::Value> {
+    views
+        .iter()
+        .map(|v| {
+            serde_json::json!({
+                "psnr": v.psnr, "mse": v.mse, "rest_psnr": v.rest_psnr,
+                "render_seconds": v.render_seconds })
+        })
+        .collect()
+}
+
+/// The mean over views of the rest image's PSNR (how visible the deformation is).
+pub fn mean_rest_psnr(views: &[ViewScore]) -> f64 {
+    views.iter().map(|v| v.rest_psnr).sum::<f64>() / views.len().max(1) as f64
+}
+
 /// The benchmark's result.
 #[derive(Clone, Debug)]
 pub struct BenchReport {
@@ -352,10 +369,8 @@ impl BenchReport {
             "views": opts.views,
             "psnr": self.psnr,
             "mse": self.mse,
-            "per_view": self.views.iter().map(|v| serde_json::json!({
-                "psnr": v.psnr, "mse": v.mse, "rest_psnr": v.rest_psnr,
-                "render_seconds": v.render_seconds })).collect::<Vec<_>>(),
-            "rest_psnr": self.views.iter().map(|v| v.rest_psnr).sum::<f64>() / self.views.len().max(1) as f64,
+            "per_view": per_view_json(&self.views),
+            "rest_psnr": mean_rest_psnr(&self.views),
             "warp_points_per_second": self.warp_points_per_second,
             "warp_all_samples_per_second": self.warp_all_samples_per_second,
             "warp_points_timed": self.warp_points_timed,

@@ -23,7 +23,8 @@ use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, S
 use pienerf_runtime::render::{self, Image, camera};
 
 use super::deform_bench::{
-    AnalyticMap, BenchOptions, ViewScore, discretisation, project, shape_functions, union,
+    AnalyticMap, BenchOptions, ViewScore, discretisation, mean_rest_psnr, per_view_json, project,
+    shape_functions, union,
 };
 use crate::error::{Error, Result};
 
@@ -66,10 +67,8 @@ impl SplatBenchReport {
             "views": opts.views,
             "psnr": self.psnr,
             "mse": self.mse,
-            "per_view": self.views.iter().map(|v| serde_json::json!({
-                "psnr": v.psnr, "mse": v.mse, "rest_psnr": v.rest_psnr,
-                "render_seconds": v.render_seconds })).collect::<Vec<_>>(),
-            "rest_psnr": self.views.iter().map(|v| v.rest_psnr).sum::<f64>() / self.views.len().max(1) as f64,
+            "per_view": per_view_json(&self.views),
+            "rest_psnr": mean_rest_psnr(&self.views),
             "splats": self.splats,
             "bound_ips": self.bound_ips,
             "centre_error": self.centre_error,

@@ -3,19 +3,12 @@
 
 use pienerf_precompute::mechanics::statics;
 use pienerf_precompute::meshless::qgmls;
-use pienerf_precompute::sampling::Material;
 use pienerf_runtime::sim::dynamics::statics::static_gravity_sag;
 use pienerf_runtime::sim::dynamics::{Integrator, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::{Quadrature, ReducedForces};
 use pienerf_runtime::sim::material::MaterialModel;
+use pienerf_tests::cubature_fixtures::RUBBER;
 use pienerf_tests::{STEEL, box_model};
-
-/// Soft rubber, as `build` defaults to.
-const RUBBER: Material = Material {
-    young: 1.0e6,
-    poisson: 0.45,
-    density: 1100.0,
-};
 
 const G: [f64; 3] = [0.0, -9.81, 0.0];
 

@@ -3,15 +3,9 @@
 
 use std::sync::Arc;
 
-use pienerf_precompute::sampling::Material;
 use pienerf_runtime::sim::dynamics::{SimulationOptions, Simulator};
 use pienerf_tests::box_model;
-
-const RUBBER: Material = Material {
-    young: 1.0e6,
-    poisson: 0.45,
-    density: 1100.0,
-};
+use pienerf_tests::cubature_fixtures::RUBBER;
 
 #[test]
 fn a_grabbed_tip_follows_the_target_then_swings_back_and_settles() {
