@@ -127,6 +127,7 @@ pub fn reduced_model(
             center_of_mass: com.map(|v| v / scale),
             inertia,
         },
+        capture: None,
     }
 }
 

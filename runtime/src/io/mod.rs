@@ -3,6 +3,8 @@
 
 pub mod atomic;
 #[cfg(feature = "hdf5")]
+pub mod capture_h5;
+#[cfg(feature = "hdf5")]
 pub mod grid_h5;
 #[cfg(feature = "hdf5")]
 pub mod h5;

@@ -19,6 +19,10 @@ use crate::model::{
     RigidProperties,
 };
 
+/// Layout versions this build reads: version 1 is version 2 without the optional `/capture`
+/// group, so a version-1 file reads as a model without a capture record.
+pub const READABLE_VERSIONS: [u32; 2] = [1, FORMAT_VERSION];
+
 /// Value of the root attribute `format`.
 pub const FORMAT_NAME: &str = "pienerf-model";
 
@@ -89,6 +93,9 @@ fn write_contents(
     write_modes(&file.create_group("modes")?, &model.modes, full)?;
     write_cubature(&file.create_group("cubature")?, &model.cubature)?;
     write_rigid(&file.create_group("rigid")?, &model.rigid)?;
+    if let Some(capture) = &model.capture {
+        crate::io::capture_h5::write_capture(file, capture)?;
+    }
     if let Some(full) = full {
         write_full(file, full, model.scale)?;
     }
@@ -369,7 +376,6 @@ pub fn read_model(path: &Path) -> Result<ReducedModel> {
     let root = Group::root(&file);
     let file = &root;
     let e = h5err(path);
-    let format_version = read_scalar_attr::<u32>(file, "format_version").map_err(&e)?;
     let provenance = Provenance {
         tool: read_str_attr(file, "tool").map_err(&e)?,
         command_line: read_str_attr(file, "command_line").map_err(&e)?,
@@ -387,14 +393,17 @@ pub fn read_model(path: &Path) -> Result<ReducedModel> {
     let modes = read_modes(&group("modes")?, ips.len(), path)?;
     let cubature = read_cubature(&group("cubature")?, path)?;
     let rigid = read_rigid(&group("rigid")?, path)?;
+    let capture = crate::io::capture_h5::read_capture(file, path)?;
+    // A version-1 file (no /capture) is upgraded in memory to the current layout.
     let model = ReducedModel {
-        format_version,
+        format_version: FORMAT_VERSION,
         provenance,
         scale,
         ips,
         modes,
         cubature,
         rigid,
+        capture,
     };
     model
         .check()
@@ -433,7 +442,7 @@ pub fn open_model(path: &Path) -> Result<rust_hdf5::H5File> {
     }
     let version = read_scalar_attr::<u32>(&root, "format_version")
         .map_err(|_| Error::format(path, "root attribute 'format_version' missing"))?;
-    if version != FORMAT_VERSION {
+    if !READABLE_VERSIONS.contains(&version) {
         return Err(Error::Version {
             path: path.into(),
             found: version,
@@ -633,6 +642,26 @@ mod tests {
         };
         write_model(&p, &m, Some(&lumped)).unwrap();
         assert_eq!(read_full_space(&p).unwrap().unwrap(), lumped);
+    }
+
+    #[test]
+    fn a_capture_record_round_trips_and_a_version_1_file_reads_without_one() {
+        let m = crate::model::testing::synthetic_captured(40, 8, 2);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.h5");
+        write_model(&p, &m, None).unwrap();
+        assert_eq!(read_model(&p).unwrap(), m);
+        let mut plain = m.clone();
+        plain.capture = None;
+        write_model(&p, &plain, None).unwrap();
+        let file = rust_hdf5::H5File::open_rw(&p).unwrap();
+        write_scalar_attr(&Group::root(&file), "format_version", 1u32).unwrap();
+        drop(file);
+        let file = h5::open_file(&p).unwrap();
+        let version: u32 = read_scalar_attr(&Group::root(&file), "format_version").unwrap();
+        assert_eq!(version, 1);
+        drop(file);
+        assert_eq!(read_model(&p).unwrap(), plain);
     }
 
     #[test]

@@ -94,6 +94,9 @@ mod tests {
         let p = dir.path().join("m.pien");
         write(&p, &m).unwrap();
         assert_eq!(read(&p).unwrap(), m);
+        let c = crate::model::testing::synthetic_captured(50, 12, 3);
+        write(&p, &c).unwrap();
+        assert_eq!(read(&p).unwrap(), c);
         assert_eq!(
             std::fs::read_dir(dir.path()).unwrap().count(),
             1,

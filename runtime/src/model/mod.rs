@@ -15,6 +15,7 @@
 //!   With reduced coordinates z: `F = I + Σ_m z_m G_m` and `∇F[c][j][l] = Σ_m z_m H_m[c][j][l]`
 //!   (the last index is the direction of the spatial derivative of `F[c][j]`).
 
+pub mod capture;
 pub mod state;
 
 use std::ops::Range;
@@ -24,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 
 /// The version of the model layout (HDF5 schema and `.pien` pack) that this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Where a model came from.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -204,6 +205,8 @@ pub struct ReducedModel {
     pub modes: ModeData,
     pub cubature: Cubature,
     pub rigid: RigidProperties,
+    /// How the body was picked out of a captured scene (`None` for a clean object).
+    pub capture: Option<capture::Capture>,
 }
 
 impl ReducedModel {
@@ -294,7 +297,9 @@ impl ReducedModel {
         if !(finite64 && finite32) {
             return Err("non-finite value in model data".into());
         }
-        Ok(())
+        self.capture
+            .as_ref()
+            .map_or(Ok(()), capture::Capture::check)
     }
 }
 
@@ -354,7 +359,34 @@ pub mod testing {
                 center_of_mass: [0.5, 0.5, 0.5],
                 inertia: [[1.0, 0.1, 0.0], [0.1, 2.0, 0.0], [0.0, 0.0, 3.0]],
             },
+            capture: None,
         }
+    }
+
+    /// [`synthetic`] with a capture record: a ground plane, a 4×3×2 region with a few cells
+    /// inside, a flag for each of 9 source splats and two summary figures.
+    pub fn synthetic_captured(n: usize, r: usize, seed: u64) -> ReducedModel {
+        use super::capture::{Capture, GroundPlane, VoxelMask};
+        let mut m = synthetic(n, r, seed);
+        m.capture = Some(Capture {
+            up: [0.0, 0.0, 1.0],
+            ground: Some(GroundPlane {
+                height: -0.25,
+                normal: [0.0, 0.6, 0.8],
+            }),
+            region: VoxelMask {
+                origin: [-0.5, 0.0, 0.5],
+                cell: 0.125,
+                dims: [4, 3, 2],
+                inside: (0..24).map(|i| i % 5 == 0).collect(),
+            },
+            selected_splats: Some((0..9).map(|i| i % 2 == 1).collect()),
+            summary: vec![
+                ("kept_splats".into(), 4.0),
+                ("dropped_volume_m3".into(), 0.5),
+            ],
+        });
+        m
     }
 }
 
