@@ -22,6 +22,7 @@
 //!
 //! Images are row-major from the top row, `rgb[(j·W + i)·3 + c]` in [0, 1].
 
+pub mod background;
 pub mod camera;
 pub mod modes;
 pub mod splat;

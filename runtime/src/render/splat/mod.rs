@@ -39,12 +39,14 @@
 //!   the image is not clamped.
 //! - **Precision**: f32 for every per-splat and per-pixel quantity; the camera in f64.
 //!
-//! Files: `bind` (binding and per-frame deformation), `sh` (spherical harmonics, polar
+//! Files: `bind` (binding and per-frame deformation), `scene` (a captured scene: the selected
+//! body bound and moved, the static background passed through in the same cloud), `sh` (spherical harmonics, polar
 //! rotation), `project` (EWA projection), `raster` (binning, sorting, shading), `tests`.
 
 pub mod bind;
 mod project;
 mod raster;
+pub mod scene;
 mod sh;
 #[cfg(test)]
 mod tests;
@@ -137,6 +139,21 @@ impl SplatCloud {
             std::array::from_fn(|i| a[i].max(p[i] as f64))
         });
         Aabb::new(lo.into(), hi.into())
+    }
+
+    /// The splats flagged in `keep` (one flag per splat), in order: a captured scene's body
+    /// alone. Panics when `keep` does not have one flag per splat.
+    pub fn subset(&self, keep: &[bool]) -> SplatCloud {
+        assert_eq!(keep.len(), self.len());
+        let pick = |i: &usize| keep[*i];
+        let idx: Vec<usize> = (0..self.len()).filter(pick).collect();
+        SplatCloud {
+            position: idx.iter().map(|&i| self.position[i]).collect(),
+            covariance: idx.iter().map(|&i| self.covariance[i]).collect(),
+            opacity: idx.iter().map(|&i| self.opacity[i]).collect(),
+            sh: idx.iter().map(|&i| self.sh[i]).collect(),
+            sh_degree: self.sh_degree,
+        }
     }
 
     /// The rest state as [`DeformedSplats`]: centres unchanged, F = I.
