@@ -14,6 +14,7 @@ use pienerf_runtime::io::{model_h5, pack};
 use pienerf_runtime::{Error, ReducedModel};
 
 mod contact_sheet;
+mod ground;
 mod render;
 mod render_splat;
 mod view;

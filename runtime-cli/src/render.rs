@@ -11,6 +11,7 @@ use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::io::grid_h5;
 use pienerf_runtime::io::trajectory;
 use pienerf_runtime::model::state::State;
+use pienerf_runtime::render::background::SceneMarch;
 use pienerf_runtime::render::camera::{self, Camera};
 use pienerf_runtime::render::modes;
 use pienerf_runtime::render::splat::SplatCloud;
@@ -68,6 +69,10 @@ pub struct RenderArgs {
     /// Print a JSON summary on standard output.
     #[arg(long)]
     pub json: bool,
+    /// Draw a captured scene's body alone, without the static background (a model with a
+    /// capture record draws both by default; see docs/CAPTURES.md).
+    #[arg(long)]
+    pub no_background: bool,
 }
 
 /// Which renderer draws the frames.
@@ -263,6 +268,7 @@ fn march(
         ..RenderOptions::for_bounds(&field.bbox())
     };
     let mut timing = Timing::default();
+    let scene = SceneMarch::new(model, field.bbox(), !args.no_background)?;
     let mut samples = 0usize;
     for (f, state) in states.iter().enumerate() {
         let t = Instant::now();
@@ -271,7 +277,10 @@ fn march(
         timing.deform += t.elapsed().as_secs_f64();
         for (v, cam) in cams.iter().enumerate() {
             let t = Instant::now();
-            let (img, stats) = render::render(field, &warp, cam, &opts);
+            let (img, stats) = match &scene {
+                Some(s) => render::render(field, &s.map(&warp), cam, &opts),
+                None => render::render(field, &warp, cam, &opts),
+            };
             timing.shade += t.elapsed().as_secs_f64();
             samples += stats.samples;
             sink.put(f, v, &img)?;
@@ -303,6 +312,16 @@ impl Scene {
             Scene::Field(f, _) => f.bbox(),
             Scene::Splats(c) => c.bounds(),
         }
+    }
+}
+
+/// What `--json` says of the static background: `none` (no capture record), `drawn`, or
+/// `hidden` (`--no-background`).
+fn background_json(model: &ReducedModel, hidden: bool) -> &'static str {
+    match (&model.capture, hidden) {
+        (None, _) => "none",
+        (Some(_), false) => "drawn",
+        (Some(_), true) => "hidden",
     }
 }
 
@@ -343,7 +362,10 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     let (timing, samples) = match &scene {
         Scene::Field(f, s) => march(args, model, (f.as_ref(), *s), &states, &cams, &mut sink)?,
         Scene::Splats(cloud) => {
-            crate::render_splat::frames(model, cloud, &states, &cams, &mut sink)?
+            let opts = crate::render_splat::Options {
+                background: !args.no_background,
+            };
+            crate::render_splat::frames(model, cloud, opts, &states, &cams, &mut sink)?
         }
     };
     sink.finish()?;
@@ -369,6 +391,7 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
                 "shade": per(timing.shade),
                 "total": per(timing.total()),
             },
+            "background": background_json(model, args.no_background),
             "threads": rayon::current_num_threads(),
             "output": args.output.display().to_string(),
         });

@@ -8,7 +8,7 @@ use pienerf_runtime::field::gaussians::read_splats;
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::render::Image;
 use pienerf_runtime::render::camera::Camera;
-use pienerf_runtime::render::splat::bind::SplatBinding;
+use pienerf_runtime::render::splat::scene::{SceneBinding, check_selection};
 use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
 use pienerf_runtime::warp::deformer::Deformer;
 use pienerf_runtime::{Error, ReducedModel};
@@ -20,16 +20,50 @@ pub fn load(path: &Path) -> Result<SplatCloud, Error> {
     SplatCloud::new(&read_splats(path)?).map_err(|e| Error::invalid(path, e.to_string()))
 }
 
+/// How a captured scene is drawn.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Draw the splats the capture record leaves out, at rest (false: the body alone).
+    pub background: bool,
+}
+
+/// The cloud to draw and its binding: the whole scene (the capture record's selection moves,
+/// the rest stays), or with `background` false the selected body alone.
+pub fn scene(
+    model: &ReducedModel,
+    cloud: SplatCloud,
+    opts: Options,
+) -> Result<(SplatCloud, SceneBinding), Error> {
+    let selection = model
+        .capture
+        .as_ref()
+        .and_then(|c| c.selected_splats.as_deref());
+    match selection {
+        Some(sel) if !opts.background => {
+            check_selection(sel, cloud.len())?;
+            let body = cloud.subset(sel);
+            let binding = SceneBinding::new(model, &body, None)?;
+            Ok((body, binding))
+        }
+        _ => {
+            let binding = SceneBinding::from_model(model, &cloud)?;
+            Ok((cloud, binding))
+        }
+    }
+}
+
 /// Renders `cloud` for every state from every camera; returns the stage times (no ray
 /// samples: 0).
 pub fn frames(
     model: &ReducedModel,
     cloud: &SplatCloud,
+    opts: Options,
     states: &[State],
     cams: &[Camera],
     sink: &mut Sink,
 ) -> Result<(Timing, usize), Error> {
-    let mut binding = SplatBinding::from_model(model, cloud)?;
+    let (cloud, mut binding) = scene(model, cloud.clone(), opts)?;
+    let cloud = &cloud;
     let deformer = Deformer::new(model);
     let mut renderer = SplatRenderer::new();
     let mut deformed = DeformedSplats::default();

@@ -13,6 +13,8 @@ use pienerf_runtime::sim::material::MaterialModel;
 use pienerf_runtime::sim::newton::NewtonOptions;
 use pienerf_runtime::{Error, ReducedModel};
 
+use crate::ground::{self, GroundArg};
+
 /// Which IPs carry the nonlinear forces.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ForceSet {
@@ -41,9 +43,10 @@ pub struct SimulateArgs {
     /// Gravity, m/s², world axes (default: none).
     #[arg(long, num_args = 3, value_names = ["GX", "GY", "GZ"], allow_negative_numbers = true)]
     pub gravity: Option<Vec<f64>>,
-    /// A ground plane y = Y (scene units, normal +y), penalty contact on the IPs.
-    #[arg(long, allow_negative_numbers = true)]
-    pub ground: Option<f64>,
+    /// A ground plane y = Y (scene units, normal +y), penalty contact on the IPs, or `none`
+    /// [default: the model's capture ground, if it has one].
+    #[arg(long, allow_negative_numbers = true, value_parser = ground::parse)]
+    pub ground: Option<GroundArg>,
     /// A force FX FY FZ (N, world) at rest point X Y Z (scene units) for T0 ≤ t < T1 (s); repeatable.
     #[arg(long, num_args = 8, value_names = ["X", "Y", "Z", "FX", "FY", "FZ", "T0", "T1"], allow_negative_numbers = true, action = clap::ArgAction::Append)]
     pub poke: Vec<f64>,
@@ -142,7 +145,6 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
         .iter()
         .flatten()
         .chain(&args.damping)
-        .chain(args.ground.iter())
         .all(|v| v.is_finite());
     if !finite || args.damping.iter().any(|&d| d < 0.0) {
         return Err(bad(
@@ -154,7 +156,7 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
         dt: args.dt,
         integrator: args.integrator,
         gravity: vec3(&args.gravity).unwrap_or([0.0; 3]),
-        ground: args.ground,
+        ground: ground::floor(args.ground, model, None).height,
         pokes,
         material: args.material,
         rayleigh: (args.damping[0], args.damping[1]),
@@ -173,6 +175,10 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
 /// Runs the command on a loaded model.
 pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     let opts = options(&args, &model)?;
+    let floor = ground::floor(args.ground, &model, None);
+    if let (Some(w), false) = (&floor.warning, args.json) {
+        eprintln!("warning: {w}");
+    }
     let integrator = opts.integrator;
     let mut sim =
         Simulator::new(Arc::new(model), opts).map_err(|e| bad(&args.model, e.to_string()))?;
@@ -249,6 +255,9 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
             "final_kinetic_energy": sim.kinetic_energy(),
             "final_elastic_energy": sim.elastic_energy(),
             "frames": traj.len(),
+            "ground": floor.height,
+            "ground_source": floor.source,
+            "warnings": floor.warning.iter().collect::<Vec<_>>(),
             "output": args.output.display().to_string(),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);

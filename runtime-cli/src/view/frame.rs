@@ -9,8 +9,9 @@ use std::time::Instant;
 
 use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::model::state::State;
+use pienerf_runtime::render::background::SceneMarch;
 use pienerf_runtime::render::camera::Camera;
-use pienerf_runtime::render::splat::bind::SplatBinding;
+use pienerf_runtime::render::splat::scene::SceneBinding;
 use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
 use pienerf_runtime::render::{self, Image, RenderOptions};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
@@ -76,14 +77,16 @@ pub trait FrameRenderer: Send {
 }
 
 /// The renderer for a scene file: the splat rasterizer for a 3DGS `.ply`, the ray march for a
-/// radiance grid `.h5`.
+/// radiance grid `.h5`. With a capture record in the model, `background` draws the static
+/// rest of the scene around the body (false: the body alone).
 pub fn for_scene(
     model: Arc<ReducedModel>,
     scene: &Path,
     warp: WarpKind,
+    background: bool,
 ) -> Result<Box<dyn FrameRenderer>, Error> {
     if scene.extension().and_then(|e| e.to_str()) == Some("ply") {
-        return Ok(Box::new(SplatFrames::new(model, scene)?));
+        return Ok(Box::new(SplatFrames::new(model, scene, background)?));
     }
     let (field, density_scale) = crate::render::load_scene(scene)?;
     Ok(Box::new(MarchRenderer::new(
@@ -91,13 +94,16 @@ pub fn for_scene(
         field,
         density_scale,
         warp,
-    )))
+        background,
+    )?))
 }
 
 /// Emission–absorption ray marching ([`render::render`]) through the deformed-to-rest warp.
 pub struct MarchRenderer {
     model: Arc<ReducedModel>,
     field: Box<dyn RadianceField>,
+    /// The captured scene's background, when the model has a capture record.
+    scene: Option<SceneMarch>,
     opts: RenderOptions,
     spacing: f64,
     warp: WarpKind,
@@ -109,19 +115,22 @@ impl MarchRenderer {
         field: Box<dyn RadianceField>,
         density_scale: f64,
         warp: WarpKind,
-    ) -> Self {
+        background: bool,
+    ) -> Result<Self, Error> {
         let opts = RenderOptions {
             density_scale,
             ..RenderOptions::for_bounds(&field.bbox())
         };
         let spacing = ip_spacing(&model);
-        MarchRenderer {
+        let scene = SceneMarch::new(&model, field.bbox(), background)?;
+        Ok(MarchRenderer {
             model,
             field,
+            scene,
             opts,
             spacing,
             warp,
-        }
+        })
     }
 }
 
@@ -137,8 +146,10 @@ impl FrameRenderer for MarchRenderer {
         let warp = times.time("warp", false, || {
             Warp::new(&ips, self.spacing, WarpOptions::with_kind(self.warp))
         })?;
-        *out = times.time("march", true, || {
-            render::render(self.field.as_ref(), &warp, camera, &self.opts).0
+        let field = self.field.as_ref();
+        *out = times.time("march", true, || match &self.scene {
+            Some(s) => render::render(field, &s.map(&warp), camera, &self.opts).0,
+            None => render::render(field, &warp, camera, &self.opts).0,
         });
         Ok(times)
     }
@@ -161,16 +172,17 @@ impl FrameRenderer for MarchRenderer {
 pub struct SplatFrames {
     model: Arc<ReducedModel>,
     cloud: SplatCloud,
-    binding: SplatBinding,
+    binding: SceneBinding,
     deformed: DeformedSplats,
     renderer: SplatRenderer,
     opts: SplatOptions,
 }
 
 impl SplatFrames {
-    pub fn new(model: Arc<ReducedModel>, scene: &Path) -> Result<Self, Error> {
+    pub fn new(model: Arc<ReducedModel>, scene: &Path, background: bool) -> Result<Self, Error> {
         let cloud = crate::render_splat::load(scene)?;
-        let binding = SplatBinding::from_model(&model, &cloud)?;
+        let opts = crate::render_splat::Options { background };
+        let (cloud, binding) = crate::render_splat::scene(&model, cloud, opts)?;
         Ok(SplatFrames {
             model,
             cloud,

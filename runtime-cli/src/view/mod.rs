@@ -89,14 +89,23 @@ pub struct ViewArgs {
     /// scripted tests).
     #[arg(long, hide = true)]
     pub screenshots: Option<PathBuf>,
+    /// The floor y = Y (scene units), or `none` [default: the model's capture ground; else, for
+    /// a free body, the lowest rest IP].
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::ground::parse)]
+    pub ground: Option<crate::ground::GroundArg>,
+    /// Draw a captured scene's body alone, without the static background.
+    #[arg(long)]
+    pub no_background: bool,
 }
 
 fn parse_warp(s: &str) -> Result<WarpKind, String> {
     s.parse()
 }
 
-/// The simulation options of the viewer: cubature forces when the model has them, a ground
-/// at the lowest rest IP of a free body (so gravity drops it onto the floor it stands on).
+/// The simulation options of the viewer: cubature forces when the model has them, the floor
+/// of `--ground`, else the capture record's ground, else one at the lowest rest IP of a free
+/// body (so gravity drops it onto the floor it stands on). Warns on standard error when the
+/// capture's ground cannot be used.
 fn options(args: &ViewArgs, model: &ReducedModel) -> SimulationOptions {
     let quadrature = if model.cubature.ip_index.is_empty() {
         Quadrature::AllIps
@@ -117,12 +126,16 @@ fn options(args: &ViewArgs, model: &ReducedModel) -> SimulationOptions {
                 .fold(f64::INFINITY, f64::min)
         })
         .filter(|y| y.is_finite());
+    let floor = crate::ground::floor(args.ground, model, ground);
+    if let Some(w) = &floor.warning {
+        eprintln!("warning: {w}");
+    }
     SimulationOptions {
         dt: args.dt,
         rayleigh: (args.damping[0], args.damping[1]),
         modes: args.modes,
         quadrature,
-        ground,
+        ground: floor.height,
         threads: Some(args.sim_threads),
         ..SimulationOptions::default()
     }
@@ -161,7 +174,12 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
     let model = Arc::new(ReducedModel::load(&args.model)?);
     let bad = |e: Error| Error::invalid(&args.model, e.to_string());
     let sim = Simulator::new(Arc::clone(&model), options(args, &model)).map_err(bad)?;
-    let renderer = frame::for_scene(Arc::clone(&model), &args.scene, args.warp)?;
+    let renderer = frame::for_scene(
+        Arc::clone(&model),
+        &args.scene,
+        args.warp,
+        !args.no_background,
+    )?;
     let bounds = renderer.bounds();
     let orbit = Orbit::new(start_camera(args, &bounds)?, bounds.center());
     let clock = if script.is_some() {

@@ -26,15 +26,20 @@
 use nalgebra::{Point3, Vector3};
 
 use super::{RestMap, slab};
+use crate::error::Result;
 use crate::field::Aabb;
+use crate::model::ReducedModel;
 use crate::model::capture::VoxelMask;
+use crate::warp::deformer::{ip_spacing, rest_ips};
+use crate::warp::{Warp, WarpOptions};
 
 /// The body's map (usually a [`crate::warp::Warp`]) with the static background around it.
 pub struct WithBackground<'a> {
     body: &'a dyn RestMap,
     rest: &'a dyn RestMap,
     region: &'a VoxelMask,
-    field: Aabb,
+    /// The field's box; `None` draws the body alone.
+    field: Option<Aabb>,
 }
 
 impl<'a> WithBackground<'a> {
@@ -51,7 +56,17 @@ impl<'a> WithBackground<'a> {
             body,
             rest,
             region,
-            field,
+            field: Some(field),
+        }
+    }
+
+    /// The body alone: rule 1 only (a sample is the body's or empty).
+    pub fn body_only(body: &'a dyn RestMap, region: &'a VoxelMask) -> Self {
+        WithBackground {
+            body,
+            rest: body,
+            region,
+            field: None,
         }
     }
 }
@@ -63,7 +78,7 @@ impl RestMap for WithBackground<'_> {
         {
             return Some(r);
         }
-        if !self.field.contains(x) {
+        if !self.field.is_some_and(|f| f.contains(x)) {
             return None;
         }
         let vacated = self.region.contains((*x).into()) && self.rest.to_rest(x).is_some();
@@ -72,7 +87,10 @@ impl RestMap for WithBackground<'_> {
 
     fn bounds(&self) -> Aabb {
         let b = self.body.bounds();
-        Aabb::new(b.min.inf(&self.field.min), b.max.sup(&self.field.max))
+        match self.field {
+            Some(f) => Aabb::new(b.min.inf(&f.min), b.max.sup(&f.max)),
+            None => b,
+        }
     }
 
     fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
@@ -80,9 +98,44 @@ impl RestMap for WithBackground<'_> {
         if run <= 0.0 {
             return 0.0;
         }
-        match slab(&self.field, x, d) {
+        match self.field.and_then(|f| slab(&f, x, d)) {
             None => run,
             Some((t0, _)) => run.min(t0),
+        }
+    }
+}
+
+/// What the march keeps to draw a model's captured scene: the body's rest-state warp and
+/// the capture region, built once; [`SceneMarch::map`] wraps each frame's warp.
+pub struct SceneMarch {
+    rest: Warp,
+    region: VoxelMask,
+    field: Aabb,
+    background: bool,
+}
+
+impl SceneMarch {
+    /// For a model with a capture record (`None` without one): `field` is the scene field's
+    /// box (scene units); `background` false draws the body alone.
+    pub fn new(model: &ReducedModel, field: Aabb, background: bool) -> Result<Option<Self>> {
+        let Some(capture) = &model.capture else {
+            return Ok(None);
+        };
+        let rest = Warp::new(&rest_ips(model), ip_spacing(model), WarpOptions::default())?;
+        Ok(Some(SceneMarch {
+            rest,
+            region: capture.region.clone(),
+            field,
+            background,
+        }))
+    }
+
+    /// The rest map of one frame: `warp` (the body's deformed-state warp) with the background.
+    pub fn map<'a>(&'a self, warp: &'a Warp) -> WithBackground<'a> {
+        if self.background {
+            WithBackground::new(warp, &self.rest, &self.region, self.field)
+        } else {
+            WithBackground::body_only(warp, &self.region)
         }
     }
 }

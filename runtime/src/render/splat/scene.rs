@@ -65,23 +65,12 @@ impl SceneBinding {
                 body_out: DeformedSplats::default(),
             });
         };
-        if sel.len() != cloud.len() {
-            return Err(Error::Other(format!(
-                "capture/selected_splats has {} flags, the scene has {} splats",
-                sel.len(),
-                cloud.len()
-            )));
-        }
+        check_selection(sel, cloud.len())?;
         let mut body_of = vec![STATIC; sel.len()];
         let mut centres = Vec::new();
         for (i, _) in sel.iter().enumerate().filter(|(_, s)| **s) {
             body_of[i] = centres.len() as u32;
             centres.push(cloud.position[i]);
-        }
-        if centres.is_empty() {
-            return Err(Error::Other(
-                "capture/selected_splats selects none of the scene's splats".into(),
-            ));
         }
         Ok(SceneBinding {
             body: SplatBinding::new(&model.ips.position, &centres)?,
@@ -163,6 +152,23 @@ impl SceneBinding {
                 }
             });
     }
+}
+
+/// Errors unless `selected` has one flag per splat of a scene of `splats` and selects one at
+/// least.
+pub fn check_selection(selected: &[bool], splats: usize) -> Result<()> {
+    if selected.len() != splats {
+        return Err(Error::Other(format!(
+            "capture/selected_splats has {} flags, the scene has {splats} splats",
+            selected.len()
+        )));
+    }
+    if !selected.contains(&true) {
+        return Err(Error::Other(
+            "capture/selected_splats selects none of the scene's splats".into(),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
