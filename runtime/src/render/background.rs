@@ -2,19 +2,23 @@
 //! region selects is looked up through the body's map (the ray warp), the rest of the field
 //! where it is.
 //!
-//! # The lookup of a deformed-space sample x
-//! 1. **Body**: when the body's map takes x to a rest point X inside the region, the field is
-//!    read at X (the deformed body, as without a background).
-//! 2. **Vacated**: otherwise, when x lies inside the region and the body's map **at rest**
-//!    claims it, x is empty: the body moved away from it, and its rest-position samples must
-//!    not show twice.
-//! 3. **Background**: otherwise x reads the field at x, unwarped (inside the field's box).
+//! # The lookups of a deformed-space sample x
+//! - **Body** ([`RestMap::to_rest`]): when the body's map takes x to a rest point X inside the
+//!   region, the field at X (the deformed body, as without a background); else nothing.
+//! - **Background** ([`RestMap::background_at`]): x itself, unwarped, when x lies inside the
+//!   field's box and is not **vacated**, i.e. not (inside the region and claimed by the body's
+//!   map **at rest**): the body moved away from its rest samples, which must not show twice.
 //!
-//! At rest the body's map is the identity where it claims points, so every sample reads the
-//! field at itself and the split scene renders as the unsplit one. Region cells the body's rest
-//! map does not reach (the mask can exceed the IPs' reach by a fraction of a cell) are not
-//! moved by the model, so they stay with the background rather than vanish; a body rest point
-//! the map finds outside the region is not body either (rule 2 or 3 decides that sample).
+//! Where both are present (the body moved over background) the renderer adds their
+//! densities and mixes their colours, so the body's empty margin (region cells around it
+//! within the warp's reach) does not hide the background behind it.
+//!
+//! At rest the body's map is the identity where it claims points, so a sample is either
+//! body (in the region) or background (outside it) and reads the field at itself: the split
+//! scene renders as the unsplit one. Region cells the body's rest map does not reach (the
+//! mask can exceed the IPs' reach by a fraction of a cell) are not moved by the model, so they
+//! stay with the background rather than vanish; a body rest point the map finds outside the
+//! region is not body.
 //!
 //! # Empty-space skipping
 //! The background is not empty, and the field has no occupancy structure of its own, so runs
@@ -73,11 +77,12 @@ impl<'a> WithBackground<'a> {
 
 impl RestMap for WithBackground<'_> {
     fn to_rest(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
-        if let Some(r) = self.body.to_rest(x)
-            && self.region.contains(r.into())
-        {
-            return Some(r);
-        }
+        self.body
+            .to_rest(x)
+            .filter(|r| self.region.contains((*r).into()))
+    }
+
+    fn background_at(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
         if !self.field.is_some_and(|f| f.contains(x)) {
             return None;
         }
@@ -214,11 +219,22 @@ mod tests {
         let moved = Shift(Vector3::new(0.3, 0.0, 0.0));
         let map = WithBackground::new(&moved, &rest, &mask, g.bbox);
         // The floor is read in place, the ball through the shift, its rest place is empty.
-        let probe = |p: [f64; 3]| map.to_rest(&Point3::from(p));
-        assert_eq!(probe([0.0, -0.8, 0.0]), Some(Point3::new(0.0, -0.8, 0.0)));
-        let r = probe([0.3, 0.1, 0.0]).unwrap();
-        assert!((r - Point3::new(0.0, 0.1, 0.0)).norm() < 1e-12);
-        assert_eq!(probe([-0.3, 0.1, 0.0]), None);
+        let probe = |p: [f64; 3]| {
+            let x = Point3::from(p);
+            (map.to_rest(&x), map.background_at(&x))
+        };
+        let floor = Point3::new(0.0, -0.8, 0.0);
+        assert_eq!(probe(floor.into()), (None, Some(floor)));
+        let (r, bg) = probe([0.3, 0.1, 0.0]);
+        assert!((r.unwrap() - Point3::new(0.0, 0.1, 0.0)).norm() < 1e-12);
+        assert_eq!(bg, None, "inside the region, vacated");
+        let (r, bg) = probe([0.5, 0.1, 0.0]);
+        assert!((r.unwrap() - Point3::new(0.2, 0.1, 0.0)).norm() < 1e-12);
+        assert!(
+            bg.is_some(),
+            "outside the region: background behind the moved body"
+        );
+        assert_eq!(probe([-0.3, 0.1, 0.0]), (None, None));
         let (shifted, _) = render(&g, &map, &cam, &opts);
         assert!(shifted.mse(&whole) > 1e-3, "the ball moved");
     }

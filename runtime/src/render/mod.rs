@@ -8,7 +8,9 @@
 //! Each sample is a segment of length δ ([`RenderOptions::step`]) with
 //! `α_i = 1 − exp(−s·σ(X_i)·δ)` (s = [`RenderOptions::density_scale`]) and colour `c(X_i)`,
 //! composited front to back: `C = Σ T_i α_i c_i + T·background`, `T_{i+1} = T_i (1 − α_i)`.
-//! A sample the map leaves unexplained (`None`) is empty. The march stops early when
+//! A sample the map leaves unexplained (`None`) is empty. A map may name a second point
+//! ([`RestMap::background_at`], a captured scene's static background): its density adds and
+//! its colour mixes by density. The march stops early when
 //! `T <` [`RenderOptions::min_transmittance`]. Colours are composited in the field's own
 //! encoding (usually sRGB), as NeRF and 3DGS do.
 //!
@@ -52,6 +54,13 @@ pub trait RestMap: Sync {
     fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
         let _ = (x, d);
         0.0
+    }
+    /// A second point of the field seen at `x` besides [`RestMap::to_rest`]'s (a static
+    /// background where a moving body passes): the renderer adds its density and mixes its
+    /// colour by density. `None` (the default): none.
+    fn background_at(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
+        let _ = x;
+        None
     }
 }
 
@@ -292,24 +301,60 @@ fn march(
             i += 1;
             stats.samples += 1;
             let rest = map.to_rest(&x);
-            probe = rest.is_none();
-            let Some(rest) = rest else {
+            let also = map.background_at(&x);
+            probe = rest.is_none() && also.is_none();
+            let Some((sigma, c)) = sample(field, rest, also) else {
                 continue;
             };
             stats.explained += 1;
-            let (density, rgb) = field.density_then_rgb(&rest);
-            let sigma = density * opts.density_scale;
+            let sigma = sigma * opts.density_scale;
             if sigma <= 0.0 {
                 continue;
             }
             let alpha = 1.0 - (-sigma * opts.step).exp();
-            let c = rgb.unwrap_or_else(|| field.rgb(&rest));
+            let c = c.unwrap_or_else(|| field.rgb(&rest.or(also).expect("a point")));
             let weight = t_rem * alpha;
             (0..3).for_each(|k| colour[k] += weight * c[k]);
             t_rem *= 1.0 - alpha;
         }
     }
     std::array::from_fn(|k| colour[k] + t_rem * opts.background[k])
+}
+
+/// σ and (when σ > 0, or when the field gives it) the colour of a sample looked up at `rest`
+/// and at `also` (a static background): with both, densities add and colours mix by density.
+/// `None` when neither is given.
+fn sample(
+    field: &dyn RadianceField,
+    rest: Option<Point3<f64>>,
+    also: Option<Point3<f64>>,
+) -> Option<(f64, Option<[f64; 3]>)> {
+    match (rest, also) {
+        (None, None) => None,
+        (Some(p), None) | (None, Some(p)) => Some(field.density_then_rgb(&p)),
+        (Some(a), Some(b)) => {
+            let (sa, ca) = field.density_then_rgb(&a);
+            let (sb, cb) = field.density_then_rgb(&b);
+            let sigma = sa + sb;
+            if sigma <= 0.0 {
+                return Some((0.0, None));
+            }
+            let ca = if sa > 0.0 {
+                ca.unwrap_or_else(|| field.rgb(&a))
+            } else {
+                [0.0; 3]
+            };
+            let cb = if sb > 0.0 {
+                cb.unwrap_or_else(|| field.rgb(&b))
+            } else {
+                [0.0; 3]
+            };
+            Some((
+                sigma,
+                Some(std::array::from_fn(|k| (sa * ca[k] + sb * cb[k]) / sigma)),
+            ))
+        }
+    }
 }
 
 /// Entry and exit distances of the ray in the box, if it meets it in front of the origin.

@@ -1,6 +1,7 @@
 //! End-to-end tests across both crates, one binary for all of them.
 
 mod assembly;
+mod background;
 mod capi;
 mod corpus;
 mod cubature;
