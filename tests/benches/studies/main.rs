@@ -9,6 +9,7 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
+mod capture_scene;
 mod embedding;
 mod fuzz;
 mod grid_render;
@@ -29,6 +30,18 @@ struct Study {
 }
 
 const STUDIES: &[Study] = &[
+    Study {
+        name: "capture_scene",
+        about: "data: a demo captured scene (Spot splats on a ground before a wall, the grid \
+                scene, a pinned model with capture records) in $CAPTURE_OUT",
+        run: capture_scene::capture_scene,
+    },
+    Study {
+        name: "capture_render",
+        about: "timing: ms/frame with the static background vs the body alone (100k body \
+                splats at 512², the grid scene at 256²)",
+        run: capture_scene::capture_render,
+    },
     Study {
         name: "winding_spot",
         about: "timing: 128³ fast winding-number queries on Spot's bounding box",
