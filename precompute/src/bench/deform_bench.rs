@@ -12,6 +12,8 @@
 //!    kind renders the deformed object.
 //! 4. The ground truth renders the same radiance field at the analytic inverse `φ⁻¹(x)`, with
 //!    the same cameras and the same sample lattice along each ray.
+//! 5. A model with a capture record: both renders keep the scene's static background around
+//!    the deformed body ([`SceneMarch`]: only the region moves, the rest is read in place).
 //!
 //! Scores: MSE over all pixels and channels per view, PSNR = −10 log₁₀ MSE, and their means
 //! over views (`psnr` is the mean of the per-view PSNRs).
@@ -25,6 +27,7 @@ use pienerf_runtime::field::gaussians::read_splats;
 use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::io::{h5, model_h5};
 use pienerf_runtime::math::sparse::CsrMatrix;
+use pienerf_runtime::render::background::SceneMarch;
 use pienerf_runtime::render::camera;
 use pienerf_runtime::render::{self, Identity, Image, RenderOptions, RestMap};
 use pienerf_runtime::warp::deformer::{DeformedIp, ip_spacing};
@@ -632,10 +635,16 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     };
     let mut views = Vec::new();
     let mut images = Vec::new();
+    // A captured scene: the body deformed (by the truth, by the warp), the background static.
+    let scene = SceneMarch::new(&model, field_box, true)?;
+    let draw = |map: &dyn RestMap, cam: &camera::Camera| match &scene {
+        Some(s) => render::render(field.as_ref(), &s.map(map), cam, &render_opts).0,
+        None => render::render(field.as_ref(), map, cam, &render_opts).0,
+    };
     for (v, cam) in cams.iter().enumerate() {
-        let (gt, _) = render::render(field.as_ref(), &truth, cam, &render_opts);
+        let gt = draw(&truth, cam);
         let t = Instant::now();
-        let (warped, _) = render::render(field.as_ref(), &warp, cam, &render_opts);
+        let warped = draw(&warp, cam);
         let render_seconds = t.elapsed().as_secs_f64();
         let mse = gt.mse(&warped);
         let (rest, _) = render::render(field.as_ref(), &Identity(field_box), cam, &render_opts);

@@ -4,7 +4,8 @@
 //! 1. The analytic deformation φ is projected onto the model's Q-GMLS space and gives every
 //!    IP's x_k, F_k, ∇F_k, exactly as for the march ([`super::deform_bench`]).
 //! 2. **Ours**: the splats are bound to the model's IPs
-//!    ([`SplatBinding`]) and moved by the projected IPs' blended local maps, then rasterized.
+//!    ([`SceneBinding`]: with a capture record only the selected splats, the others stay at
+//!    rest in ours and in the truth) and moved by the projected IPs' blended local maps, then rasterized.
 //! 3. **Ground truth**: every splat moved analytically, centre φ(X) and `Σ' = F Σ Fᵀ` with the
 //!    exact F = ∂φ/∂X at its centre (and the SH direction rotated back by F's rotation, as in
 //!    ours), rasterized by the same rasterizer with the same cameras.
@@ -18,8 +19,10 @@ use nalgebra::Point3;
 use pienerf_runtime::field::Aabb;
 use pienerf_runtime::field::gaussians::read_splats;
 use pienerf_runtime::io::model_h5;
-use pienerf_runtime::render::splat::bind::SplatBinding;
-use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
+use pienerf_runtime::render::splat::scene::SceneBinding;
+use pienerf_runtime::render::splat::{
+    DeformedSplats, IDENTITY, SplatCloud, SplatOptions, SplatRenderer,
+};
 use pienerf_runtime::render::{self, Image, camera};
 
 use super::deform_bench::{
@@ -145,11 +148,22 @@ pub fn run(opts: &BenchOptions) -> Result<SplatBenchReport> {
     lap("shape_functions", &mut seconds);
     let p = project(&model, &disc, &sf, opts.deformation)?;
     lap("projection", &mut seconds);
-    let binding = SplatBinding::from_model(&model, &cloud)?;
+    let mut binding = SceneBinding::from_model(&model, &cloud)?;
     lap("bind", &mut seconds);
     let mut ours = DeformedSplats::default();
-    binding.apply(&binding.gather(&p.ips), &mut ours);
-    let truth = analytic(&cloud, &p.map);
+    let body_ips = binding.body().gather(&p.ips);
+    binding.apply(&body_ips, &mut ours);
+    let mut truth = analytic(&cloud, &p.map);
+    if let Some(sel) = model
+        .capture
+        .as_ref()
+        .and_then(|c| c.selected_splats.as_ref())
+    {
+        // A captured scene: the background stays at rest in the truth too.
+        for (i, _) in sel.iter().enumerate().filter(|(_, s)| !**s) {
+            (truth.position[i], truth.f[i]) = (cloud.position[i], IDENTITY);
+        }
+    }
     let rest = cloud.at_rest();
     let (dx, df) = differences(&ours, &truth);
     lap("deform", &mut seconds);
@@ -164,7 +178,7 @@ pub fn run(opts: &BenchOptions) -> Result<SplatBenchReport> {
         psnr: views.iter().map(|v| v.psnr).sum::<f64>() / n,
         views,
         splats: cloud.len(),
-        bound_ips: binding.ips.len(),
+        bound_ips: binding.body().ips.len(),
         centre_error: dx / diagonal(&p.rest_box),
         gradient_error: df,
         projection_error: p.error / diagonal(&p.rest_box),

@@ -135,8 +135,9 @@ impl SceneMarch {
         }))
     }
 
-    /// The rest map of one frame: `warp` (the body's deformed-state warp) with the background.
-    pub fn map<'a>(&'a self, warp: &'a Warp) -> WithBackground<'a> {
+    /// The rest map of one frame: `warp` (the body's map in the frame's state, usually its
+    /// deformed-state [`Warp`]) with the background.
+    pub fn map<'a>(&'a self, warp: &'a dyn RestMap) -> WithBackground<'a> {
         if self.background {
             WithBackground::new(warp, &self.rest, &self.region, self.field)
         } else {
