@@ -1,5 +1,5 @@
-//! After setup, `Simulator::step`, the per-frame deformation (`Deformer::deform_into`) and the
-//! point queries allocate nothing: a counting global allocator (counting only while a flag is
+//! After setup, `Simulator::step`, the per-frame deformation (`Deformer::deform_into`, and a
+//! captured scene's splats, `SceneBinding::deform`) and the point queries allocate nothing: a counting global allocator (counting only while a flag is
 //! set) around warm steps, over integrators, quadratures, thread settings and loads.
 //!
 //! A binary of its own without the test harness (`harness = false`): the counter is global, so
@@ -9,8 +9,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
+use pienerf_runtime::field::gaussians::{SH_REST, Splat};
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::model::{ReducedModel, testing};
+use pienerf_runtime::render::splat::scene::SceneBinding;
+use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud};
 use pienerf_runtime::sim::dynamics::{
     DeformedPoint, GrabId, Integrator, PointBinding, SimulationOptions, Simulator, StepReport,
 };
@@ -261,6 +264,41 @@ fn outside(m: &Arc<ReducedModel>) -> (usize, usize) {
     (n, 2 * steps)
 }
 
+/// A captured scene's per-frame splat deformation (the selected splats moved, the others copied
+/// through at rest) allocates nothing once its buffers have grown.
+fn scene_splats(m: &ReducedModel, pool: &rayon::ThreadPool) -> usize {
+    let splats: Vec<Splat> = (0..20_000)
+        .map(|i| Splat {
+            position: [(i % 100) as f64 / 100.0, (i / 100 % 20) as f64 / 20.0, 0.5],
+            log_scale: [0.01f64.ln(); 3],
+            rotation: [1.0, 0.0, 0.0, 0.0],
+            opacity_logit: 0.0,
+            f_dc: [0.0; 3],
+            sh_degree: 0,
+            sh_rest: [[0.0; 3]; SH_REST],
+        })
+        .collect();
+    let cloud = SplatCloud::new(&splats).unwrap();
+    let selected: Vec<bool> = (0..cloud.len()).map(|i| i % 3 == 0).collect();
+    let mut binding = SceneBinding::new(m, &cloud, Some(&selected)).unwrap();
+    let deformer = Deformer::new(m);
+    let mut state = State::at_rest(
+        m.modes.count() - m.modes.rigid_modes,
+        m.rigid.center_of_mass,
+    );
+    state.z.iter_mut().for_each(|z| *z = 0.01);
+    let mut out = DeformedSplats::default();
+    pool.install(|| {
+        binding.deform(&deformer, &state, &mut out).unwrap();
+        allocations(|| {
+            for _ in 0..5 {
+                binding.deform(&deformer, &state, &mut out).unwrap();
+            }
+        })
+        .0
+    })
+}
+
 fn main() {
     // Enough IPs for several parallel chunks of the force sums and the tangent.
     let m = Arc::new(model(700));
@@ -286,6 +324,11 @@ fn main() {
             }
         }
     }
+    let scene = scene_splats(&m, &pool);
+    assert_eq!(
+        scene, 0,
+        "a captured scene's splat frame allocated {scene} times"
+    );
     let (n, jobs) = outside(&m);
     assert!(
         n <= jobs.div_ceil(32),
