@@ -3,7 +3,9 @@
 //! an Armijo line search that every implicit solve uses ([`newton`]), and implicit time
 //! stepping with a rigid frame, contact and pokes, plus reduced statics ([`dynamics`]).
 
+pub mod collider;
 pub mod dynamics;
 pub mod forces;
 pub mod material;
 pub mod newton;
+pub mod world;

@@ -9,6 +9,7 @@ use super::rigid::{Pose, Rigid};
 use super::step::StepFrame;
 use super::workspace::Scratch;
 use crate::error::{Error, Result};
+use crate::sim::collider::Collider;
 
 /// Handle of a grab, returned by [`Simulator::grab`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -119,8 +120,55 @@ impl Simulator {
             )));
         }
         self.opts.ground = height;
+        self.reserve_contacts();
         self.factor.clear();
         Ok(())
+    }
+
+    /// Replaces the static colliders (world frame, metres; the options' ground stays a plane
+    /// of its own). Each is checked by [`Collider::validate`]; on error nothing changes.
+    pub fn set_colliders(&mut self, colliders: &[Collider]) -> Result<()> {
+        for c in colliders {
+            c.validate()?;
+        }
+        self.colliders.clear();
+        self.colliders.extend_from_slice(colliders);
+        self.reserve_contacts();
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// The static colliders of [`Simulator::set_colliders`].
+    pub fn colliders(&self) -> &[Collider] {
+        &self.colliders
+    }
+
+    /// Sets the regularised Coulomb friction coefficient μ ≥ 0 of every contact (docs of
+    /// `contact.rs`: lagged normal force, smoothed below a slip of
+    /// [`FRICTION_SLIP`](super::FRICTION_SLIP) `· dt`).
+    pub fn set_friction(&mut self, coefficient: f64) -> Result<()> {
+        if !(coefficient.is_finite() && coefficient >= 0.0) {
+            return Err(Error::InvalidOption(format!(
+                "friction coefficient {coefficient} must be finite and non-negative"
+            )));
+        }
+        self.friction = coefficient;
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// The friction coefficient.
+    pub fn friction(&self) -> f64 {
+        self.friction
+    }
+
+    /// Makes room in the step's candidate list for every proxy against every static shape
+    /// and the pair contacts.
+    pub(super) fn reserve_contacts(&mut self) {
+        let shapes = self.colliders.len() + usize::from(self.opts.ground.is_some());
+        let room = self.proxies.len() * shapes.max(2) + self.pair_contacts.len();
+        let c = &mut self.work.frame.contact_candidates;
+        c.reserve(room.saturating_sub(c.len()));
     }
 
     /// Sets the Rayleigh damping `C = α M + β K₀` (α in 1/s, β in s; both ≥ 0).

@@ -1,10 +1,8 @@
-//! External loads of a step: pokes resolved to IPs and the penalty contact with the ground plane
-//! (its energy and the IPs that may reach it).
+//! External loads of a step: pokes resolved to IPs (contact is in `contact.rs`).
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
-use super::rigid::Pose;
-use super::{CONTACT_MARGIN, POKE_IPS, Simulator};
+use super::{POKE_IPS, Simulator};
 use crate::error::{Error, Result};
 
 /// A poke resolved to IPs.
@@ -98,58 +96,5 @@ impl Simulator {
             }
         }
         work
-    }
-
-    /// The ground penalty energy (J) of the IPs `candidates` at the current state (`pose`).
-    pub(super) fn ground_energy_now(&self, pose: &Pose, candidates: &[usize]) -> f64 {
-        let z = self.z.as_slice();
-        let Some(ground) = self.may_touch_ground(z, pose.c.y) else {
-            return 0.0;
-        };
-        candidates
-            .iter()
-            .map(|&k| {
-                let depth = ground - self.ip_world(k, z, pose).y;
-                if depth > 0.0 {
-                    0.5 * self.ground_stiffness[k] * depth * depth
-                } else {
-                    0.0
-                }
-            })
-            .sum()
-    }
-
-    /// Writes into `out` the IPs that can touch the ground within a step of `dt`: those whose
-    /// current height above it is below a margin of [`CONTACT_MARGIN`] of the body's radius
-    /// plus twice the distance the frame, the rotation, the elastic motion and gravity can carry
-    /// a point in one step. The others are skipped for the step (a point that moves farther is
-    /// caught at the next step).
-    pub(super) fn contact_candidates(&self, dt: f64, out: &mut Vec<usize>) {
-        out.clear();
-        let Some(ground) = self.opts.ground else {
-            return;
-        };
-        let ground = ground * self.model.scale;
-        let inertia = self.world_inertia();
-        let omega = inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * self.rigid.momentum;
-        let elastic: f64 = (0..self.r)
-            .map(|m| self.v[m].abs() * self.mode_reach[m])
-            .sum();
-        let reach = self.rigid.v.norm() + omega.norm() * self.rest_radius + elastic;
-        let g = Vector3::from(self.opts.gravity).norm();
-        let margin = CONTACT_MARGIN * self.rest_radius + 2.0 * (reach * dt + g * dt * dt);
-        let pose = self.pose_now();
-        let z = self.z.as_slice();
-        out.extend(
-            (0..self.model.ips.len()).filter(|&k| self.ip_world(k, z, &pose).y - ground < margin),
-        );
-    }
-
-    /// The ground height (m) when any IP can touch the ground with the elastic coordinates `z`
-    /// and the centre of mass at height `cy` (m): a bounding-sphere test.
-    pub(super) fn may_touch_ground(&self, z: &[f64], cy: f64) -> Option<f64> {
-        let ground = self.opts.ground? * self.model.scale;
-        let reach: f64 = (0..self.r).map(|m| z[m].abs() * self.mode_reach[m]).sum();
-        (cy - self.rest_radius - reach <= ground).then_some(ground)
     }
 }

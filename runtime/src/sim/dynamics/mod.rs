@@ -103,18 +103,22 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use crate::error::{Error, Result};
 use crate::model::ReducedModel;
 use crate::model::state::{RigidFrame, State};
+use crate::sim::collider::Collider;
 use crate::sim::forces::{Quadrature, ReducedForces};
 use crate::sim::material::MaterialModel;
 use crate::sim::newton::{DenseFactor, NewtonOptions};
 
+use contact::{Candidate, Proxy};
 use live::Grab;
 use loads::ResolvedPoke;
 use rigid::Rigid;
 use workspace::Workspace;
 
+pub use contact::{ContactReport, FRICTION_SLIP, MAX_PROXIES};
 pub use live::GrabId;
 pub use query::{DeformedPoint, PointBinding};
 
+pub(crate) mod contact;
 mod live;
 mod loads;
 mod query;
@@ -125,7 +129,8 @@ mod step;
 mod tests;
 mod workspace;
 
-/// Ground stiffness per IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`.
+/// Contact stiffness per surface IP relative to its own cell's stiffness `(2μ + λ) V^{1/3}`
+/// (a contact proxy carries the sum over the surface IPs it stands for).
 pub const GROUND_STIFFNESS: f64 = 1.0;
 /// Fraction of the body's radius always kept as the contact candidates' height margin.
 pub const CONTACT_MARGIN: f64 = 0.05;
@@ -324,8 +329,16 @@ pub struct Simulator {
     body_inertia: Matrix3<f64>,
     /// Rest IP offsets from the centre of mass, m.
     offsets: Vec<Vector3<f64>>,
-    /// Ground stiffness per IP, N/m.
-    ground_stiffness: Vec<f64>,
+    /// The contact proxies (see `contact.rs`).
+    proxies: Vec<Proxy>,
+    /// Static colliders besides the options' ground, m, world.
+    colliders: Vec<Collider>,
+    /// Regularised Coulomb friction coefficient.
+    friction: f64,
+    /// Contacts with other bodies for the next step, from a world's broad phase.
+    pair_contacts: Vec<Candidate>,
+    /// The contact at the end of the last step.
+    contact: ContactReport,
     /// Radius of the rest shape about the centre of mass, m, and the largest IP displacement of
     /// each mode, m per unit coordinate (a bound for the contact broad phase).
     rest_radius: f64,
@@ -394,12 +407,7 @@ impl Simulator {
             .map(|p| (Vector3::from(*p) - com) * s)
             .collect();
         let rest_radius = offsets.iter().map(|o| o.norm()).fold(0.0, f64::max);
-        let ground_stiffness = (0..model.ips.len())
-            .map(|k| {
-                let ips = &model.ips;
-                GROUND_STIFFNESS * (2.0 * ips.mu[k] + ips.lambda[k]) * ips.volume[k].cbrt()
-            })
-            .collect();
+        let proxies = contact::select_proxies(&model, &offsets);
         let (grab_stiffness, grab_damping) = grab_spring(&model, &k0, opts.grab_stiffness);
         let mut sim = Simulator {
             forces,
@@ -415,7 +423,11 @@ impl Simulator {
             rigid: Rigid::at_rest(com * s),
             body_inertia: Matrix3::from_fn(|i, j| model.rigid.inertia[i][j]),
             offsets,
-            ground_stiffness,
+            proxies,
+            colliders: Vec::new(),
+            friction: 0.0,
+            pair_contacts: Vec::new(),
+            contact: ContactReport::default(),
             rest_radius,
             mode_reach: Vec::new(),
             mass_moments: Vec::new(),
@@ -443,11 +455,12 @@ impl Simulator {
         sim.work = Workspace::new(
             sim.dims(),
             &sim.forces,
-            sim.model.ips.len(),
+            2 * sim.proxies.len(),
             sim.opts.newton.max_iterations,
             &sim.rigid,
         );
         sim.reserve_loads();
+        sim.reserve_contacts();
         sim.mass_moments = (0..r)
             .map(|m| {
                 let ips = &sim.model.ips;

@@ -130,29 +130,6 @@ impl Simulator {
         }
     }
 
-    /// Writes row `axis` of `∂x_k/∂y` (dims) into `out`.
-    pub(super) fn ip_jacobian_row(
-        &self,
-        k: usize,
-        z: &[f64],
-        pose: &Pose,
-        axis: usize,
-        out: &mut DVector<f64>,
-    ) {
-        let row = pose.rot.row(axis);
-        for m in 0..self.r {
-            out[m] = row.dot(&self.mode_displacement(k, m).transpose());
-        }
-        if self.free {
-            let arm = self.ip_arm(k, z, pose);
-            let theta = -skew(&arm) * pose.left_jacobian;
-            for j in 0..3 {
-                out[self.r + j] = if j == axis { 1.0 } else { 0.0 };
-                out[self.r + 3 + j] = theta[(axis, j)];
-            }
-        }
-    }
-
     /// Subtracts `(∂x_k/∂y)ᵀ f` (dims) from `grad`: the work gradient of a force `f` (N, world)
     /// at IP k.
     pub(super) fn sub_ip_force(

@@ -4,6 +4,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
+use super::contact::Candidate;
 use super::workspace::{Elastic, EvalBuffers, Scratch, Workspace};
 use super::{ENERGY_GROWTH_LIMIT, Integrator, MAX_SUBSTEP_DEPTH, Simulator, StepReport};
 use crate::sim::newton::{self, DenseFactor, Objective, ResidualScale, Value};
@@ -23,19 +24,19 @@ pub(super) struct StepFrame {
     pub(super) linear_load: DVector<f64>,
     /// Active pokes at the end of the step.
     pub(super) pokes: Vec<usize>,
-    /// IPs that may reach the ground during the step (see [`Simulator::contact_candidates`]).
-    pub(super) contact_candidates: Vec<usize>,
+    /// Proxy–shape pairs that may touch during the step (see
+    /// [`Simulator::contact_candidates`]).
+    pub(super) contact_candidates: Vec<Candidate>,
     /// Each grab's material point `x̄_n` (m, world) at the start of the step.
     pub(super) grab_start: Vec<Vector3<f64>>,
 }
 
 impl Simulator {
-    /// Mechanical energy (J): kinetic + elastic + ground penalty (over the step's contact
+    /// Mechanical energy (J): kinetic + elastic + contact penalty (over the step's contact
     /// candidates, as in Φ) + grabs + gravity potential, and a positive scale for relative
     /// comparisons (the same without the gravity potential).
-    fn mechanical_energy(&self, candidates: &[usize]) -> (f64, f64) {
-        let pose = self.pose_now();
-        let ground = self.ground_energy_now(&pose, candidates);
+    fn mechanical_energy(&self, candidates: &[Candidate]) -> (f64, f64) {
+        let ground = self.contact_now(candidates).energy;
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
         } else {
@@ -81,7 +82,7 @@ impl Simulator {
         );
     }
 
-    /// Φ(y) and the number of IPs in ground contact; with `grad` its gradient and with `hess`
+    /// Φ(y) and the number of contact candidates touching; with `grad` its gradient and with `hess`
     /// its Gauss–Newton/exact Newton matrix, both without the elastic part (which the caller
     /// adds). Allocates nothing.
     fn objective(
@@ -134,27 +135,9 @@ impl Simulator {
             }
         }
         phi += self.grab_terms(y, sf, &pose, s, grad.as_deref_mut(), hess.as_deref_mut());
-        let mut contacts = 0;
-        if let Some(ground) = self.may_touch_ground(z, pose.c.y) {
-            for &k in &sf.contact_candidates {
-                let depth = ground - self.ip_world(k, z, &pose).y;
-                if depth <= 0.0 {
-                    continue;
-                }
-                contacts += 1;
-                let kappa = self.ground_stiffness[k];
-                phi += 0.5 * kappa * depth * depth;
-                if grad.is_some() || hess.is_some() {
-                    self.ip_jacobian_row(k, z, &pose, 1, &mut s.jy);
-                }
-                if let Some(g) = grad.as_deref_mut() {
-                    g.axpy(-kappa * depth, &s.jy, 1.0);
-                }
-                if let Some(h) = hess.as_deref_mut() {
-                    h.ger(kappa, &s.jy, &s.jy, 1.0);
-                }
-            }
-        }
+        let (contact, contacts) =
+            self.contact_terms(&sf.contact_candidates, z, &pose, s, grad, hess);
+        phi += contact;
         (phi, contacts)
     }
 
@@ -278,6 +261,7 @@ impl Simulator {
             }
         }
         if rep.converged && finite {
+            self.contact = self.contact_now(&ws.frame.contact_candidates);
             return rep;
         }
         if depth == MAX_SUBSTEP_DEPTH {
@@ -293,6 +277,7 @@ impl Simulator {
             self.v.fill(0.0);
             self.a.fill(0.0);
             rep.converged = false;
+            self.contact = self.contact_now(&ws.frame.contact_candidates);
             return rep;
         }
         ws.saved[depth].restore(self);

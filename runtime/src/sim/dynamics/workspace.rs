@@ -55,6 +55,9 @@ pub(super) struct Scratch {
     pub(super) jy: DVector<f64>,
     /// A grab point's Jacobian (3 × n).
     pub(super) grab_jac: DMatrix<f64>,
+    /// A contact proxy's Jacobian and its tangential projection (3 × n each).
+    pub(super) contact_jac: DMatrix<f64>,
+    pub(super) slip_jac: DMatrix<f64>,
 }
 
 /// The dynamic state a sub-step restores.
@@ -102,12 +105,12 @@ impl Elastic {
 }
 
 impl Workspace {
-    /// Buffers for `n` unknowns, the forces' r coordinates, `ips` IPs (the contact candidates)
+    /// Buffers for `n` unknowns, the forces' r coordinates, `candidates` contact candidates
     /// and up to `max_iterations` Newton iterations.
     pub(super) fn new(
         n: usize,
         forces: &ReducedForces,
-        ips: usize,
+        candidates: usize,
         max_iterations: usize,
         rigid: &Rigid,
     ) -> Self {
@@ -116,7 +119,7 @@ impl Workspace {
             z_pred: DVector::zeros(r),
             v_pred: DVector::zeros(r),
             linear_load: DVector::zeros(r),
-            contact_candidates: Vec::with_capacity(ips),
+            contact_candidates: Vec::with_capacity(candidates),
             ..StepFrame::default()
         };
         let saved = Saved {
@@ -142,6 +145,8 @@ impl Workspace {
                     c_dz: DVector::zeros(r),
                     jy: DVector::zeros(n),
                     grab_jac: DMatrix::zeros(3, n),
+                    contact_jac: DMatrix::zeros(3, n),
+                    slip_jac: DMatrix::zeros(3, n),
                 },
             },
             saved: vec![saved; MAX_SUBSTEP_DEPTH + 1],
