@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use pienerf_runtime::io::trajectory::{self, Trajectory};
+use pienerf_runtime::sim::collider::Collider;
 use pienerf_runtime::sim::dynamics::{Integrator, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::Quadrature;
 use pienerf_runtime::sim::material::MaterialModel;
@@ -41,9 +42,19 @@ pub struct SimulateArgs {
     /// Gravity, m/s², world axes (default: none).
     #[arg(long, num_args = 3, value_names = ["GX", "GY", "GZ"], allow_negative_numbers = true)]
     pub gravity: Option<Vec<f64>>,
-    /// A ground plane y = Y (scene units, normal +y), penalty contact on the IPs.
+    /// A ground plane y = Y (scene units, normal +y), penalty contact on the contact proxies.
     #[arg(long, allow_negative_numbers = true)]
     pub ground: Option<f64>,
+    /// A static sphere collider at X Y Z of radius R (scene units); repeatable.
+    #[arg(long, num_args = 4, value_names = ["X", "Y", "Z", "R"], allow_negative_numbers = true, action = clap::ArgAction::Append)]
+    pub sphere: Vec<f64>,
+    /// A static axis-aligned box collider at X Y Z with half extents HX HY HZ (scene units);
+    /// repeatable.
+    #[arg(long = "box", num_args = 6, value_names = ["X", "Y", "Z", "HX", "HY", "HZ"], allow_negative_numbers = true, action = clap::ArgAction::Append)]
+    pub boxes: Vec<f64>,
+    /// Regularised Coulomb friction coefficient of every contact.
+    #[arg(long, default_value_t = 0.0)]
+    pub friction: f64,
     /// A force FX FY FZ (N, world) at rest point X Y Z (scene units) for T0 ≤ t < T1 (s); repeatable.
     #[arg(long, num_args = 8, value_names = ["X", "Y", "Z", "FX", "FY", "FZ", "T0", "T1"], allow_negative_numbers = true, action = clap::ArgAction::Append)]
     pub poke: Vec<f64>,
@@ -182,6 +193,10 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
         vec3(&args.spin).unwrap_or([0.0; 3]),
     )
     .map_err(|e| bad(&args.model, e.to_string()))?;
+    let scale = sim.model().scale;
+    sim.set_colliders(&colliders(&args, scale))
+        .and_then(|()| sim.set_friction(args.friction))
+        .map_err(|e| bad(&args.model, e.to_string()))?;
     let mut traj = Trajectory {
         model: args.model.display().to_string(),
         integrator: integrator.name().into(),
@@ -198,6 +213,7 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     let bar = progress(args.steps as u64, args.json);
     let (mut iterations, mut unconverged, mut regularized, mut tangents) = (0usize, 0, 0, 0usize);
     let mut max_disp = 0.0f64;
+    let (mut contacts, mut max_contacts, mut max_penetration) = (0usize, 0usize, 0.0f64);
     let start = Instant::now();
     let mut stepping = 0.0;
     for step in 1..=args.steps {
@@ -208,6 +224,10 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
         unconverged += usize::from(!rep.converged);
         regularized += usize::from(rep.regularized);
         tangents += rep.tangent_evaluations;
+        let contact = sim.contact_report();
+        contacts += contact.contacts;
+        max_contacts = max_contacts.max(contact.contacts);
+        max_penetration = max_penetration.max(contact.max_penetration);
         if let Some(what) = non_finite(&sim) {
             anyhow::bail!(
                 "simulation blew up at step {step} (t = {:.6} s): non-finite state ({what}); \
@@ -248,6 +268,11 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
             "final_energy": final_energy,
             "final_kinetic_energy": sim.kinetic_energy(),
             "final_elastic_energy": sim.elastic_energy(),
+            "contact_proxies": sim.proxy_count(),
+            "contacts_mean": contacts as f64 / args.steps.max(1) as f64,
+            "contacts_max": max_contacts,
+            "max_penetration_m": max_penetration,
+            "contact_energy_j": sim.contact_report().energy,
             "frames": traj.len(),
             "output": args.output.display().to_string(),
         });
@@ -261,6 +286,21 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The `--sphere` and `--box` colliders in metres (`scale` metres per scene unit).
+fn colliders(args: &SimulateArgs, scale: f64) -> Vec<Collider> {
+    let m = |v: &[f64]| [v[0] * scale, v[1] * scale, v[2] * scale];
+    let spheres = args.sphere.chunks_exact(4).map(|v| Collider::Sphere {
+        center: m(v),
+        radius: v[3] * scale,
+    });
+    let boxes = args.boxes.chunks_exact(6).map(|v| Collider::Box {
+        center: m(v),
+        half_extents: m(&v[3..]),
+        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    });
+    spheres.chain(boxes).collect()
 }
 
 /// What part of the simulator's state after a step is not finite (`None`: all finite).

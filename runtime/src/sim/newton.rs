@@ -173,6 +173,15 @@ pub trait Objective {
     fn solve(&self, r: &mut DVector<f64>);
     /// Whether a factorisation is held (from this minimisation or an earlier one).
     fn is_factorised(&self) -> bool;
+    /// Called at every iteration that keeps the held factorisation: an objective whose Newton
+    /// matrix has a cheap part that changes faster than the costly one may rebuild and
+    /// refactorise the matrix at x from the fresh cheap part and the held costly one, and
+    /// return true; false (the default) keeps the held factorisation as it is. A failed
+    /// rebuild must leave no factorisation ([`Objective::is_factorised`] false), so that the
+    /// minimiser builds H in full.
+    fn refresh_cheap_part(&mut self, _x: &DVector<f64>) -> bool {
+        false
+    }
 }
 
 /// Why [`minimise`] stopped.
@@ -413,6 +422,15 @@ pub fn minimise_in<O: Objective + ?Sized>(
                 Err(reason) => break Stop::Factorisation(reason),
             }
             refresh = !options.reuse_tangent;
+        } else if !objective.refresh_cheap_part(x) && !objective.is_factorised() {
+            match objective.factorise(x) {
+                Ok(size) => {
+                    report.tangent_evaluations += 1;
+                    report.regularized |= size > 0.0;
+                    regularization = Some(size);
+                }
+                Err(reason) => break Stop::Factorisation(reason),
+            }
         }
         ws.direction.copy_from(&ws.gradient);
         objective.solve(&mut ws.direction);

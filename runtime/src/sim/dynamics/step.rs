@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 use super::contact::Candidate;
-use super::workspace::{Elastic, EvalBuffers, Scratch, Workspace};
+use super::workspace::{Elastic, EvalBuffers, Scratch, Secant, Workspace};
 use super::{ENERGY_GROWTH_LIMIT, Integrator, MAX_SUBSTEP_DEPTH, Simulator, StepReport};
 use crate::sim::newton::{self, DenseFactor, Objective, ResidualScale, Value};
 
@@ -310,12 +310,7 @@ impl Simulator {
             ..
         } = ws;
         self.prepare(frame);
-        let r = self.r;
-        y.rows_mut(0, r).copy_from(&frame.z_pred);
-        if self.free {
-            y.fixed_rows_mut::<3>(r).copy_from(&frame.c_pred);
-            y.fixed_rows_mut::<3>(r + 3).copy_from(&frame.omega_dt);
-        }
+        self.start_point(frame, y);
         let newton = self.opts.newton;
         let factor = std::mem::take(&mut self.factor);
         let scale = ResidualScale::Initial {
@@ -339,6 +334,24 @@ impl Simulator {
             contacts,
             substeps: 0,
             energy_rejections: 0,
+        }
+    }
+
+    /// Writes the Newton iteration's start into `y`: the predictor plus `β dt²` times the last
+    /// acceleration (elastic and translational), i.e. the step's answer if the acceleration
+    /// stays what it was. In resting or sliding contact the acceleration hardly changes from
+    /// step to step, so the start is already close to the answer (the predictor alone is off
+    /// by `β dt² a`, the whole contact force's worth).
+    fn start_point(&self, sf: &StepFrame, y: &mut DVector<f64>) {
+        let r = self.r;
+        let h = sf.beta * self.opts.dt * self.opts.dt;
+        let mut head = y.rows_mut(0, r);
+        head.copy_from(&sf.z_pred);
+        head.axpy(h, &self.a, 1.0);
+        if self.free {
+            y.fixed_rows_mut::<3>(r)
+                .copy_from(&(sf.c_pred + self.rigid.a * h));
+            y.fixed_rows_mut::<3>(r + 3).copy_from(&sf.omega_dt);
         }
     }
 
@@ -484,10 +497,39 @@ impl Objective for StepObjective<'_> {
             .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
         let z = &y.as_slice()[..r];
         self.sim.forces.tangent_in(z, &mut b.forces, &mut b.tangent);
+        b.secant.valid = b.current.valid && b.current.at == *y;
+        if b.secant.valid {
+            b.secant.z.copy_from(&b.current.at.rows(0, r));
+            b.secant.force.copy_from(&b.current.force);
+        }
         let mut block = b.hess.view_mut((0, 0), (r, r));
         block += &b.tangent;
         let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
         Ok(self.factor.factorise(&b.hess, inertia))
+    }
+
+    /// With contact candidates, rebuilds the Newton matrix at y from its fresh non-elastic
+    /// part (inertia, damping, frame, grabs and the contact's Gauss–Newton terms, whose active
+    /// set changes from iteration to iteration) and the held elastic tangent after a BFGS
+    /// secant update toward y ([`secant_update`]), and refactorises it: a dense Cholesky of
+    /// n ≤ r + 6 unknowns, far cheaper than an exact elastic tangent.
+    fn refresh_cheap_part(&mut self, y: &DVector<f64>) -> bool {
+        if self.frame.contact_candidates.is_empty() {
+            return false;
+        }
+        let r = self.sim.r;
+        let b = &mut *self.buf;
+        if !(b.current.valid && b.current.at == *y) {
+            return false;
+        }
+        secant_update(&mut b.tangent, &mut b.secant, &b.current);
+        self.sim
+            .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
+        let mut block = b.hess.view_mut((0, 0), (r, r));
+        block += &b.tangent;
+        let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
+        self.factor.factorise(&b.hess, inertia);
+        self.factor.is_factorised()
     }
 
     fn solve(&self, r: &mut DVector<f64>) {
@@ -497,4 +539,28 @@ impl Objective for StepObjective<'_> {
     fn is_factorised(&self) -> bool {
         self.factor.is_factorised()
     }
+}
+
+/// BFGS update of the elastic tangent `k` (r × r) from the secant point to the evaluation `at`:
+/// with `s = z − z_s`, `y = f(z) − f(z_s)` (f the elastic force), `K ← K + y yᵀ/(yᵀs) −
+/// (K s)(K s)ᵀ/(sᵀ K s)`, so that `K s = y` afterwards; skipped (the point still becomes the
+/// secant point) unless both curvatures `yᵀs` and `sᵀKs` are positive. Allocates nothing.
+fn secant_update(k: &mut DMatrix<f64>, sec: &mut Secant, at: &Elastic) {
+    let r = sec.z.len();
+    if sec.valid {
+        sec.s.copy_from(&at.at.rows(0, r));
+        sec.s -= &sec.z;
+        sec.y.copy_from(&at.force);
+        sec.y -= &sec.force;
+        sec.ks.gemv(1.0, k, &sec.s, 0.0);
+        let (ys, sks) = (sec.y.dot(&sec.s), sec.s.dot(&sec.ks));
+        let tiny = 1e-12 * sec.y.norm() * sec.s.norm();
+        if ys > tiny && sks > 0.0 {
+            k.ger(1.0 / ys, &sec.y, &sec.y, 1.0);
+            k.ger(-1.0 / sks, &sec.ks, &sec.ks, 1.0);
+        }
+    }
+    sec.z.copy_from(&at.at.rows(0, r));
+    sec.force.copy_from(&at.force);
+    sec.valid = true;
 }

@@ -34,6 +34,20 @@ pub(super) struct EvalBuffers {
     pub(super) hess: DMatrix<f64>,
     pub(super) tangent: DMatrix<f64>,
     pub(super) scratch: Scratch,
+    /// The secant update of the held elastic tangent.
+    pub(super) secant: Secant,
+}
+
+/// The point (z, `[r]`) and elastic force (`[r]`) where the elastic tangent was last built or
+/// updated, and temporaries (`[r]` each) of its BFGS update.
+#[derive(Clone, Debug, Default)]
+pub(super) struct Secant {
+    pub(super) z: DVector<f64>,
+    pub(super) force: DVector<f64>,
+    pub(super) valid: bool,
+    pub(super) s: DVector<f64>,
+    pub(super) y: DVector<f64>,
+    pub(super) ks: DVector<f64>,
 }
 
 /// An elastic evaluation (energy J, force `[r]`) and the unknowns (n) it was made at.
@@ -140,6 +154,14 @@ impl Workspace {
                 current: Elastic::new(n, r),
                 hess: DMatrix::zeros(n, n),
                 tangent: DMatrix::zeros(r, r),
+                secant: Secant {
+                    z: DVector::zeros(r),
+                    force: DVector::zeros(r),
+                    valid: false,
+                    s: DVector::zeros(r),
+                    y: DVector::zeros(r),
+                    ks: DVector::zeros(r),
+                },
                 scratch: Scratch {
                     dz: DVector::zeros(r),
                     c_dz: DVector::zeros(r),
