@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use pienerf_runtime::model::state::State;
 use pienerf_runtime::model::{ReducedModel, testing};
+use pienerf_runtime::sim::collider::Collider;
 use pienerf_runtime::sim::dynamics::{
     DeformedPoint, GrabId, Integrator, PointBinding, SimulationOptions, Simulator, StepReport,
 };
@@ -90,7 +91,8 @@ const GROUND: f64 = 0.08;
 enum Scene {
     /// Free flight from an elastic excitation.
     Free,
-    /// Gravity, the ground, a live force and a moving grab.
+    /// Gravity, the ground, a box and a sphere collider, friction, a live force and a moving
+    /// grab.
     Loaded,
 }
 
@@ -132,6 +134,23 @@ fn simulator(m: &Arc<ReducedModel>, case: &Case) -> Simulator {
     if loaded {
         sim.apply_force_at([0.5, 0.5, 0.5], [0.0, 0.0, 25.0])
             .unwrap();
+        // A box whose top is just above the ground under the middle, a ball beside the body,
+        // and friction on every contact.
+        let s = m.scale;
+        let top = GROUND * s + 0.005;
+        sim.set_colliders(&[
+            Collider::Box {
+                center: [0.5 * s, top - 0.5, 0.5 * s],
+                half_extents: [0.25 * s, 0.5, 0.25 * s],
+                rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            },
+            Collider::Sphere {
+                center: [0.5 * s, GROUND * s, -0.3 * s],
+                radius: 0.35 * s,
+            },
+        ])
+        .unwrap();
+        sim.set_friction(0.3).unwrap();
     } else {
         let r = sim.coordinates();
         let z: Vec<f64> = (0..r).map(|i| 0.3 * ((i as f64) * 1.7).sin()).collect();

@@ -24,8 +24,9 @@
 //! regularised Coulomb potential `μ N_i h(|u|)` of the tangential slip `u = P (x_p(y) − x_p,n −
 //! s_i)` (P = I − n nᵀ with the normal n at the step's start, `s_i` the surface's own motion
 //! over the step), lagged normal force `N_i = κ_p max(−d(x_p,n), 0)` (IPC-style: N and n from
-//! the step's start), `h(s) = s²/(2ε)` for s < ε and `s − ε/2` beyond, ε = [`FRICTION_SLIP`]
-//! · dt; its matrix is `μ N_i / max(|u|, ε) Jᵀ P J`.
+//! the step's start), with IPC's C² smoothing `h(s) = −s³/(3ε²) + s²/ε + ε/3` for s < ε and
+//! s beyond, ε = [`FRICTION_SLIP`] · dt; its matrix is the exact, positive semi-definite
+//! `μ N_i Jᵀ (h''(|u|) û ûᵀ + h'(|u|)/|u| t tᵀ) J` (û the slip direction, t = n × û).
 //!
 //! [`World`]: crate::sim::world::World
 
@@ -223,14 +224,30 @@ fn surface_ips(model: &ReducedModel, offsets: &[Vector3<f64>]) -> Vec<usize> {
         .collect()
 }
 
-/// Huber-like friction potential `h(s)` (m) and `h'(s)/s` (1) at slip length s, regularised
-/// over `eps` (m).
-fn slip_potential(s: f64, eps: f64) -> (f64, f64) {
+/// The smoothed slip potential of IPC, `h(s) = −s³/(3ε²) + s²/ε + ε/3` for s < ε and s
+/// beyond (m, C² at ε), with `h'(s)/s` (1/m, the weight of the slip in the gradient) and `h''(s)`
+/// (1/m), at slip length s (m) over `eps` (m).
+fn slip_potential(s: f64, eps: f64) -> (f64, f64, f64) {
     if s < eps {
-        (0.5 * s * s / eps, 1.0 / eps)
+        let h = -s * s * s / (3.0 * eps * eps) + s * s / eps + eps / 3.0;
+        (
+            h,
+            2.0 / eps - s / (eps * eps),
+            2.0 / eps - 2.0 * s / (eps * eps),
+        )
     } else {
-        (s - 0.5 * eps, 1.0 / s)
+        (s, 1.0 / s, 0.0)
     }
+}
+
+/// A unit vector perpendicular to the unit vector `n`.
+fn any_tangent(n: &Vector3<f64>) -> Vector3<f64> {
+    let axis = if n.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    n.cross(&axis).normalize()
 }
 
 impl Simulator {
@@ -354,17 +371,26 @@ impl Simulator {
                 }
             }
             if rubbing {
-                let project = Matrix3::identity() - c.normal * c.normal.transpose();
-                let u = project * (x - c.start - c.surface_motion);
-                let (h_s, w) = slip_potential(u.norm(), eps);
+                let slip = (x - c.start - c.surface_motion)
+                    - c.normal * c.normal.dot(&(x - c.start - c.surface_motion));
+                let len = slip.norm();
+                let (h_s, dh, d2h) = slip_potential(len, eps);
                 let scale = mu * c.normal_force;
                 phi += scale * h_s;
                 if let Some(g) = grad.as_deref_mut() {
-                    g.gemv_tr(scale * w, &s.contact_jac, &u, 1.0);
+                    g.gemv_tr(scale * dh, &s.contact_jac, &slip, 1.0);
                 }
                 if let Some(h) = hess.as_deref_mut() {
-                    s.slip_jac.gemm(1.0, &project, &s.contact_jac, 0.0);
-                    h.gemm_tr(scale * w, &s.slip_jac, &s.slip_jac, 1.0);
+                    let along = if len > 1e-6 * eps {
+                        slip / len
+                    } else {
+                        any_tangent(&c.normal)
+                    };
+                    let across = c.normal.cross(&along);
+                    s.jy.gemv_tr(1.0, &s.contact_jac, &along, 0.0);
+                    h.ger(scale * d2h, &s.jy, &s.jy, 1.0);
+                    s.jy.gemv_tr(1.0, &s.contact_jac, &across, 0.0);
+                    h.ger(scale * dh, &s.jy, &s.jy, 1.0);
                 }
             }
         }

@@ -69,9 +69,8 @@ pub(super) struct Scratch {
     pub(super) jy: DVector<f64>,
     /// A grab point's Jacobian (3 × n).
     pub(super) grab_jac: DMatrix<f64>,
-    /// A contact proxy's Jacobian and its tangential projection (3 × n each).
+    /// A contact proxy's Jacobian (3 × n).
     pub(super) contact_jac: DMatrix<f64>,
-    pub(super) slip_jac: DMatrix<f64>,
 }
 
 /// The dynamic state a sub-step restores.
@@ -168,7 +167,6 @@ impl Workspace {
                     jy: DVector::zeros(n),
                     grab_jac: DMatrix::zeros(3, n),
                     contact_jac: DMatrix::zeros(3, n),
-                    slip_jac: DMatrix::zeros(3, n),
                 },
             },
             saved: vec![saved; MAX_SUBSTEP_DEPTH + 1],
