@@ -6,12 +6,15 @@
 //! body's proxies go into a hash grid and each proxy of the first body looks up the proxies of
 //! the other within reach (the sum of radii plus both margins). Every proxy pair (a, b) found
 //! becomes a contact of both bodies for the step: body A sees a ball of radius `ρ_a + ρ_b`
-//! about b's predicted position `x̂_b = x_b + dt ẋ_b`, body B sees the same ball about `x̂_a`,
-//! both with the series stiffness `κ_a κ_b / (κ_a + κ_b)`, and friction relative to the
-//! other's predicted motion. Each body then takes its own implicit step ([`Simulator::step`]).
-//! The two contact forces of a pair are equal and opposite when both bodies move as predicted;
-//! the difference (the pair's acceleration over a step) is the splitting's momentum error,
-//! measured by the integration test `contact::two_free_bodies_colliding_conserve_momentum`.
+//! about b's position moved over the step with the pair's centre-of-mass velocity
+//! `v_cm = (p_A + p_B)/(m_A + m_B)`, body B the same ball about a's position moved the same
+//! way, both with the series stiffness `κ_a κ_b / (κ_a + κ_b)`, and friction relative to that
+//! motion. Each body then takes its own implicit step ([`Simulator::step`]): each collides
+//! with a wall that moves with the pair's centre of mass, so in that frame both bodies, whose
+//! momenta there are equal and opposite, are turned back alike, and the impulses are equal and
+//! opposite up to the bodies' different penalty responses (rotation, deformation). A pinned body
+//! counts as infinitely heavy. The momentum error is measured by the integration test
+//! `contact::two_free_bodies_colliding_conserve_momentum`.
 
 use nalgebra::Vector3;
 
@@ -178,6 +181,8 @@ impl World {
         let (left, right) = self.pairs.split_at_mut(j);
         let (pairs_i, pairs_j) = (&mut left[i], &mut right[0]);
         let (si, sj) = (&self.states[i], &self.states[j]);
+        let v_cm = pair_velocity(&self.bodies[i], &self.bodies[j]);
+        let shift = v_cm * dt;
         for (a, pa) in si.iter().enumerate() {
             self.grid.near(&pa.position, |b| {
                 let pb = &sj[b];
@@ -186,15 +191,27 @@ impl World {
                     return;
                 }
                 let k = pa.stiffness * pb.stiffness / (pa.stiffness + pb.stiffness);
-                let (ma, mb) = (pa.velocity * dt, pb.velocity * dt);
                 let ball = |p: Vector3<f64>| Collider::Sphere {
-                    center: p.into(),
+                    center: (p + shift).into(),
                     radius,
                 };
-                pairs_i.push(Candidate::new(a, ball(pb.position + mb), k, mb));
-                pairs_j.push(Candidate::new(b, ball(pa.position + ma), k, ma));
+                pairs_i.push(Candidate::new(a, ball(pb.position), k, shift));
+                pairs_j.push(Candidate::new(b, ball(pa.position), k, shift));
             });
         }
+    }
+}
+
+/// The velocity (m/s) of the centre of mass of two bodies (a pinned body counts as infinitely
+/// heavy and at rest).
+fn pair_velocity(a: &Simulator, b: &Simulator) -> Vector3<f64> {
+    match (a.is_free(), b.is_free()) {
+        (true, true) => {
+            let (pa, pb) = (a.linear_momentum(), b.linear_momentum());
+            let m = a.model().rigid.mass + b.model().rigid.mass;
+            (Vector3::from(pa) + Vector3::from(pb)) / m
+        }
+        _ => Vector3::zeros(),
     }
 }
 

@@ -67,9 +67,8 @@ pub(crate) struct Proxy {
 /// A proxy's state for contact between bodies.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct ProxyState {
-    /// World position (m) and velocity (m/s).
+    /// World position, m.
     pub(crate) position: Vector3<f64>,
-    pub(crate) velocity: Vector3<f64>,
     pub(crate) radius: f64,
     pub(crate) stiffness: f64,
 }
@@ -397,33 +396,15 @@ impl Simulator {
         (phi, contacts)
     }
 
-    /// Each proxy's world position, velocity, radius and stiffness now, into `out`.
+    /// Each proxy's world position, radius and stiffness now, into `out`.
     pub(crate) fn proxy_states(&self, out: &mut Vec<ProxyState>) {
         let pose = self.pose_now();
         let z = self.z.as_slice();
-        let omega = if self.free {
-            self.world_inertia()
-                .try_inverse()
-                .unwrap_or_else(Matrix3::zeros)
-                * self.rigid.momentum
-        } else {
-            Vector3::zeros()
-        };
         out.clear();
-        out.extend(self.proxies.iter().map(|p| {
-            let arm = self.ip_arm(p.ip, z, &pose);
-            let elastic = pose.rot * self.displacement(p.ip, self.v.as_slice());
-            let frame = if self.free {
-                self.rigid.v + omega.cross(&arm)
-            } else {
-                Vector3::zeros()
-            };
-            ProxyState {
-                position: pose.c + arm,
-                velocity: frame + elastic,
-                radius: p.radius,
-                stiffness: p.stiffness,
-            }
+        out.extend(self.proxies.iter().map(|p| ProxyState {
+            position: self.ip_world(p.ip, z, &pose),
+            radius: p.radius,
+            stiffness: p.stiffness,
         }));
     }
 

@@ -655,6 +655,16 @@ impl Simulator {
         e
     }
 
+    /// Linear momentum of the body, kg·m/s, world axes (the elastic modes, mass-orthogonal to
+    /// the rigid ones, carry none; zero for a pinned body).
+    pub fn linear_momentum(&self) -> [f64; 3] {
+        if self.free {
+            (self.rigid.v * self.model.rigid.mass).into()
+        } else {
+            [0.0; 3]
+        }
+    }
+
     /// Largest IP displacement from the rest shape in the body frame, m.
     pub fn max_elastic_displacement(&self) -> f64 {
         (0..self.model.ips.len())
