@@ -4,7 +4,8 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
-use super::workspace::{Elastic, EvalBuffers, Scratch, Workspace};
+use super::contact::Candidate;
+use super::workspace::{Elastic, EvalBuffers, Scratch, Secant, Workspace};
 use super::{ENERGY_GROWTH_LIMIT, Integrator, MAX_SUBSTEP_DEPTH, Simulator, StepReport};
 use crate::sim::newton::{self, DenseFactor, Objective, ResidualScale, Value};
 
@@ -23,19 +24,19 @@ pub(super) struct StepFrame {
     pub(super) linear_load: DVector<f64>,
     /// Active pokes at the end of the step.
     pub(super) pokes: Vec<usize>,
-    /// IPs that may reach the ground during the step (see [`Simulator::contact_candidates`]).
-    pub(super) contact_candidates: Vec<usize>,
+    /// Proxy–shape pairs that may touch during the step (see
+    /// [`Simulator::contact_candidates`]).
+    pub(super) contact_candidates: Vec<Candidate>,
     /// Each grab's material point `x̄_n` (m, world) at the start of the step.
     pub(super) grab_start: Vec<Vector3<f64>>,
 }
 
 impl Simulator {
-    /// Mechanical energy (J): kinetic + elastic + ground penalty (over the step's contact
+    /// Mechanical energy (J): kinetic + elastic + contact penalty (over the step's contact
     /// candidates, as in Φ) + grabs + gravity potential, and a positive scale for relative
     /// comparisons (the same without the gravity potential).
-    fn mechanical_energy(&self, candidates: &[usize]) -> (f64, f64) {
-        let pose = self.pose_now();
-        let ground = self.ground_energy_now(&pose, candidates);
+    fn mechanical_energy(&self, candidates: &[Candidate]) -> (f64, f64) {
+        let ground = self.contact_now(candidates).energy;
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
         } else {
@@ -81,7 +82,7 @@ impl Simulator {
         );
     }
 
-    /// Φ(y) and the number of IPs in ground contact; with `grad` its gradient and with `hess`
+    /// Φ(y) and the number of contact candidates touching; with `grad` its gradient and with `hess`
     /// its Gauss–Newton/exact Newton matrix, both without the elastic part (which the caller
     /// adds). Allocates nothing.
     fn objective(
@@ -134,27 +135,9 @@ impl Simulator {
             }
         }
         phi += self.grab_terms(y, sf, &pose, s, grad.as_deref_mut(), hess.as_deref_mut());
-        let mut contacts = 0;
-        if let Some(ground) = self.may_touch_ground(z, pose.c.y) {
-            for &k in &sf.contact_candidates {
-                let depth = ground - self.ip_world(k, z, &pose).y;
-                if depth <= 0.0 {
-                    continue;
-                }
-                contacts += 1;
-                let kappa = self.ground_stiffness[k];
-                phi += 0.5 * kappa * depth * depth;
-                if grad.is_some() || hess.is_some() {
-                    self.ip_jacobian_row(k, z, &pose, 1, &mut s.jy);
-                }
-                if let Some(g) = grad.as_deref_mut() {
-                    g.axpy(-kappa * depth, &s.jy, 1.0);
-                }
-                if let Some(h) = hess.as_deref_mut() {
-                    h.ger(kappa, &s.jy, &s.jy, 1.0);
-                }
-            }
-        }
+        let (contact, contacts) =
+            self.contact_terms(&sf.contact_candidates, z, &pose, s, grad, hess);
+        phi += contact;
         (phi, contacts)
     }
 
@@ -278,6 +261,7 @@ impl Simulator {
             }
         }
         if rep.converged && finite {
+            self.contact = self.contact_now(&ws.frame.contact_candidates);
             return rep;
         }
         if depth == MAX_SUBSTEP_DEPTH {
@@ -293,6 +277,7 @@ impl Simulator {
             self.v.fill(0.0);
             self.a.fill(0.0);
             rep.converged = false;
+            self.contact = self.contact_now(&ws.frame.contact_candidates);
             return rep;
         }
         ws.saved[depth].restore(self);
@@ -325,12 +310,7 @@ impl Simulator {
             ..
         } = ws;
         self.prepare(frame);
-        let r = self.r;
-        y.rows_mut(0, r).copy_from(&frame.z_pred);
-        if self.free {
-            y.fixed_rows_mut::<3>(r).copy_from(&frame.c_pred);
-            y.fixed_rows_mut::<3>(r + 3).copy_from(&frame.omega_dt);
-        }
+        self.start_point(frame, y);
         let newton = self.opts.newton;
         let factor = std::mem::take(&mut self.factor);
         let scale = ResidualScale::Initial {
@@ -354,6 +334,24 @@ impl Simulator {
             contacts,
             substeps: 0,
             energy_rejections: 0,
+        }
+    }
+
+    /// Writes the Newton iteration's start into `y`: the predictor plus `β dt²` times the last
+    /// acceleration (elastic and translational), i.e. the step's answer if the acceleration
+    /// stays what it was. In resting or sliding contact the acceleration hardly changes from
+    /// step to step, so the start is already close to the answer (the predictor alone is off
+    /// by `β dt² a`, the whole contact force's worth).
+    fn start_point(&self, sf: &StepFrame, y: &mut DVector<f64>) {
+        let r = self.r;
+        let h = sf.beta * self.opts.dt * self.opts.dt;
+        let mut head = y.rows_mut(0, r);
+        head.copy_from(&sf.z_pred);
+        head.axpy(h, &self.a, 1.0);
+        if self.free {
+            y.fixed_rows_mut::<3>(r)
+                .copy_from(&(sf.c_pred + self.rigid.a * h));
+            y.fixed_rows_mut::<3>(r + 3).copy_from(&sf.omega_dt);
         }
     }
 
@@ -499,10 +497,39 @@ impl Objective for StepObjective<'_> {
             .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
         let z = &y.as_slice()[..r];
         self.sim.forces.tangent_in(z, &mut b.forces, &mut b.tangent);
+        b.secant.valid = b.current.valid && b.current.at == *y;
+        if b.secant.valid {
+            b.secant.z.copy_from(&b.current.at.rows(0, r));
+            b.secant.force.copy_from(&b.current.force);
+        }
         let mut block = b.hess.view_mut((0, 0), (r, r));
         block += &b.tangent;
         let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
         Ok(self.factor.factorise(&b.hess, inertia))
+    }
+
+    /// With contact candidates, rebuilds the Newton matrix at y from its fresh non-elastic
+    /// part (inertia, damping, frame, grabs and the contact's Gauss–Newton terms, whose active
+    /// set changes from iteration to iteration) and the held elastic tangent after a BFGS
+    /// secant update toward y ([`secant_update`]), and refactorises it: a dense Cholesky of
+    /// n ≤ r + 6 unknowns, far cheaper than an exact elastic tangent.
+    fn refresh_cheap_part(&mut self, y: &DVector<f64>) -> bool {
+        if self.frame.contact_candidates.is_empty() {
+            return false;
+        }
+        let r = self.sim.r;
+        let b = &mut *self.buf;
+        if !(b.current.valid && b.current.at == *y) {
+            return false;
+        }
+        secant_update(&mut b.tangent, &mut b.secant, &b.current);
+        self.sim
+            .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
+        let mut block = b.hess.view_mut((0, 0), (r, r));
+        block += &b.tangent;
+        let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
+        self.factor.factorise(&b.hess, inertia);
+        self.factor.is_factorised()
     }
 
     fn solve(&self, r: &mut DVector<f64>) {
@@ -512,4 +539,28 @@ impl Objective for StepObjective<'_> {
     fn is_factorised(&self) -> bool {
         self.factor.is_factorised()
     }
+}
+
+/// BFGS update of the elastic tangent `k` (r × r) from the secant point to the evaluation `at`:
+/// with `s = z − z_s`, `y = f(z) − f(z_s)` (f the elastic force), `K ← K + y yᵀ/(yᵀs) −
+/// (K s)(K s)ᵀ/(sᵀ K s)`, so that `K s = y` afterwards; skipped (the point still becomes the
+/// secant point) unless both curvatures `yᵀs` and `sᵀKs` are positive. Allocates nothing.
+fn secant_update(k: &mut DMatrix<f64>, sec: &mut Secant, at: &Elastic) {
+    let r = sec.z.len();
+    if sec.valid {
+        sec.s.copy_from(&at.at.rows(0, r));
+        sec.s -= &sec.z;
+        sec.y.copy_from(&at.force);
+        sec.y -= &sec.force;
+        sec.ks.gemv(1.0, k, &sec.s, 0.0);
+        let (ys, sks) = (sec.y.dot(&sec.s), sec.s.dot(&sec.ks));
+        let tiny = 1e-12 * sec.y.norm() * sec.s.norm();
+        if ys > tiny && sks > 0.0 {
+            k.ger(1.0 / ys, &sec.y, &sec.y, 1.0);
+            k.ger(-1.0 / sks, &sec.ks, &sec.ks, 1.0);
+        }
+    }
+    sec.z.copy_from(&at.at.rows(0, r));
+    sec.force.copy_from(&at.force);
+    sec.valid = true;
 }

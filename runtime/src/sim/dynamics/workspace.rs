@@ -34,6 +34,20 @@ pub(super) struct EvalBuffers {
     pub(super) hess: DMatrix<f64>,
     pub(super) tangent: DMatrix<f64>,
     pub(super) scratch: Scratch,
+    /// The secant update of the held elastic tangent.
+    pub(super) secant: Secant,
+}
+
+/// The point (z, `[r]`) and elastic force (`[r]`) where the elastic tangent was last built or
+/// updated, and temporaries (`[r]` each) of its BFGS update.
+#[derive(Clone, Debug, Default)]
+pub(super) struct Secant {
+    pub(super) z: DVector<f64>,
+    pub(super) force: DVector<f64>,
+    pub(super) valid: bool,
+    pub(super) s: DVector<f64>,
+    pub(super) y: DVector<f64>,
+    pub(super) ks: DVector<f64>,
 }
 
 /// An elastic evaluation (energy J, force `[r]`) and the unknowns (n) it was made at.
@@ -55,6 +69,8 @@ pub(super) struct Scratch {
     pub(super) jy: DVector<f64>,
     /// A grab point's Jacobian (3 × n).
     pub(super) grab_jac: DMatrix<f64>,
+    /// A contact proxy's Jacobian (3 × n).
+    pub(super) contact_jac: DMatrix<f64>,
 }
 
 /// The dynamic state a sub-step restores.
@@ -102,12 +118,12 @@ impl Elastic {
 }
 
 impl Workspace {
-    /// Buffers for `n` unknowns, the forces' r coordinates, `ips` IPs (the contact candidates)
+    /// Buffers for `n` unknowns, the forces' r coordinates, `candidates` contact candidates
     /// and up to `max_iterations` Newton iterations.
     pub(super) fn new(
         n: usize,
         forces: &ReducedForces,
-        ips: usize,
+        candidates: usize,
         max_iterations: usize,
         rigid: &Rigid,
     ) -> Self {
@@ -116,7 +132,7 @@ impl Workspace {
             z_pred: DVector::zeros(r),
             v_pred: DVector::zeros(r),
             linear_load: DVector::zeros(r),
-            contact_candidates: Vec::with_capacity(ips),
+            contact_candidates: Vec::with_capacity(candidates),
             ..StepFrame::default()
         };
         let saved = Saved {
@@ -137,11 +153,20 @@ impl Workspace {
                 current: Elastic::new(n, r),
                 hess: DMatrix::zeros(n, n),
                 tangent: DMatrix::zeros(r, r),
+                secant: Secant {
+                    z: DVector::zeros(r),
+                    force: DVector::zeros(r),
+                    valid: false,
+                    s: DVector::zeros(r),
+                    y: DVector::zeros(r),
+                    ks: DVector::zeros(r),
+                },
                 scratch: Scratch {
                     dz: DVector::zeros(r),
                     c_dz: DVector::zeros(r),
                     jy: DVector::zeros(n),
                     grab_jac: DMatrix::zeros(3, n),
+                    contact_jac: DMatrix::zeros(3, n),
                 },
             },
             saved: vec![saved; MAX_SUBSTEP_DEPTH + 1],
