@@ -27,7 +27,7 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     if args.output.is_dir() {
         return Err(Error::invalid(&args.output, "the output is a directory").into());
     }
-    let (field, density_scale) = load_scene(&args.scene)?;
+    let (field, density_scale) = load_scene(args.scene_path())?;
     let cam = cameras(args, &field.bbox(), w, h)?.remove(0);
     let opts = RenderOptions {
         density_scale,

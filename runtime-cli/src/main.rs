@@ -16,6 +16,7 @@ use pienerf_runtime::{Error, ReducedModel};
 mod contact_sheet;
 mod render;
 mod render_splat;
+mod scene;
 mod view;
 
 #[derive(Parser)]
@@ -108,16 +109,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("frequencies (Hz): {}", f.join(", "));
             }
         }
-        Command::Simulate(args) => {
-            let m = ReducedModel::load(&args.model)?;
-            simulate::run(args, m)?;
-        }
+        Command::Simulate(args) => match &args.scene_file {
+            Some(s) => scene::commands::simulate(s, &args.output, args.json)?,
+            None => {
+                let m = ReducedModel::load(args.model_path())?;
+                simulate::run(args, m)?;
+            }
+        },
         Command::Pack { model, output } => {
             let m = model_h5::read_model(&model)?;
             pack::write(&output, &m)?;
             println!("wrote {}", output.display());
         }
-        Command::Render(args) => render::run(&args, &ReducedModel::load(&args.model)?)?,
+        Command::Render(args) => match &args.scene_file {
+            Some(s) => scene::commands::render(s, &args.output, args.view.as_deref(), args.json)?,
+            None => render::run(&args, &ReducedModel::load(args.model_path())?)?,
+        },
         Command::View(args) => view::run(&args)?,
     }
     Ok(())

@@ -27,11 +27,20 @@ const MAX_SIZE: usize = 8192;
 #[derive(Args)]
 pub struct RenderArgs {
     /// The model (.h5 or .pien).
-    pub model: PathBuf,
+    #[arg(required_unless_present = "scene_file")]
+    pub model: Option<PathBuf>,
     /// The radiance field to draw: a radiance grid .h5 (from `pienerf-precompute voxelize`) or
     /// a 3D Gaussian splatting .ply (Inria layout). Meshes and point clouds need the precompute.
-    #[arg(long)]
-    pub scene: PathBuf,
+    #[arg(long, required_unless_present = "scene_file")]
+    pub scene: Option<PathBuf>,
+    /// Simulate and draw a scene file (docs/SCENES.md) from its named cameras, all objects in
+    /// one image (splat renderer): one GIF per camera, `OUT_<camera>.gif` for `-o OUT.gif`
+    /// or `OUT/<camera>.gif` for a folder.
+    #[arg(long, conflicts_with_all = ["model", "scene", "trajectory", "mode", "camera", "orbit"])]
+    pub scene_file: Option<PathBuf>,
+    /// With --scene-file: draw only the camera of this name.
+    #[arg(long, requires = "scene_file")]
+    pub view: Option<String>,
     /// A trajectory .h5 from `simulate`: one frame per state (default: the rest state only).
     #[arg(long)]
     pub trajectory: Option<PathBuf>,
@@ -70,6 +79,18 @@ pub struct RenderArgs {
     pub json: bool,
 }
 
+impl RenderArgs {
+    /// The model file (given unless `--scene-file` is).
+    pub fn model_path(&self) -> &Path {
+        self.model.as_deref().unwrap_or(Path::new(""))
+    }
+
+    /// The radiance field file (given unless `--scene-file` is).
+    pub fn scene_path(&self) -> &Path {
+        self.scene.as_deref().unwrap_or(Path::new(""))
+    }
+}
+
 /// Which renderer draws the frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Renderer {
@@ -88,10 +109,10 @@ impl Renderer {
 
 /// The renderer asked for, or the default for the scene; `splat` needs a 3DGS .ply.
 fn renderer(args: &RenderArgs) -> Result<Renderer, Error> {
-    let is_ply = args.scene.extension().and_then(|e| e.to_str()) == Some("ply");
+    let is_ply = args.scene_path().extension().and_then(|e| e.to_str()) == Some("ply");
     match args.renderer {
         Some(Renderer::Splat) if !is_ply => Err(Error::invalid(
-            &args.scene,
+            args.scene_path(),
             "--renderer splat draws 3DGS scenes (.ply); use --renderer march for a grid",
         )),
         Some(r) => Ok(r),
@@ -290,10 +311,10 @@ impl Scene {
     fn load(args: &RenderArgs, renderer: Renderer) -> Result<Self, Error> {
         Ok(match renderer {
             Renderer::March => {
-                let (f, s) = load_scene(&args.scene)?;
+                let (f, s) = load_scene(args.scene_path())?;
                 Scene::Field(f, s)
             }
-            Renderer::Splat => Scene::Splats(crate::render_splat::load(&args.scene)?),
+            Renderer::Splat => Scene::Splats(crate::render_splat::load(args.scene_path())?),
         })
     }
 

@@ -1,6 +1,6 @@
 //! `pienerf-runtime simulate`: step a reduced model and write its trajectory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -25,8 +25,13 @@ pub enum ForceSet {
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
     /// Model file (.h5 or .pien).
-    pub model: PathBuf,
-    /// Trajectory file to write (HDF5, see docs/FORMAT.md).
+    #[arg(required_unless_present = "scene_file")]
+    pub model: Option<PathBuf>,
+    /// Run a scene file instead (docs/SCENES.md): every setting comes from the file, the
+    /// output is a folder with one trajectory per object.
+    #[arg(long, conflicts_with = "model")]
+    pub scene_file: Option<PathBuf>,
+    /// Trajectory file to write (HDF5, see docs/FORMAT.md); with --scene-file a folder.
     #[arg(short, long)]
     pub output: PathBuf,
     /// Number of time steps.
@@ -102,8 +107,15 @@ fn bad(model: &std::path::Path, reason: impl Into<String>) -> anyhow::Error {
     Error::invalid(model, reason).into()
 }
 
+impl SimulateArgs {
+    /// The model file (given unless `--scene-file` is).
+    pub fn model_path(&self) -> &Path {
+        self.model.as_deref().unwrap_or(Path::new(""))
+    }
+}
+
 fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<SimulationOptions> {
-    let path = &args.model;
+    let path = args.model_path();
     if !(args.dt.is_finite() && args.dt > 0.0) {
         return Err(bad(
             path,
@@ -175,15 +187,15 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     let opts = options(&args, &model)?;
     let integrator = opts.integrator;
     let mut sim =
-        Simulator::new(Arc::new(model), opts).map_err(|e| bad(&args.model, e.to_string()))?;
+        Simulator::new(Arc::new(model), opts).map_err(|e| bad(args.model_path(), e.to_string()))?;
     sim.set_rigid(
         vec3(&args.position),
         vec3(&args.velocity).unwrap_or([0.0; 3]),
         vec3(&args.spin).unwrap_or([0.0; 3]),
     )
-    .map_err(|e| bad(&args.model, e.to_string()))?;
+    .map_err(|e| bad(args.model_path(), e.to_string()))?;
     let mut traj = Trajectory {
-        model: args.model.display().to_string(),
+        model: args.model_path().display().to_string(),
         integrator: integrator.name().into(),
         dt: args.dt,
         ..Default::default()
@@ -264,7 +276,7 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
 }
 
 /// What part of the simulator's state after a step is not finite (`None`: all finite).
-fn non_finite(sim: &Simulator) -> Option<&'static str> {
+pub fn non_finite(sim: &Simulator) -> Option<&'static str> {
     let state = sim.state();
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     [

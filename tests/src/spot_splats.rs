@@ -2,6 +2,10 @@
 //! textured surface, area-weighted, with the texture colour as the DC term, flattened along the
 //! surface normal, with small deterministic SH coefficients of degrees 1–3 so the
 //! view-dependent path is exercised, written in the Inria PLY layout (REFERENCE §4).
+//!
+//! [`write_mesh_splats`] does the same on any closed mesh, coloured by the mesh (texture,
+//! vertex colours or diffuse colour) or by a procedural checker pattern (the demo scenes'
+//! objects, `data/scenes/build.sh`).
 
 use std::path::Path;
 
@@ -60,11 +64,33 @@ fn cumulative_areas(mesh: &TriangleMesh) -> (Vec<f64>, f64) {
     (cumulative, total)
 }
 
+/// How splats on a mesh are coloured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SplatColour {
+    /// The mesh's own colour: texture, vertex colours or diffuse colour.
+    Mesh,
+    /// A 3D checker of cubes of edge `cell` (scene units) alternating `a` and `b` (RGB in
+    /// [0, 1]), for meshes without colour.
+    Checker { a: [f32; 3], b: [f32; 3], cell: f64 },
+}
+
+impl SplatColour {
+    fn at(&self, mesh: &TriangleMesh, t: usize, bary: [f64; 3], p: &Vector3<f64>) -> [f32; 3] {
+        match *self {
+            SplatColour::Mesh => mesh.colour_at(t, bary),
+            SplatColour::Checker { a, b, cell } => {
+                let parity: i64 = p.iter().map(|x| (x / cell).floor() as i64).sum();
+                if parity.rem_euclid(2) == 0 { a } else { b }
+            }
+        }
+    }
+}
+
 /// One splat's row in [`property_names`] order.
 fn splat_row(
     mesh: &TriangleMesh,
     cumulative: &[f64],
-    sigma: f64,
+    (sigma, colour): (f64, SplatColour),
     rng: &mut SplitMix64,
 ) -> Vec<f64> {
     let t = cumulative
@@ -82,7 +108,7 @@ fn splat_row(
     let rot = Rotation3::rotation_between(&Vector3::z(), &n)
         .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
     let q = UnitQuaternion::from_rotation_matrix(&rot);
-    let colour = mesh.colour_at(t, bary);
+    let colour = colour.at(mesh, t, bary, &p);
     let mut row = vec![p.x, p.y, p.z, n.x, n.y, n.z];
     row.extend(colour.iter().map(|&c| (c as f64 - 0.5) / SH_C0));
     // Channel-major f_rest, higher bands smaller.
@@ -115,7 +141,20 @@ fn splat_row(
 /// stream `seed`; returns the tangential standard deviation σ (scene units).
 pub fn write_spot_splats(path: &Path, count: usize, seed: u64) -> f64 {
     let mesh = pienerf_precompute::import::mesh::obj::read_obj(&spot_obj()).expect("read Spot");
-    let (cumulative, total) = cumulative_areas(&mesh);
+    write_mesh_splats(&mesh, SplatColour::Mesh, path, count, seed)
+}
+
+/// Writes `count` splats on the surface of `mesh` coloured by `colour` to `path` (binary
+/// little-endian, f32), random stream `seed`; returns the tangential standard deviation σ
+/// (scene units).
+pub fn write_mesh_splats(
+    mesh: &TriangleMesh,
+    colour: SplatColour,
+    path: &Path,
+    count: usize,
+    seed: u64,
+) -> f64 {
+    let (cumulative, total) = cumulative_areas(mesh);
     let sigma = TANGENT_SIGMAS_PER_SPACING * (total / count as f64).sqrt();
     let names = property_names();
     let mut cols: Vec<Vec<f64>> = names.iter().map(|_| Vec::with_capacity(count)).collect();
@@ -123,7 +162,7 @@ pub fn write_spot_splats(path: &Path, count: usize, seed: u64) -> f64 {
     for _ in 0..count {
         for (col, v) in cols
             .iter_mut()
-            .zip(splat_row(&mesh, &cumulative, sigma, &mut rng))
+            .zip(splat_row(mesh, &cumulative, (sigma, colour), &mut rng))
         {
             col.push(v);
         }
@@ -135,7 +174,7 @@ pub fn write_spot_splats(path: &Path, count: usize, seed: u64) -> f64 {
     write_ply(
         path,
         PlyFormat::BinaryLittleEndian,
-        &["Spot surface splats (pienerf test generator)"],
+        &["mesh surface splats (pienerf test generator)"],
         &[vertex],
     )
     .expect("write PLY");

@@ -14,6 +14,7 @@ mod fuzz;
 mod grid_render;
 mod mechanics;
 mod reduced;
+mod scene_data;
 mod splat_render;
 mod spot_gaussians;
 mod stages;
@@ -106,6 +107,12 @@ const STUDIES: &[Study] = &[
         name: "spot_gaussians",
         about: "generator: write a 3DGS capture of Spot (SH degree 3) to $SPOT_3DGS, $SPOT_3DGS_SPLATS splats (40k)",
         run: spot_gaussians::spot_gaussians,
+    },
+    Study {
+        name: "demo_splats",
+        about: "data: checker-coloured splats on the demo scenes' meshes in $PIENERF_DEMO_DIR \
+                (data/scenes/build.sh)",
+        run: scene_data::demo_splats,
     },
     Study {
         name: "fuzz",

@@ -10,6 +10,7 @@ mod fuzz_smoke;
 mod h5_interop;
 mod live;
 mod mode_shapes;
+mod scenes;
 mod splat_deform;
 mod splat_reference;
 mod warped_render;

@@ -113,10 +113,12 @@ use rigid::Rigid;
 use workspace::Workspace;
 
 pub use live::GrabId;
+pub use placement::ORTHONORMAL_TOLERANCE;
 pub use query::{DeformedPoint, PointBinding};
 
 mod live;
 mod loads;
+mod placement;
 mod query;
 mod rigid;
 pub mod statics;

@@ -1,0 +1,158 @@
+//! Steps a [`Scene`]: one [`Simulator`] per object, placed and launched as the scene says, its
+//! pokes as timed loads, its grabs moved along their keyframes before every step.
+
+use pienerf_runtime::model::state::State;
+use pienerf_runtime::sim::dynamics::{GrabId, Poke, SimulationOptions, Simulator, StepReport};
+use pienerf_runtime::sim::forces::Quadrature;
+
+use super::{Scene, SceneGrab};
+
+/// What one scene step did, summed over the objects.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SceneStep {
+    pub newton_iterations: usize,
+    pub unconverged: usize,
+    /// IPs in contact (ground and colliders).
+    pub contacts: usize,
+}
+
+/// A running scene.
+pub struct SceneRun<'a> {
+    scene: &'a Scene,
+    bodies: Vec<Simulator>,
+    /// The live handle of each scene grab while it is active.
+    grabs: Vec<Option<GrabId>>,
+}
+
+/// Options of object `i` of `scene`: the scene's settings, its pokes, the ground in the model's
+/// scene units.
+fn options(scene: &Scene, i: usize) -> SimulationOptions {
+    let model = &scene.objects[i].model;
+    let quadrature = if scene.full_forces || model.cubature.ip_index.is_empty() {
+        Quadrature::AllIps
+    } else {
+        Quadrature::Weighted {
+            ips: model.cubature.ip_index.clone(),
+            weights: model.cubature.weight.clone(),
+        }
+    };
+    let pokes = scene
+        .pokes
+        .iter()
+        .filter(|p| p.object == i)
+        .map(|p| Poke {
+            point: p.point,
+            force: p.force,
+            t0: p.start,
+            t1: p.end,
+        })
+        .collect();
+    SimulationOptions {
+        dt: scene.dt,
+        integrator: scene.integrator,
+        gravity: scene.gravity,
+        ground: scene.ground.map(|g| g / model.scale),
+        pokes,
+        rayleigh: scene.damping,
+        quadrature,
+        ..SimulationOptions::default()
+    }
+}
+
+impl<'a> SceneRun<'a> {
+    /// Sets up every object at its initial placement and velocity.
+    pub fn new(scene: &'a Scene) -> anyhow::Result<Self> {
+        if !scene.colliders.is_empty() {
+            anyhow::bail!(
+                "{}: [[collider]]: this build has no collider support yet",
+                scene.path.display()
+            );
+        }
+        let mut bodies = Vec::with_capacity(scene.objects.len());
+        for (i, o) in scene.objects.iter().enumerate() {
+            let what = |e: pienerf_runtime::Error| {
+                anyhow::anyhow!("{}: object[{i}] ({}): {e}", scene.path.display(), o.name)
+            };
+            let mut sim = Simulator::new(o.model.clone(), options(scene, i)).map_err(what)?;
+            if let Some(r) = o.rotation {
+                sim.set_orientation(r).map_err(what)?;
+            }
+            let position = o.position.map(|p| p.map(|x| x / o.model.scale));
+            sim.set_rigid(position, o.velocity, o.angular_velocity)
+                .map_err(what)?;
+            bodies.push(sim);
+        }
+        Ok(SceneRun {
+            scene,
+            bodies,
+            grabs: vec![None; scene.grabs.len()],
+        })
+    }
+
+    /// The simulators, in object order.
+    pub fn bodies(&self) -> &[Simulator] {
+        &self.bodies
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.bodies[0].time()
+    }
+
+    /// One time step of every object; grabs start, move and end at the step's start time.
+    pub fn step(&mut self) -> anyhow::Result<SceneStep> {
+        self.update_grabs()?;
+        let mut sum = SceneStep::default();
+        for sim in &mut self.bodies {
+            add(&mut sum, &sim.step());
+        }
+        Ok(sum)
+    }
+
+    fn update_grabs(&mut self) -> anyhow::Result<()> {
+        let t = self.time();
+        for (g, live) in self.scene.grabs.iter().zip(&mut self.grabs) {
+            let sim = &mut self.bodies[g.object];
+            let active = t >= g.start && t < g.end;
+            match (*live, active) {
+                (None, true) => {
+                    let id = sim.grab(g.point)?;
+                    move_grab(sim, id, g, t)?;
+                    *live = Some(id);
+                }
+                (Some(id), true) => move_grab(sim, id, g, t)?,
+                (Some(id), false) => {
+                    sim.release(id)?;
+                    *live = None;
+                }
+                (None, false) => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Every object's state (positions in its model's scene units).
+    pub fn states(&self) -> Vec<State> {
+        self.bodies.iter().map(Simulator::state).collect()
+    }
+
+    /// The first object whose state is not finite, and what is not.
+    pub fn non_finite(&self) -> Option<(usize, &'static str)> {
+        self.bodies
+            .iter()
+            .enumerate()
+            .find_map(|(i, s)| crate::simulate::non_finite(s).map(|w| (i, w)))
+    }
+}
+
+fn move_grab(sim: &mut Simulator, id: GrabId, g: &SceneGrab, t: f64) -> anyhow::Result<()> {
+    let s = sim.model().scale;
+    sim.move_grab(id, g.target(t).map(|x| x / s))?;
+    Ok(())
+}
+
+fn add(sum: &mut SceneStep, r: &StepReport) {
+    sum.newton_iterations += r.newton_iterations;
+    sum.unconverged += usize::from(!r.converged);
+    sum.contacts += r.contacts;
+}

@@ -1,0 +1,270 @@
+//! Scene files through the real binary: a two-object scene runs and writes one trajectory per
+//! object; each class of bad scene ends in one `error: FILE:LINE: KEY: …` line with nothing
+//! written; a long stress run (10⁴ steps at dt = 1/30, large pokes, fast throws) stays finite.
+
+use std::path::{Path, PathBuf};
+
+use pienerf_precompute::import::mesh::TriangleMesh;
+use pienerf_runtime::io::{pack, trajectory};
+use pienerf_tests::box_model;
+use pienerf_tests::cubature_fixtures::RUBBER;
+use pienerf_tests::spot_splats::{SplatColour, write_mesh_splats};
+
+use crate::corpus::run;
+
+/// A free 0.2 m rubber cube (scene units = metres) as `dir/cube.pien`, with splats
+/// `dir/cube.ply`.
+fn cube(dir: &Path) -> PathBuf {
+    let b = box_model(
+        [0.0, 0.0, 0.0],
+        [0.2, 0.2, 0.2],
+        0.04,
+        RUBBER,
+        |_| false,
+        16,
+        10,
+    );
+    let path = dir.join("cube.pien");
+    pack::write(&path, &b.model).unwrap();
+    let mesh = TriangleMesh::cuboid([0.0; 3], [0.2; 3]);
+    let colour = SplatColour::Checker {
+        a: [0.8, 0.2, 0.2],
+        b: [0.9, 0.9, 0.9],
+        cell: 0.05,
+    };
+    write_mesh_splats(&mesh, colour, &dir.join("cube.ply"), 2000, 3);
+    path
+}
+
+/// The two-cube scene, with `extra` appended; `[simulation]` from `sim`.
+fn scene_text(sim: &str, extra: &str) -> String {
+    format!(
+        "[simulation]\n{sim}\nground = 0.0\n\n\n\
+         [[object]]\nname = \"left\"\nmodel = \"cube.pien\"\nradiance = \"cube.ply\"\n\
+         position = [-0.5, 0.4, 0.0]\nlinear_velocity = [1.0, 0.0, 0.0]\n\
+         orientation = {{ axis = [0.0, 1.0, 0.0], degrees = 30.0 }}\n\n\
+         [[object]]\nname = \"right\"\nmodel = \"cube.pien\"\n\
+         position = [0.5, 0.4, 0.0]\nlinear_velocity = [-1.0, 0.0, 0.0]\n\
+         angular_velocity = [0.0, 0.0, 2.0]\n\
+         stiffness_scale = 5.0\n{extra}"
+    )
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn json(stdout: &str) -> serde_json::Value {
+    serde_json::from_str(stdout).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+#[test]
+fn a_two_object_scene_runs_and_writes_a_trajectory_per_object() {
+    let dir = tempfile::tempdir().unwrap();
+    cube(dir.path());
+    let sim = "dt = 0.01\nduration = 0.5\ngravity = [0.0, -9.81, 0.0]\nframe_every = 5";
+    let cam = "\n[camera]\nsize = [32, 24]\nframes = 3\n\
+               [[camera.view]]\nname = \"front\"\n\
+               keyframes = [{ eye = [0.0, 0.4, 2.0], target = [0.0, 0.2, 0.0] }]\n";
+    let scene = write(dir.path(), "s.toml", &scene_text(sim, cam));
+    let out = dir.path().join("traj");
+    let scene_s = scene.to_str().unwrap();
+    let r = run(
+        "pienerf-runtime",
+        &[
+            "simulate",
+            "--scene-file",
+            scene_s,
+            "-o",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let v = json(&r.stdout);
+    assert_eq!(v["steps"], 50);
+    let objects = v["objects"].as_array().unwrap();
+    assert_eq!(objects.len(), 2);
+    for (o, (name, dir_x)) in objects.iter().zip([("left", 1.0), ("right", -1.0)]) {
+        assert_eq!(o["name"], name);
+        let t = trajectory::read(&out.join(format!("{name}.h5"))).unwrap();
+        assert_eq!(t.len(), 11, "frames every 5 steps and the first");
+        let (first, last) = (&t.states[0].frame, &t.states[t.len() - 1].frame);
+        // Thrown at 1 m/s for 0.5 s toward the middle, falling under gravity.
+        let dx = (last.translation[0] - first.translation[0]) * dir_x;
+        assert!(dx > 0.4 && dx < 0.6, "{name} moved {dx} m along its throw");
+        assert!(
+            last.translation[1] < first.translation[1] - 0.2,
+            "{name} fell"
+        );
+        assert!(t.first_non_finite().is_none());
+    }
+    // The stiffness override makes the right cube's elastic energy per unit strain larger:
+    // its mass is the same, and its reported scale is 5.
+    assert_eq!(objects[1]["stiffness_scale"], 5.0);
+    assert_eq!(objects[0]["mass_kg"], objects[1]["mass_kg"]);
+    // The first cube starts turned by 30° about y.
+    let t = trajectory::read(&out.join("left.h5")).unwrap();
+    let q = t.states[0].frame.rotation;
+    let angle = 2.0 * q[0].abs().min(1.0).acos().to_degrees();
+    assert!((angle - 30.0).abs() < 1e-6, "start angle {angle}");
+    // Rendered: one GIF per view, only the object with splats drawn.
+    let gif = dir.path().join("s.gif");
+    let r = run(
+        "pienerf-runtime",
+        &[
+            "render",
+            "--scene-file",
+            scene_s,
+            "-o",
+            gif.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let front = dir.path().join("s_front.gif");
+    assert!(std::fs::metadata(&front).unwrap().len() > 100);
+}
+
+/// Runs `simulate --scene-file` on `text` and returns the error line.
+fn error_of(dir: &Path, text: &str) -> String {
+    let scene = write(dir, "bad.toml", text);
+    let out = dir.join("bad_out");
+    let r = run(
+        "pienerf-runtime",
+        &[
+            "simulate",
+            "--scene-file",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_ne!(r.code, Some(0), "{text}");
+    assert!(!out.exists(), "no output on error");
+    let lines: Vec<&str> = r.stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "one line: {}", r.stderr);
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    lines[0].to_string()
+}
+
+#[test]
+fn each_bad_scene_names_its_line_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    cube(dir.path());
+    let d = dir.path();
+    let sim = "dt = 0.01\nsteps = 10";
+    let prefix = format!("error: {}:", d.join("bad.toml").display());
+    // (scene text, expected "LINE: KEY" and a word of the message)
+    let cases: Vec<(String, &str, &str)> = vec![
+        (
+            scene_text(sim, "colour = 3\n"),
+            "22: object[1].colour",
+            "unknown field",
+        ),
+        (
+            scene_text("dt = \"fast\"\nsteps = 10", ""),
+            "2: simulation.dt",
+            "invalid type",
+        ),
+        (
+            scene_text(sim, "").replace(
+                "model = \"cube.pien\"\nposition = [0.5",
+                "model = \"x.pien\"\nposition = [0.5",
+            ),
+            "17: object[1].model",
+            "no such file 'x.pien'",
+        ),
+        (
+            scene_text(
+                sim,
+                "\n[[collider]]\ntype = \"sphere\"\ncenter = [0.0, 0.0, 0.0]\nradius = -1.0\n",
+            ),
+            "26: collider[0].radius",
+            "not a positive number",
+        ),
+        (
+            scene_text(sim, "\n[[collider]]\ntype = \"cone\"\n"),
+            "24: collider[0].type",
+            "unknown collider type",
+        ),
+        (
+            scene_text(
+                sim,
+                "\n[[poke]]\nobject = 2\npoint = [0.1, 0.1, 0.1]\nforce = [1.0, 0.0, 0.0]\nstart = 0.0\nend = 1.0\n",
+            ),
+            "24: poke[0].object",
+            "out of range",
+        ),
+        (
+            scene_text("dt = 0.01", ""),
+            "1: simulation.duration",
+            "exactly one",
+        ),
+        (
+            scene_text(sim, "").replace(
+                "degrees = 30.0",
+                "degrees = 30.0, quaternion = [1.0, 0.0, 0.0, 0.0]",
+            ),
+            "13: object[0].orientation",
+            "either",
+        ),
+        ("[simulation\ndt = 1".into(), "1:", "invalid"),
+    ];
+    for (text, at, word) in cases {
+        let line = error_of(d, &text);
+        let expected = format!("{prefix}{at}");
+        assert!(
+            line.starts_with(&expected),
+            "expected {expected:?}, got {line:?}"
+        );
+        assert!(line.contains(word), "{line:?} lacks {word:?}");
+    }
+}
+
+#[test]
+fn a_long_stress_run_with_large_pokes_and_fast_throws_stays_finite() {
+    let dir = tempfile::tempdir().unwrap();
+    cube(dir.path());
+    // 10⁴ steps at dt = 1/30: pokes of ~100× the cubes' weight, throws at 20 m/s into each
+    // other and the ground, spinning at 30 rad/s.
+    let sim = "dt = 0.0333333333333\nsteps = 10000\ngravity = [0.0, -9.81, 0.0]\nframe_every = 500";
+    let pokes = "\n[[poke]]\nobject = 0\npoint = [0.2, 0.2, 0.2]\nforce = [5000.0, -8000.0, 3000.0]\nstart = 1.0\nend = 40.0\n\
+                 \n[[poke]]\nobject = 1\npoint = [0.0, 0.2, 0.0]\nforce = [-6000.0, 9000.0, 0.0]\nstart = 20.0\nend = 200.0\n";
+    let text = scene_text(sim, pokes)
+        .replace(
+            "linear_velocity = [1.0, 0.0, 0.0]",
+            "linear_velocity = [20.0, -5.0, 0.0]",
+        )
+        .replace(
+            "linear_velocity = [-1.0, 0.0, 0.0]",
+            "linear_velocity = [-20.0, -5.0, 0.0]",
+        )
+        .replace(
+            "angular_velocity = [0.0, 0.0, 2.0]",
+            "angular_velocity = [0.0, 30.0, 30.0]",
+        );
+    let scene = write(dir.path(), "stress.toml", &text);
+    let out = dir.path().join("stress");
+    let r = run(
+        "pienerf-runtime",
+        &[
+            "simulate",
+            "--scene-file",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let v = json(&r.stdout);
+    assert_eq!(v["steps"], 10000);
+    for name in ["left", "right"] {
+        let t = trajectory::read(&out.join(format!("{name}.h5"))).unwrap();
+        assert_eq!(t.len(), 21);
+        assert_eq!(t.first_non_finite(), None, "{name}");
+    }
+    assert!(v["total"]["final_energy"].as_f64().unwrap().is_finite());
+}
