@@ -210,7 +210,7 @@ fn each_bad_scene_names_its_line_and_key() {
             "13: object[0].orientation",
             "either",
         ),
-        ("[simulation\ndt = 1".into(), "1:", "invalid"),
+        ("[simulation\ndt = 1".into(), "1:", "unclosed table"),
     ];
     for (text, at, word) in cases {
         let line = error_of(d, &text);
