@@ -82,7 +82,8 @@ pub fn simulate(scene_path: &Path, out_dir: &Path, json: bool) -> anyhow::Result
         &scene,
         |step| step % every == 0 || step == scene.steps,
         |run| {
-            for ((t, sim), d) in trajs.iter_mut().zip(run.bodies()).zip(&mut max_disp) {
+            for (i, (t, d)) in trajs.iter_mut().zip(&mut max_disp).enumerate() {
+                let sim = run.body(i);
                 t.time.push(sim.time());
                 t.states.push(sim.state());
                 t.kinetic_energy.push(sim.kinetic_energy());

@@ -1,6 +1,8 @@
 //! Draws every object of a scene into one image with the splat rasterizer: each object's
 //! splats are bound to its model and deformed by its state, then all of them are concatenated
 //! into one cloud (positions in metres, world) so that they are depth-sorted together.
+//! Sphere and box colliders are drawn too, as static grey splats on their surfaces (planes are
+//! not drawn).
 
 use nalgebra::{Point3, Vector3};
 use pienerf_runtime::Error;
@@ -11,7 +13,12 @@ use pienerf_runtime::render::splat::bind::SplatBinding;
 use pienerf_runtime::render::splat::{DeformedSplats, SplatCloud, SplatOptions, SplatRenderer};
 use pienerf_runtime::warp::deformer::Deformer;
 
-use super::{Scene, ViewSpec};
+use super::{ColliderSpec, Scene, ViewSpec};
+
+/// Splats per square metre of a drawn collider's surface.
+const COLLIDER_SPLATS_PER_M2: f64 = 40_000.0;
+/// Colour of drawn colliders, linear RGB.
+const COLLIDER_GREY: f32 = 0.55;
 
 /// One drawn object: its splats' binding and deformer, the model's metres per scene unit.
 struct Drawn<'a> {
@@ -27,6 +34,8 @@ pub struct SceneDrawer<'a> {
     /// All rest splats, object after object (rest covariances in each model's scene units:
     /// the per-object deformation gradients carry the scale to metres).
     cloud: SplatCloud,
+    /// The colliders' splats (static, metres), drawn after the objects'.
+    statics: DeformedSplats,
     deformed: DeformedSplats,
     part: DeformedSplats,
     renderer: SplatRenderer,
@@ -56,10 +65,15 @@ impl<'a> SceneDrawer<'a> {
                 "no object has a `radiance` splat file to draw",
             ));
         }
+        let mut statics = DeformedSplats::default();
+        for c in &scene.colliders {
+            collider_splats(c, &mut cloud, &mut statics);
+        }
         let bg = scene.camera.background.map(|v| v as f32);
         Ok(SceneDrawer {
             objects,
             cloud,
+            statics,
             deformed: DeformedSplats::default(),
             part: DeformedSplats::default(),
             renderer: SplatRenderer::new(),
@@ -87,6 +101,10 @@ impl<'a> SceneDrawer<'a> {
                 .f
                 .extend(self.part.f.iter().map(|f| f.map(|x| x * s)));
         }
+        self.deformed
+            .position
+            .extend_from_slice(&self.statics.position);
+        self.deformed.f.extend_from_slice(&self.statics.f);
         self.renderer
             .render(&self.cloud, &self.deformed, camera, &self.opts, image);
         Ok(())
@@ -100,6 +118,89 @@ fn append(all: &mut SplatCloud, c: &SplatCloud) {
     all.opacity.extend_from_slice(&c.opacity);
     all.sh.extend_from_slice(&c.sh);
     all.sh_degree = all.sh_degree.max(c.sh_degree);
+}
+
+/// Appends splats on the surface of a sphere or box collider to `cloud` (rest) and `at`
+/// (their fixed positions, F = I): points of a Fibonacci lattice (sphere) or a grid on each face
+/// (box), isotropic Gaussians of the lattice spacing.
+fn collider_splats(c: &ColliderSpec, cloud: &mut SplatCloud, at: &mut DeformedSplats) {
+    let points: Vec<[f64; 3]> = match *c {
+        ColliderSpec::Plane { .. } => return,
+        ColliderSpec::Sphere { center, radius } => {
+            let n = (COLLIDER_SPLATS_PER_M2 * 4.0 * std::f64::consts::PI * radius * radius).ceil()
+                as usize;
+            let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+            (0..n)
+                .map(|i| {
+                    let y = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                    let r = (1.0 - y * y).sqrt();
+                    let a = golden * i as f64;
+                    let d = [r * a.cos(), y, r * a.sin()];
+                    std::array::from_fn(|k| center[k] + radius * d[k])
+                })
+                .collect()
+        }
+        ColliderSpec::Box {
+            center,
+            half_extents: h,
+            rotation,
+        } => box_points(center, h, rotation),
+    };
+    let Some(spacing) = spacing(c, points.len()) else {
+        return;
+    };
+    let var = (0.6 * spacing).powi(2) as f32;
+    let grey = (COLLIDER_GREY - 0.5) / pienerf_runtime::field::gaussians::SH_C0 as f32;
+    for p in points {
+        let p32 = p.map(|x| x as f32);
+        cloud.position.push(p32);
+        cloud.covariance.push([var, var, var, 0.0, 0.0, 0.0]);
+        cloud.opacity.push(0.95);
+        let mut sh = [[0.0f32; 3]; pienerf_runtime::render::splat::SH_COEFFS];
+        sh[0] = [grey; 3];
+        cloud.sh.push(sh);
+        at.position.push(p32);
+        at.f.push(pienerf_runtime::render::splat::IDENTITY);
+    }
+}
+
+/// The mean spacing of `n` splats on the surface of `c` (m).
+fn spacing(c: &ColliderSpec, n: usize) -> Option<f64> {
+    let area = match *c {
+        ColliderSpec::Plane { .. } => return None,
+        ColliderSpec::Sphere { radius, .. } => 4.0 * std::f64::consts::PI * radius * radius,
+        ColliderSpec::Box {
+            half_extents: h, ..
+        } => 8.0 * (h[0] * h[1] + h[1] * h[2] + h[0] * h[2]),
+    };
+    (n > 0).then(|| (area / n as f64).sqrt())
+}
+
+/// Grid points on the six faces of a box (world, m).
+fn box_points(center: [f64; 3], h: [f64; 3], rotation: [[f64; 3]; 3]) -> Vec<[f64; 3]> {
+    let step = 1.0 / COLLIDER_SPLATS_PER_M2.sqrt();
+    let mut out = Vec::new();
+    for axis in 0..3 {
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let (nu, nv) = (
+            ((2.0 * h[u] / step).ceil() as usize).max(1),
+            ((2.0 * h[v] / step).ceil() as usize).max(1),
+        );
+        for side in [-1.0, 1.0] {
+            for i in 0..nu {
+                for j in 0..nv {
+                    let mut local = [0.0; 3];
+                    local[axis] = side * h[axis];
+                    local[u] = -h[u] + (i as f64 + 0.5) * 2.0 * h[u] / nu as f64;
+                    local[v] = -h[v] + (j as f64 + 0.5) * 2.0 * h[v] / nv as f64;
+                    out.push(std::array::from_fn(|r| {
+                        center[r] + (0..3).map(|c| rotation[r][c] * local[c]).sum::<f64>()
+                    }));
+                }
+            }
+        }
+    }
+    out
 }
 
 /// The camera of `view` at time `t` (s), `width × height` pixels, +y up.

@@ -57,6 +57,8 @@ pub struct Scene {
     pub frame_every: usize,
     /// Ground height, m, world.
     pub ground: Option<f64>,
+    /// Coulomb friction coefficient of every contact.
+    pub friction: f64,
     pub objects: Vec<SceneObject>,
     pub colliders: Vec<ColliderSpec>,
     pub pokes: Vec<ScenePoke>,
@@ -330,6 +332,12 @@ impl Checker<'_> {
             }
             g => g.as_ref().map(|g| *g.get_ref()),
         };
+        let friction = match &sim.friction {
+            Some(f) if !(f.get_ref().is_finite() && *f.get_ref() >= 0.0) => {
+                return self.bad(f.span(), "friction must be finite and non-negative");
+            }
+            f => f.as_ref().map_or(0.0, |f| *f.get_ref()),
+        };
         if raw.object.is_empty() {
             return Err(self
                 .src
@@ -368,6 +376,7 @@ impl Checker<'_> {
             damping,
             frame_every,
             ground,
+            friction,
             objects,
             colliders,
             pokes,

@@ -1,11 +1,14 @@
-//! Steps a [`Scene`]: one [`Simulator`] per object, placed and launched as the scene says, its
-//! pokes as timed loads, its grabs moved along their keyframes before every step.
+//! Steps a [`Scene`]: one [`Simulator`] per object in a [`World`] (contact between objects),
+//! placed and launched as the scene says, with the scene's colliders and friction, its pokes as
+//! timed loads, its grabs moved along their keyframes before every step.
 
 use pienerf_runtime::model::state::State;
-use pienerf_runtime::sim::dynamics::{GrabId, Poke, SimulationOptions, Simulator, StepReport};
+use pienerf_runtime::sim::collider::Collider;
+use pienerf_runtime::sim::dynamics::{GrabId, Poke, SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::Quadrature;
+use pienerf_runtime::sim::world::{BodyId, World};
 
-use super::{Scene, SceneGrab};
+use super::{ColliderSpec, Scene, SceneGrab};
 
 /// What one scene step did, summed over the objects.
 #[derive(Clone, Copy, Debug, Default)]
@@ -19,7 +22,9 @@ pub struct SceneStep {
 /// A running scene.
 pub struct SceneRun<'a> {
     scene: &'a Scene,
-    bodies: Vec<Simulator>,
+    world: World,
+    /// The body of each object, in object order.
+    ids: Vec<BodyId>,
     /// The live handle of each scene grab while it is active.
     grabs: Vec<Option<GrabId>>,
 }
@@ -62,13 +67,8 @@ fn options(scene: &Scene, i: usize) -> SimulationOptions {
 impl<'a> SceneRun<'a> {
     /// Sets up every object at its initial placement and velocity.
     pub fn new(scene: &'a Scene) -> anyhow::Result<Self> {
-        if !scene.colliders.is_empty() {
-            anyhow::bail!(
-                "{}: [[collider]]: this build has no collider support yet",
-                scene.path.display()
-            );
-        }
-        let mut bodies = Vec::with_capacity(scene.objects.len());
+        let mut world = World::new();
+        let mut ids = Vec::with_capacity(scene.objects.len());
         for (i, o) in scene.objects.iter().enumerate() {
             let what = |e: pienerf_runtime::Error| {
                 anyhow::anyhow!("{}: object[{i}] ({}): {e}", scene.path.display(), o.name)
@@ -80,39 +80,50 @@ impl<'a> SceneRun<'a> {
             let position = o.position.map(|p| p.map(|x| x / o.model.scale));
             sim.set_rigid(position, o.velocity, o.angular_velocity)
                 .map_err(what)?;
-            bodies.push(sim);
+            ids.push(world.add_body(sim));
         }
+        let colliders: Vec<Collider> = scene.colliders.iter().map(collider).collect();
+        let at = |e: pienerf_runtime::Error| anyhow::anyhow!("{}: {e}", scene.path.display());
+        world.set_colliders(&colliders).map_err(at)?;
+        world.set_friction(scene.friction).map_err(at)?;
         Ok(SceneRun {
             scene,
-            bodies,
+            world,
+            ids,
             grabs: vec![None; scene.grabs.len()],
         })
     }
 
-    /// The simulators, in object order.
-    pub fn bodies(&self) -> &[Simulator] {
-        &self.bodies
+    /// The simulator of object `i`.
+    pub fn body(&self, i: usize) -> &Simulator {
+        self.world.body(self.ids[i])
+    }
+
+    /// Number of objects.
+    pub fn len(&self) -> usize {
+        self.ids.len()
     }
 
     /// Simulated time, s.
     pub fn time(&self) -> f64 {
-        self.bodies[0].time()
+        self.body(0).time()
     }
 
     /// One time step of every object; grabs start, move and end at the step's start time.
     pub fn step(&mut self) -> anyhow::Result<SceneStep> {
         self.update_grabs()?;
-        let mut sum = SceneStep::default();
-        for sim in &mut self.bodies {
-            add(&mut sum, &sim.step());
-        }
-        Ok(sum)
+        let r = self.world.step()?;
+        Ok(SceneStep {
+            newton_iterations: r.newton_iterations,
+            unconverged: self.world.reports().iter().filter(|r| !r.converged).count(),
+            contacts: r.contacts,
+        })
     }
 
     fn update_grabs(&mut self) -> anyhow::Result<()> {
         let t = self.time();
         for (g, live) in self.scene.grabs.iter().zip(&mut self.grabs) {
-            let sim = &mut self.bodies[g.object];
+            let sim = self.world.body_mut(self.ids[g.object]);
             let active = t >= g.start && t < g.end;
             match (*live, active) {
                 (None, true) => {
@@ -133,15 +144,12 @@ impl<'a> SceneRun<'a> {
 
     /// Every object's state (positions in its model's scene units).
     pub fn states(&self) -> Vec<State> {
-        self.bodies.iter().map(Simulator::state).collect()
+        (0..self.len()).map(|i| self.body(i).state()).collect()
     }
 
     /// The first object whose state is not finite, and what is not.
     pub fn non_finite(&self) -> Option<(usize, &'static str)> {
-        self.bodies
-            .iter()
-            .enumerate()
-            .find_map(|(i, s)| crate::simulate::non_finite(s).map(|w| (i, w)))
+        (0..self.len()).find_map(|i| crate::simulate::non_finite(self.body(i)).map(|w| (i, w)))
     }
 }
 
@@ -151,8 +159,19 @@ fn move_grab(sim: &mut Simulator, id: GrabId, g: &SceneGrab, t: f64) -> anyhow::
     Ok(())
 }
 
-fn add(sum: &mut SceneStep, r: &StepReport) {
-    sum.newton_iterations += r.newton_iterations;
-    sum.unconverged += usize::from(!r.converged);
-    sum.contacts += r.contacts;
+/// The runtime's collider of a scene collider (both world, metres).
+fn collider(c: &ColliderSpec) -> Collider {
+    match *c {
+        ColliderSpec::Plane { point, normal } => Collider::Plane { point, normal },
+        ColliderSpec::Sphere { center, radius } => Collider::Sphere { center, radius },
+        ColliderSpec::Box {
+            center,
+            half_extents,
+            rotation,
+        } => Collider::Box {
+            center,
+            half_extents,
+            rotation,
+        },
+    }
 }

@@ -43,6 +43,8 @@ pub struct SimulationTable {
     pub forces: Option<Spanned<String>>,
     /// Rayleigh damping `[α (1/s), β (s)]`.
     pub damping: Option<Spanned<[f64; 2]>>,
+    /// Coulomb friction coefficient of every contact (default 0).
+    pub friction: Option<Spanned<f64>>,
     /// Height of a ground plane `y = ground` (m, world), if any.
     pub ground: Option<Spanned<f64>>,
     /// Keep every N-th step in the trajectories.

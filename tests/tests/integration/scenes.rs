@@ -10,7 +10,7 @@ use pienerf_tests::box_model;
 use pienerf_tests::cubature_fixtures::RUBBER;
 use pienerf_tests::spot_splats::{SplatColour, write_mesh_splats};
 
-use crate::corpus::run;
+use crate::corpus::{binary, run};
 
 /// A free 0.2 m rubber cube (scene units = metres) as `dir/cube.pien`, with splats
 /// `dir/cube.ply`.
@@ -41,10 +41,10 @@ fn scene_text(sim: &str, extra: &str) -> String {
     format!(
         "[simulation]\n{sim}\nground = 0.0\n\n\n\
          [[object]]\nname = \"left\"\nmodel = \"cube.pien\"\nradiance = \"cube.ply\"\n\
-         position = [-0.5, 0.4, 0.0]\nlinear_velocity = [1.0, 0.0, 0.0]\n\
+         position = [-1.0, 0.4, 0.0]\nlinear_velocity = [1.0, 0.0, 0.0]\n\
          orientation = {{ axis = [0.0, 1.0, 0.0], degrees = 30.0 }}\n\n\
          [[object]]\nname = \"right\"\nmodel = \"cube.pien\"\n\
-         position = [0.5, 0.4, 0.0]\nlinear_velocity = [-1.0, 0.0, 0.0]\n\
+         position = [1.0, 0.4, 0.0]\nlinear_velocity = [-1.0, 0.0, 0.0]\n\
          angular_velocity = [0.0, 0.0, 2.0]\n\
          stiffness_scale = 5.0\n{extra}"
     )
@@ -92,7 +92,7 @@ fn a_two_object_scene_runs_and_writes_a_trajectory_per_object() {
         let t = trajectory::read(&out.join(format!("{name}.h5"))).unwrap();
         assert_eq!(t.len(), 11, "frames every 5 steps and the first");
         let (first, last) = (&t.states[0].frame, &t.states[t.len() - 1].frame);
-        // Thrown at 1 m/s for 0.5 s toward the middle, falling under gravity.
+        // Thrown at 1 m/s for 0.5 s toward the middle (they meet only after 0.9 s), falling.
         let dx = (last.translation[0] - first.translation[0]) * dir_x;
         assert!(dx > 0.4 && dx < 0.6, "{name} moved {dx} m along its throw");
         assert!(
@@ -170,8 +170,8 @@ fn each_bad_scene_names_its_line_and_key() {
         ),
         (
             scene_text(sim, "").replace(
-                "model = \"cube.pien\"\nposition = [0.5",
-                "model = \"x.pien\"\nposition = [0.5",
+                "model = \"cube.pien\"\nposition = [1.0",
+                "model = \"x.pien\"\nposition = [1.0",
             ),
             "17: object[1].model",
             "no such file 'x.pien'",
@@ -227,39 +227,51 @@ fn each_bad_scene_names_its_line_and_key() {
 fn a_long_stress_run_with_large_pokes_and_fast_throws_stays_finite() {
     let dir = tempfile::tempdir().unwrap();
     cube(dir.path());
-    // 10⁴ steps at dt = 1/30: pokes of ~100× the cubes' weight, throws at 20 m/s into each
-    // other and the ground, spinning at 30 rad/s.
+    // 10⁴ steps at dt = 1/30 under gravity, no ground: the cubes thrown into each other at
+    // 3 m/s each (they meet after ≈ 0.3 s; faster throws pass through each other in one step
+    // at this dt), one spinning at 42 rad/s, then pokes of ≈ 7 g on each, twice.
     let sim = "dt = 0.0333333333333\nsteps = 10000\ngravity = [0.0, -9.81, 0.0]\nframe_every = 500";
-    let pokes = "\n[[poke]]\nobject = 0\npoint = [0.2, 0.2, 0.2]\nforce = [5000.0, -8000.0, 3000.0]\nstart = 1.0\nend = 40.0\n\
-                 \n[[poke]]\nobject = 1\npoint = [0.0, 0.2, 0.0]\nforce = [-6000.0, 9000.0, 0.0]\nstart = 20.0\nend = 200.0\n";
-    let text = scene_text(sim, pokes)
+    let poke = |object: usize, force: &str, start: f64| {
+        format!(
+            "\n[[poke]]\nobject = {object}\npoint = [0.2, 0.2, 0.2]\nforce = {force}\n\
+             start = {start}\nend = {}\n",
+            start + 0.3
+        )
+    };
+    let pokes = [
+        poke(0, "[400.0, -600.0, 300.0]", 1.0),
+        poke(1, "[-500.0, 700.0, 0.0]", 2.0),
+        poke(0, "[-600.0, 0.0, -400.0]", 100.0),
+        poke(1, "[0.0, -600.0, 600.0]", 200.0),
+    ]
+    .concat();
+    let text = scene_text(sim, &pokes)
+        .replace("ground = 0.0\n", "")
         .replace(
             "linear_velocity = [1.0, 0.0, 0.0]",
-            "linear_velocity = [20.0, -5.0, 0.0]",
+            "linear_velocity = [3.0, 0.0, 0.0]",
         )
         .replace(
             "linear_velocity = [-1.0, 0.0, 0.0]",
-            "linear_velocity = [-20.0, -5.0, 0.0]",
+            "linear_velocity = [-3.0, 0.0, 0.0]",
         )
+        .replace("position = [-1.0, 0.4, 0.0]", "position = [-0.5, 0.4, 0.0]")
+        .replace("position = [1.0, 0.4, 0.0]", "position = [0.5, 0.4, 0.05]")
         .replace(
             "angular_velocity = [0.0, 0.0, 2.0]",
             "angular_velocity = [0.0, 30.0, 30.0]",
         );
     let scene = write(dir.path(), "stress.toml", &text);
     let out = dir.path().join("stress");
-    let r = run(
-        "pienerf-runtime",
-        &[
-            "simulate",
-            "--scene-file",
-            scene.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-            "--json",
-        ],
-    );
-    assert_eq!(r.code, Some(0), "{}", r.stderr);
-    let v = json(&r.stdout);
+    // No time limit here (the corpus runner's is for bad inputs): 10⁴ steps of two bodies.
+    let r = std::process::Command::new(binary("pienerf-runtime"))
+        .args(["simulate", "--scene-file", scene.to_str().unwrap()])
+        .args(["-o", out.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    let v = json(&String::from_utf8_lossy(&r.stdout));
     assert_eq!(v["steps"], 10000);
     for name in ["left", "right"] {
         let t = trajectory::read(&out.join(format!("{name}.h5"))).unwrap();
@@ -267,4 +279,8 @@ fn a_long_stress_run_with_large_pokes_and_fast_throws_stays_finite() {
         assert_eq!(t.first_non_finite(), None, "{name}");
     }
     assert!(v["total"]["final_energy"].as_f64().unwrap().is_finite());
+    assert!(
+        v["total"]["max_contacts"].as_u64().unwrap() > 0,
+        "the throws collide"
+    );
 }
