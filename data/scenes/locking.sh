@@ -2,7 +2,8 @@
 # The thin-sheet locking study (docs/BENCHMARKS.md, "Scenes: the thin sheet"): a 1 m x 1 m x
 # 2 cm plate pinned at two corners of one edge, built with the linear and the quadratic GMLS
 # basis at equal DOFs (linear: 4 coefficients per kernel, quadratic: 10, so 2.5x the kernels),
-# against a reference: the quadratic basis at many more kernels. Prints one JSON line per
+# against a reference: the quadratic basis at 400 kernels (12,000 DOFs; 800 kernels need more
+# than the 4 GB memory limit). Prints one JSON line per
 # build (basis, kernels, DOFs, the lowest elastic frequencies). Run from the repository root
 # after `cargo build --release`:  bash data/scenes/locking.sh OUT_DIR
 set -euo pipefail
@@ -28,4 +29,4 @@ for k in 40 80 160; do
   build quadratic "$k"
   build linear $((k * 5 / 2))
 done
-build quadratic 800
+build quadratic 400
