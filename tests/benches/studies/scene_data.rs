@@ -6,8 +6,10 @@ use std::path::PathBuf;
 use pienerf_precompute::import::mesh::obj::read_obj;
 use pienerf_tests::spot_splats::{SplatColour, write_mesh_splats};
 
-/// `(mesh stem, splat count, checker colours, checker cell in scene units)`.
-const OBJECTS: &[(&str, usize, [f32; 3], [f32; 3], f64)] = &[
+/// `(mesh stem, splat count, checker colours a and b, checker cell in scene units)`.
+type DemoSplats = (&'static str, usize, [f32; 3], [f32; 3], f64);
+
+const OBJECTS: &[DemoSplats] = &[
     ("box", 20_000, [0.85, 0.25, 0.15], [0.95, 0.8, 0.3], 0.075),
     ("ball", 20_000, [0.15, 0.35, 0.85], [0.85, 0.9, 0.95], 0.075),
     ("sheet", 40_000, [0.2, 0.6, 0.3], [0.9, 0.9, 0.75], 0.1),
