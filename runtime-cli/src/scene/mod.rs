@@ -1,7 +1,7 @@
 //! Scene files: several objects, colliders, loads over time and cameras in one TOML file
 //! (docs/SCENES.md). [`load`] parses and checks a file into a [`Scene`] (every error names the
 //! file, line and key), [`runner`] steps it, [`draw`] renders it, [`commands`] holds the
-//! `simulate`, `render` and `view` entry points.
+//! `simulate` and `render` entry points, [`live`] the `view` window.
 //!
 //! Units: world positions (object positions, colliders, the ground, grab targets, cameras) are
 //! metres; rest points of pokes and grabs are in the object's model's scene units.
@@ -16,6 +16,7 @@ use toml::Spanned;
 
 pub mod commands;
 pub mod draw;
+pub mod live;
 mod location;
 mod material;
 pub mod runner;

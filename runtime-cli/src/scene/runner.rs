@@ -142,6 +142,24 @@ impl<'a> SceneRun<'a> {
         Ok(())
     }
 
+    /// Grabs the material point of object `object` nearest `rest_point` (its model's scene
+    /// units) with the runtime's grab spring.
+    pub fn grab(&mut self, object: usize, rest_point: [f64; 3]) -> anyhow::Result<GrabId> {
+        Ok(self.world.body_mut(self.ids[object]).grab(rest_point)?)
+    }
+
+    /// Moves a grab of object `object` to `target` (m, world).
+    pub fn move_grab(&mut self, object: usize, id: GrabId, target: [f64; 3]) -> anyhow::Result<()> {
+        let sim = self.world.body_mut(self.ids[object]);
+        let s = sim.model().scale;
+        Ok(sim.move_grab(id, target.map(|x| x / s))?)
+    }
+
+    /// Lets go of a grab of object `object`.
+    pub fn release(&mut self, object: usize, id: GrabId) -> anyhow::Result<()> {
+        Ok(self.world.body_mut(self.ids[object]).release(id)?)
+    }
+
     /// Every object's state (positions in its model's scene units).
     pub fn states(&self) -> Vec<State> {
         (0..self.len()).map(|i| self.body(i).state()).collect()

@@ -43,10 +43,16 @@ pub const MAX_SIZE: usize = 4096;
 #[derive(Args)]
 pub struct ViewArgs {
     /// The model (.h5 or .pien).
-    pub model: PathBuf,
+    #[arg(required_unless_present = "scene_file")]
+    pub model: Option<PathBuf>,
     /// The radiance field: a radiance grid .h5 or a 3DGS .ply.
-    #[arg(long)]
-    pub scene: PathBuf,
+    #[arg(long, required_unless_present = "scene_file")]
+    pub scene: Option<PathBuf>,
+    /// Run a scene file (docs/SCENES.md) live instead: all its objects drawn from its first
+    /// camera, the mouse grabs the nearest object's IP (no replay; the window's size is the
+    /// scene's).
+    #[arg(long, conflicts_with_all = ["model", "scene", "replay", "camera"])]
+    pub scene_file: Option<PathBuf>,
     /// Start from the first camera of a NeRF transforms.json (default: the orbit camera of
     /// `render`, view 0).
     #[arg(long)]
@@ -158,10 +164,18 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
         }
         _ => None,
     };
-    let model = Arc::new(ReducedModel::load(&args.model)?);
-    let bad = |e: Error| Error::invalid(&args.model, e.to_string());
+    if let Some(s) = &args.scene_file {
+        return crate::scene::live::view(s);
+    }
+    let model_path = args.model.as_deref().unwrap_or(Path::new(""));
+    let model = Arc::new(ReducedModel::load(model_path)?);
+    let bad = |e: Error| Error::invalid(model_path, e.to_string());
     let sim = Simulator::new(Arc::clone(&model), options(args, &model)).map_err(bad)?;
-    let renderer = frame::for_scene(Arc::clone(&model), &args.scene, args.warp)?;
+    let renderer = frame::for_scene(
+        Arc::clone(&model),
+        args.scene.as_deref().unwrap_or(Path::new("")),
+        args.warp,
+    )?;
     let bounds = renderer.bounds();
     let orbit = Orbit::new(start_camera(args, &bounds)?, bounds.center());
     let clock = if script.is_some() {
