@@ -116,11 +116,13 @@ use workspace::Workspace;
 
 pub use contact::{ContactReport, FRICTION_SLIP, MAX_PROXIES};
 pub use live::GrabId;
+pub use placement::ORTHONORMAL_TOLERANCE;
 pub use query::{DeformedPoint, PointBinding};
 
 pub(crate) mod contact;
 mod live;
 mod loads;
+mod placement;
 mod query;
 mod rigid;
 pub mod statics;
