@@ -9,6 +9,7 @@
 //! algebra (CSR helpers, ordering, the sparse Cholesky factorisation) the stages share; long
 //! work reports through [`progress`] callbacks, so the library never prints.
 
+pub mod accuracy;
 pub mod bench;
 pub mod error;
 pub mod export;

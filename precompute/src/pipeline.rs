@@ -8,6 +8,7 @@ use pienerf_runtime::io::model_h5::FullSpace;
 use pienerf_runtime::model::{Cubature, Provenance};
 use serde_json::json;
 
+use crate::accuracy;
 use crate::error::{Error, Result};
 use crate::export;
 use crate::import::scene::{self, SampleSettings};
@@ -80,6 +81,57 @@ pub struct BuildOptions {
     /// Largest estimated peak memory accepted, bytes (`--max-memory`; `None`:
     /// [`limits::machine_memory`]). Checked before sampling and before the kernels.
     pub max_memory: Option<u64>,
+    /// Estimate each mode's discretisation error by solving again with half the kernels on the
+    /// same IPs (`--error-estimate`; [`crate::accuracy`]). Costs one more kernels + shape +
+    /// assembly + modal pass at K/2 (run before the main level, so the peak memory is the
+    /// larger of the two, not their sum).
+    pub error_estimate: bool,
+}
+
+/// The two-level error estimate of a build (see [`crate::accuracy`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ErrorEstimate {
+    /// Kernels of the coarse level.
+    pub coarse_kernels: usize,
+    /// Frequencies of the coarse level, Hz, ascending.
+    pub coarse_frequencies_hz: Vec<f64>,
+    /// The convergence order p assumed by the extrapolation.
+    pub order: f64,
+    /// Estimated |f − f_∞| / f_∞ per mode, aligned with the build's modes (0 for rigid modes).
+    pub relative_error: Vec<f64>,
+}
+
+impl ErrorEstimate {
+    fn new(modal: &modal::ModalResult, kernels: usize, coarse: CoarseLevel) -> Self {
+        let fine = pienerf_runtime::model::frequencies_hz(&modal.eigenvalues);
+        let mut coarse_hz = pienerf_runtime::model::frequencies_hz(&coarse.eigenvalues);
+        coarse_hz.sort_by(f64::total_cmp);
+        let relative_error = accuracy::relative_error(
+            &fine,
+            &coarse_hz,
+            kernels,
+            coarse.kernels,
+            modal.rigid_modes,
+            accuracy::ASSUMED_ORDER,
+        );
+        Self {
+            coarse_kernels: coarse.kernels,
+            coarse_frequencies_hz: coarse_hz,
+            order: accuracy::ASSUMED_ORDER,
+            relative_error,
+        }
+    }
+
+    /// Largest estimate over the modes ([`accuracy::worst`]).
+    pub fn worst(&self) -> f64 {
+        accuracy::worst(&self.relative_error)
+    }
+}
+
+/// The coarse level's kernel count and eigenvalues (rad²/s²).
+struct CoarseLevel {
+    kernels: usize,
+    eigenvalues: Vec<f64>,
 }
 
 /// The cubature requested by `build --cubature N --cubature-error E`.
@@ -161,6 +213,8 @@ pub struct BuildReport {
     pub modal_derivatives: Option<(usize, usize, f64)>,
     /// With `--cubature`: the fit.
     pub cubature: Option<CubatureReport>,
+    /// With `--error-estimate`: the two-level estimate ([`crate::accuracy`]).
+    pub error_estimate: Option<ErrorEstimate>,
     pub seconds: StageTimes,
     pub pack: PathBuf,
 }
@@ -208,6 +262,11 @@ impl BuildReport {
                 "points": c.points, "training_error": c.training_error,
                 "validation_error": c.validation_error, "validation_max": c.validation_max,
                 "training_poses": c.training_poses, "candidates": c.candidates })),
+            "estimated_relative_error": self.error_estimate.as_ref().map(|e| &e.relative_error),
+            "error_estimate": self.error_estimate.as_ref().map(|e| json!({
+                "method": "two-level Richardson", "coarse_kernels": e.coarse_kernels,
+                "coarse_frequencies_hz": e.coarse_frequencies_hz, "order": e.order,
+                "worst": e.worst() })),
             "seconds": seconds,
             "pack": self.pack,
         })
@@ -246,6 +305,13 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         ..opts.kernels.clone()
     };
     check_integration_density(ips.len(), kernel_opts.target_count)?;
+    let coarse = if opts.error_estimate {
+        Some(times.time("error_estimate", &opts.progress, || {
+            coarse_level(ips, opts, &kernel_opts, free_body(ips))
+        })?)
+    } else {
+        None
+    };
     let kernels = times.time("kernels", &opts.progress, || {
         kernels::place_kernels(positions, &ips.volume, &kernel_opts)
     })?;
@@ -260,7 +326,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
         Ok((k, m))
     })?;
-    let free = !ips.pinned.iter().any(|&p| p);
+    let free = free_body(ips);
     let modal = times.time("modal", &opts.progress, || {
         solve_modes(&k, &m, &kernels, ips, opts, free)
     })?;
@@ -282,6 +348,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     } else {
         BASIS_KIND_LINEAR_MODES
     };
+    let error_estimate = coarse.map(|c| ErrorEstimate::new(&modal, kernels.len(), c));
     let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
     let vectors = column_major(&modal.vectors);
     let mut model = times.time("mode_data", &opts.progress, || {
@@ -320,6 +387,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let pack = times.time("export", &opts.progress, || {
         let mut full = full_space(&kernels, opts, k, m, &modal, dofs);
         full.basis_kind = basis_kind.to_string();
+        full.estimated_relative_error = error_estimate.as_ref().map(|e| e.relative_error.clone());
         export::write(&opts.output, &model, &full)
     })?;
     times
@@ -348,8 +416,45 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         basis_kind,
         modal_derivatives: derivatives,
         cubature: cubature_report,
+        error_estimate,
         seconds: times,
         pack,
+    })
+}
+
+/// A body with no pinned IP is free (six rigid modes).
+fn free_body(ips: &IntegrationPoints) -> bool {
+    !ips.pinned.iter().any(|&p| p)
+}
+
+/// Kernels, shape functions, K, M and modes at [`accuracy::coarse_kernel_count`] kernels on
+/// the same IPs; only the eigenvalues are kept.
+fn coarse_level(
+    ips: &IntegrationPoints,
+    opts: &BuildOptions,
+    kernel_opts: &KernelOptions,
+    free: bool,
+) -> Result<CoarseLevel> {
+    let coarse_opts = KernelOptions {
+        target_count: accuracy::coarse_kernel_count(kernel_opts.target_count),
+        ..kernel_opts.clone()
+    };
+    let kernels = kernels::place_kernels(&ips.position, &ips.volume, &coarse_opts)?;
+    let (allowed, _) = supports::connected_supports(&ips.position, &ips.volume, &kernels);
+    let (sf, _) =
+        qgmls::shape_functions_restricted(&kernels, &ips.position, opts.basis, Some(&allowed))?;
+    drop(allowed);
+    let k = assembly::assemble(Operator::Stiffness, ips, &kernels, &sf);
+    let m = assembly::assemble(Operator::Mass, ips, &kernels, &sf);
+    drop(sf);
+    let quiet = BuildOptions {
+        progress: Reporter::none(),
+        ..opts.clone()
+    };
+    let modal = solve_modes(&k, &m, &kernels, ips, &quiet, free)?;
+    Ok(CoarseLevel {
+        kernels: kernels.len(),
+        eigenvalues: modal.eigenvalues,
     })
 }
 
@@ -524,6 +629,7 @@ fn full_space(
         residuals: modal.residuals.clone(),
         shift: modal.shift,
         basis_kind: BASIS_KIND_LINEAR_MODES.to_string(),
+        estimated_relative_error: None,
     }
 }
 

@@ -224,6 +224,7 @@ pub fn build_spot_model_with_pins(
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        error_estimate: false,
     };
     pipeline::build(&opts).expect("build Spot");
     out

@@ -58,6 +58,7 @@ impl Summary {
             "eigenvalues": m.modes.eigenvalues,
             "frequencies_hz": m.modes.frequencies_hz(),
             "residuals": self.full.as_ref().map(|f| f.residuals.clone()),
+            "estimated_relative_error": self.estimate(),
             "cubature_points": m.cubature.ip_index.len(),
             "cubature_training_error": m.cubature.training_error,
             "scale_m_per_unit": m.scale,
@@ -124,9 +125,15 @@ impl Summary {
             m.modes.count(),
             m.modes.rigid_modes
         );
+        let estimate = self.estimate();
+        let header = if estimate.is_some() {
+            "   est. error"
+        } else {
+            ""
+        };
         let _ = writeln!(
             s,
-            "     #   frequency (Hz)    eigenvalue (rad²/s²)   residual"
+            "     #   frequency (Hz)    eigenvalue (rad²/s²)   residual{header}"
         );
         let residuals = self.full.as_ref().map(|f| &f.residuals);
         for (i, (f, l)) in m
@@ -144,8 +151,25 @@ impl Summary {
             let res = residuals
                 .and_then(|r| r.get(i))
                 .map_or("-".to_string(), |r| format!("{r:.1e}"));
-            let _ = writeln!(s, "  {i:4}   {f:14.4}    {l:20.6e}   {res}{kind}");
+            let est = estimate
+                .and_then(|e| e.get(i))
+                .map_or(String::new(), |e| format!("   {:9.2}%", 100.0 * e));
+            let _ = writeln!(s, "  {i:4}   {f:14.4}    {l:20.6e}   {res}{est}{kind}");
+        }
+        if let Some(e) = estimate {
+            let _ = writeln!(
+                s,
+                "  est. error   worst {:.2}% (two-level Richardson, build --error-estimate)",
+                100.0 * crate::accuracy::worst(e)
+            );
         }
         s
+    }
+
+    /// The stored per-mode error estimate (`/modes/estimated_relative_error`), if any.
+    pub fn estimate(&self) -> Option<&Vec<f64>> {
+        self.full
+            .as_ref()
+            .and_then(|f| f.estimated_relative_error.as_ref())
     }
 }

@@ -58,6 +58,7 @@ fn fixture() -> &'static Fixture {
             modal_derivatives: false,
             cubature: None,
             max_memory: None,
+            error_estimate: false,
         };
         pipeline::build(&opts).unwrap();
         let mesh = scene::load_mesh(&obj).unwrap();

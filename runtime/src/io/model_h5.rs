@@ -52,6 +52,10 @@ pub struct FullSpace {
     /// What the mode basis is: [`BASIS_KIND_LINEAR_MODES`] or [`BASIS_KIND_MODAL_DERIVATIVES`]
     /// (the `/modes` attribute `basis_kind`; files without it hold linear modes).
     pub basis_kind: String,
+    /// Estimated relative discretisation error |f − f_∞| / f_∞ per mode, 0 for rigid modes
+    /// (the optional `/modes` dataset `estimated_relative_error`, `[r]`; written by
+    /// `build --error-estimate`, absent otherwise).
+    pub estimated_relative_error: Option<Vec<f64>>,
 }
 
 /// Writes `model` (and, when given, the full-space data) to `path` atomically.
@@ -207,6 +211,16 @@ fn write_modes(g: &Group<'_>, modes: &ModeData, full: Option<&FullSpace>) -> H5R
         )?;
         write_scalar_attr(g, "shift", full.shift)?;
         write_str_attr(g, "basis_kind", &full.basis_kind)?;
+        if let Some(estimate) = &full.estimated_relative_error {
+            write_array(
+                g,
+                "estimated_relative_error",
+                estimate,
+                &[r],
+                "1",
+                "estimated relative frequency error per mode, |f - f_inf| / f_inf, 0 for rigid",
+            )?;
+        }
     }
     Ok(())
 }
@@ -524,6 +538,7 @@ pub fn read_full_space(path: &Path) -> Result<Option<FullSpace>> {
     let mass = read_csr(&m.group("mass").map_err(&e)?, path)?;
     let (mode_basis, _) = read_array::<f64>(&modes, "basis", &[Some(stiffness.nrows), None], path)?;
     let (residuals, _) = read_array::<f64>(&modes, "residuals", &[None], path)?;
+    let residuals_len = residuals.len();
     Ok(Some(FullSpace {
         kernel_position: unflat3(&pos),
         kernel_radius,
@@ -536,7 +551,17 @@ pub fn read_full_space(path: &Path) -> Result<Option<FullSpace>> {
         shift: read_scalar_attr::<f64>(&modes, "shift").map_err(&e)?,
         basis_kind: read_str_attr(&modes, "basis_kind")
             .unwrap_or_else(|_| BASIS_KIND_LINEAR_MODES.to_string()),
+        estimated_relative_error: read_optional_estimate(&modes, residuals_len, path)?,
     }))
+}
+
+/// The optional `/modes/estimated_relative_error` dataset, one entry per mode.
+fn read_optional_estimate(modes: &Group<'_>, r: usize, path: &Path) -> Result<Option<Vec<f64>>> {
+    if modes.dataset("estimated_relative_error").is_err() {
+        return Ok(None);
+    }
+    let (estimate, _) = read_array::<f64>(modes, "estimated_relative_error", &[Some(r)], path)?;
+    Ok(Some(estimate))
 }
 
 /// Reads a SciPy-layout CSR group (`data`, `indices`, `indptr`, attribute `shape`) and checks
@@ -602,6 +627,7 @@ mod tests {
             residuals: vec![1e-12; r],
             shift: -12.5,
             basis_kind: BASIS_KIND_MODAL_DERIVATIVES.into(),
+            estimated_relative_error: Some((0..r).map(|i| i as f64 * 1e-3).collect()),
         }
     }
 

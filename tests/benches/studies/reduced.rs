@@ -157,6 +157,7 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        error_estimate: false,
     };
     pipeline::build(&opts).unwrap();
     out

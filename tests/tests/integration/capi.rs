@@ -57,6 +57,7 @@ fn spot_model(dir: &Path) -> PathBuf {
             error_target: 0.05,
         }),
         max_memory: None,
+        error_estimate: false,
     };
     pipeline::build(&opts).expect("build Spot");
     dir.join("spot.pien")

@@ -291,6 +291,7 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
             error_target: 0.02,
         }),
         max_memory: None,
+        error_estimate: false,
     };
     let report = pipeline::build(&opts).unwrap();
     let json = report.to_json();

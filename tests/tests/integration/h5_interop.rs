@@ -163,6 +163,7 @@ fn build_model(dir: &Path) -> PathBuf {
             error_target: 1e-3,
         }),
         max_memory: None,
+        error_estimate: false,
     };
     pipeline::build(&opts).unwrap();
     output

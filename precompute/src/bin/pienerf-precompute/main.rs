@@ -121,6 +121,11 @@ struct BuildArgs {
     /// 4GB, 512MiB) [default: 75% of the machine's memory].
     #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
     max_memory: Option<u64>,
+    /// Estimate each mode's relative frequency error: solve again with half the kernels on the
+    /// same IPs and extrapolate (about 40% more build time); reported in the summary, in
+    /// `--json` (`estimated_relative_error`) and stored in the model for `inspect`.
+    #[arg(long)]
+    error_estimate: bool,
 }
 
 impl BuildArgs {
@@ -159,6 +164,7 @@ impl BuildArgs {
                 error_target: self.cubature_error,
             }),
             max_memory: self.max_memory,
+            error_estimate: self.error_estimate,
         }
     }
 }
@@ -289,10 +295,26 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
         "coverage min/median/max {}/{}/{}, worst condition {:.2e}",
         r.coverage.min, r.coverage.median, r.coverage.max, r.coverage.worst_condition
     );
-    println!("   #  frequency (Hz)   residual");
+    let estimate = r.error_estimate.as_ref().map(|e| &e.relative_error);
+    let header = if estimate.is_some() {
+        "   est. error"
+    } else {
+        ""
+    };
+    println!("   #  frequency (Hz)   residual{header}");
     for (i, (f, res)) in r.frequencies_hz().iter().zip(&r.residuals).enumerate() {
         let kind = if i < r.rigid_modes { "  rigid" } else { "" };
-        println!("{i:4}  {f:14.4}   {res:.1e}{kind}");
+        let est = estimate.map_or(String::new(), |e| format!("   {:10.2}%", 100.0 * e[i]));
+        println!("{i:4}  {f:14.4}   {res:.1e}{est}{kind}");
+    }
+    if let Some(e) = &r.error_estimate {
+        println!(
+            "error estimate: {} kernels against {} (Richardson, order {}), worst {:.2}%",
+            r.kernels,
+            e.coarse_kernels,
+            e.order,
+            100.0 * e.worst()
+        );
     }
     if let Some(c) = &r.cubature {
         println!(
