@@ -10,6 +10,7 @@
 //! work reports through [`progress`] callbacks, so the library never prints.
 
 pub mod accuracy;
+pub mod adaptive;
 pub mod bench;
 pub mod error;
 pub mod export;

@@ -97,12 +97,19 @@ pub struct ErrorEstimate {
     pub coarse_frequencies_hz: Vec<f64>,
     /// The convergence order p assumed by the extrapolation.
     pub order: f64,
+    /// The geometric term |V_ip − V| / V ([`accuracy::geometric_error`]; 0 without an exact V).
+    pub geometric: f64,
     /// Estimated |f − f_∞| / f_∞ per mode, aligned with the build's modes (0 for rigid modes).
     pub relative_error: Vec<f64>,
 }
 
 impl ErrorEstimate {
-    fn new(modal: &modal::ModalResult, kernels: usize, coarse: CoarseLevel) -> Self {
+    fn new(
+        modal: &modal::ModalResult,
+        kernels: usize,
+        coarse: CoarseLevel,
+        geometric: f64,
+    ) -> Self {
         let fine = pienerf_runtime::model::frequencies_hz(&modal.eigenvalues);
         let mut coarse_hz = pienerf_runtime::model::frequencies_hz(&coarse.eigenvalues);
         coarse_hz.sort_by(f64::total_cmp);
@@ -113,11 +120,13 @@ impl ErrorEstimate {
             coarse.kernels,
             modal.rigid_modes,
             accuracy::ASSUMED_ORDER,
+            geometric,
         );
         Self {
             coarse_kernels: coarse.kernels,
             coarse_frequencies_hz: coarse_hz,
             order: accuracy::ASSUMED_ORDER,
+            geometric,
             relative_error,
         }
     }
@@ -157,9 +166,11 @@ pub struct CubatureReport {
     pub candidates: usize,
 }
 
-/// Seconds per stage, in pipeline order.
+/// Seconds per stage, in pipeline order (`.0`), and the process's peak resident memory at
+/// each stage's end (`.1`, bytes, `VmHWM`: monotone, so a stage's own peak shows as the step up
+/// from the stage before).
 #[derive(Clone, Debug, Default)]
-pub struct StageTimes(pub Vec<(String, f64)>);
+pub struct StageTimes(pub Vec<(String, f64)>, pub Vec<(String, u64)>);
 
 impl StageTimes {
     /// Runs one stage, recording its wall-clock time and reporting its start and end.
@@ -178,6 +189,8 @@ impl StageTimes {
             seconds,
         });
         self.0.push((name.to_string(), seconds));
+        self.1
+            .push((name.to_string(), crate::adaptive::peak_rss_bytes()));
         Ok(out)
     }
 }
@@ -233,6 +246,12 @@ impl BuildReport {
             .iter()
             .map(|(k, v)| (k.clone(), json!(v)))
             .collect();
+        let peak: serde_json::Map<String, serde_json::Value> = self
+            .seconds
+            .1
+            .iter()
+            .map(|(k, v)| (k.clone(), json!(v)))
+            .collect();
         json!({
             "ips": self.ips,
             "rejected_splats": self.rejected_splats,
@@ -266,8 +285,10 @@ impl BuildReport {
             "error_estimate": self.error_estimate.as_ref().map(|e| json!({
                 "method": "two-level Richardson", "coarse_kernels": e.coarse_kernels,
                 "coarse_frequencies_hz": e.coarse_frequencies_hz, "order": e.order,
+                "geometric": e.geometric,
                 "worst": e.worst() })),
             "seconds": seconds,
+            "peak_rss_bytes_after_stage": peak,
             "pack": self.pack,
         })
     }
@@ -293,6 +314,10 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     };
     let loaded = times.time("import", &opts.progress, || scene::load(&opts.scene))?;
     let rejected_splats = loaded.rejected_splats();
+    let shape_volume = match &loaded {
+        scene::Scene::Mesh(mesh) => Some(mesh.signed_volume().abs() * opts.scale.powi(3)),
+        _ => None,
+    };
     let ips = times.time("sample", &opts.progress, || {
         scene::integration_points(loaded, &opts.scene, &settings)
     })?;
@@ -348,7 +373,8 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     } else {
         BASIS_KIND_LINEAR_MODES
     };
-    let error_estimate = coarse.map(|c| ErrorEstimate::new(&modal, kernels.len(), c));
+    let geometric = accuracy::geometric_error(ips.volume.iter().sum(), shape_volume);
+    let error_estimate = coarse.map(|c| ErrorEstimate::new(&modal, kernels.len(), c, geometric));
     let (dofs, stiffness_nnz) = (k.nrows, k.nnz());
     let vectors = column_major(&modal.vectors);
     let mut model = times.time("mode_data", &opts.progress, || {
@@ -437,6 +463,9 @@ fn coarse_level(
 ) -> Result<CoarseLevel> {
     let coarse_opts = KernelOptions {
         target_count: accuracy::coarse_kernel_count(kernel_opts.target_count),
+        kernels_across_thickness: accuracy::coarse_kernels_across_thickness(
+            kernel_opts.kernels_across_thickness,
+        ),
         ..kernel_opts.clone()
     };
     let kernels = kernels::place_kernels(&ips.position, &ips.volume, &coarse_opts)?;

@@ -4,6 +4,7 @@ pub mod beams;
 pub mod cubature_fixtures;
 pub mod fuzz;
 pub mod spot_splats;
+pub mod validation;
 
 use std::path::PathBuf;
 

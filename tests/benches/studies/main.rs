@@ -17,6 +17,7 @@ mod reduced;
 mod splat_render;
 mod spot_gaussians;
 mod stages;
+mod validation;
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -124,6 +125,12 @@ const STUDIES: &[Study] = &[
         about: "timing: splat renderer frames/s by stage, 100k Spot splats, 512², mode 6 \
                 oscillating (RAYON_NUM_THREADS=2)",
         run: splat_render::splat_render,
+    },
+    Study {
+        name: "validation",
+        about: "accuracy: the six validation shapes at the defaults against tetgen + CalculiX; \
+                asserts <= 2% and the error estimate within a factor of 2 (minutes, ~4.7 GB)",
+        run: validation::validation,
     },
 ];
 

@@ -12,4 +12,5 @@ mod live;
 mod mode_shapes;
 mod splat_deform;
 mod splat_reference;
+mod validation;
 mod warped_render;

@@ -13,7 +13,7 @@ use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::pipeline::{self, BuildOptions};
 use pienerf_precompute::progress::Progress;
 use pienerf_precompute::sampling::{Material, PinBox};
-use pienerf_precompute::{Error, inspect};
+use pienerf_precompute::{Error, adaptive, inspect};
 
 #[derive(Parser)]
 #[command(
@@ -126,6 +126,14 @@ struct BuildArgs {
     /// `--json` (`estimated_relative_error`) and stored in the model for `inspect`.
     #[arg(long)]
     error_estimate: bool,
+    /// κ: kernels placed across the local thickness of thin parts (legs, plates, necks).
+    #[arg(long, default_value_t = KernelOptions::default().kernels_across_thickness)]
+    kernels_across_thickness: f64,
+    /// Rebuild with more kernels (and IPs to keep 16 per kernel) until every computed mode's
+    /// estimated relative error is at most E (e.g. 0.01); implies --error-estimate. The JSON
+    /// gains `adaptive`: the passes, their kernel and IP counts, estimates, seconds, peak memory.
+    #[arg(long, value_name = "E")]
+    accuracy: Option<f64>,
 }
 
 impl BuildArgs {
@@ -142,7 +150,10 @@ impl BuildArgs {
             scene: self.scene.clone(),
             output: self.output.clone(),
             modes: self.modes,
-            kernels: KernelOptions::default(),
+            kernels: KernelOptions {
+                kernels_across_thickness: self.kernels_across_thickness,
+                ..KernelOptions::default()
+            },
             kernel_count: self.kernels,
             ip_spacing: self.ip_spacing,
             material: Material {
@@ -205,11 +216,24 @@ fn exit_code(e: &anyhow::Error) -> u8 {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Build(args) => {
-            let report = pipeline::build(&args.options())?;
+            let (report, adaptive) = match args.accuracy {
+                Some(target) => {
+                    let (r, a) = adaptive::build_to_accuracy(&args.options(), target)?;
+                    (r, Some(a))
+                }
+                None => (pipeline::build(&args.options())?, None),
+            };
             if args.json {
-                println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+                let mut v = report.to_json();
+                if let Some(a) = &adaptive {
+                    v["adaptive"] = a.to_json();
+                }
+                println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 print_build(&args, &report);
+                if let Some(a) = &adaptive {
+                    print_adaptive(a);
+                }
             }
         }
         Command::Voxelize {
@@ -332,6 +356,32 @@ fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
         .map(|(k, v)| format!("{k} {v:.2}"))
         .collect();
     println!("seconds: {}", stages.join(", "));
+}
+
+fn print_adaptive(a: &adaptive::AdaptiveReport) {
+    for (i, p) in a.passes.iter().enumerate() {
+        println!(
+            "accuracy pass {}: {} kernels, {} IPs, worst estimate {:.2}%, {:.1} s, peak {}",
+            i + 1,
+            p.kernels,
+            p.ips,
+            100.0 * p.worst_estimate,
+            p.seconds,
+            pienerf_precompute::limits::gigabytes(p.peak_rss_bytes as f64)
+        );
+    }
+    match &a.stopped {
+        None => println!(
+            "accuracy {:.2}% reached in {:.1} s",
+            100.0 * a.target,
+            a.seconds
+        ),
+        Some(why) => println!(
+            "accuracy {:.2}% NOT reached (stopped: {why}) after {:.1} s",
+            100.0 * a.target,
+            a.seconds
+        ),
+    }
 }
 
 /// Help and version go to standard output as clap renders them; a usage error is reduced to
