@@ -5,6 +5,7 @@ pub mod capture_scene;
 pub mod cubature_fixtures;
 pub mod fuzz;
 pub mod spot_splats;
+pub mod validation;
 
 use std::path::PathBuf;
 
@@ -225,6 +226,7 @@ pub fn build_spot_model_with_pins(
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        error_estimate: false,
     };
     pipeline::build(&opts).expect("build Spot");
     out

@@ -15,4 +15,5 @@ mod mode_shapes;
 mod scenes;
 mod splat_deform;
 mod splat_reference;
+mod validation;
 mod warped_render;
