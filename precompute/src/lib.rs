@@ -10,6 +10,7 @@
 //! work reports through [`progress`] callbacks, so the library never prints.
 
 pub mod bench;
+pub mod capture;
 pub mod error;
 pub mod export;
 pub mod import;

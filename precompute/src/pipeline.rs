@@ -8,6 +8,7 @@ use pienerf_runtime::io::model_h5::FullSpace;
 use pienerf_runtime::model::{Cubature, Provenance};
 use serde_json::json;
 
+use crate::capture::{self, CaptureOptions, CaptureReport};
 use crate::error::{Error, Result};
 use crate::export;
 use crate::import::scene::{self, SampleSettings};
@@ -80,6 +81,11 @@ pub struct BuildOptions {
     /// Largest estimated peak memory accepted, bytes (`--max-memory`; `None`:
     /// [`limits::machine_memory`]). Checked before sampling and before the kernels.
     pub max_memory: Option<u64>,
+    /// How the body is picked out of a captured scene (3DGS, or a radiance grid when an
+    /// option is given; see [`crate::capture`]).
+    pub capture: CaptureOptions,
+    /// Draw the capture preview there once the kernels are placed (`--preview`).
+    pub preview: Option<PathBuf>,
 }
 
 /// The cubature requested by `build --cubature N --cubature-error E`.
@@ -133,6 +139,8 @@ impl StageTimes {
 /// What `build` produced, for the summary and `--json`.
 pub struct BuildReport {
     pub ips: usize,
+    /// How the body was picked out of a captured scene (`None` for a clean object).
+    pub capture: Option<CaptureReport>,
     /// 3DGS splats dropped as absurd relative to the scene ([`crate::import::splats`]).
     pub rejected_splats: usize,
     /// The memory limit the build was held to and its estimate for the final IP count, bytes.
@@ -181,6 +189,7 @@ impl BuildReport {
             .collect();
         json!({
             "ips": self.ips,
+            "capture": self.capture.as_ref().map(CaptureReport::to_json),
             "rejected_splats": self.rejected_splats,
             "max_memory_bytes": self.max_memory,
             "estimated_peak_memory_bytes": self.estimated_peak_memory,
@@ -214,17 +223,15 @@ impl BuildReport {
     }
 }
 
-/// Runs the whole pipeline and writes `opts.output` (HDF5) and the `.pien` pack beside it.
-pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
-    validate(opts)?;
-    let budget = Budget {
-        max_memory: opts.max_memory.unwrap_or_else(limits::machine_memory),
-        kernels: opts.kernel_count,
-        basis: opts.basis,
-        modes: opts.modes,
-    };
-    let total = Instant::now();
-    let mut times = StageTimes::default();
+/// The IPs of the scene, and the capture selection when the scene is a capture.
+struct Prepared {
+    ips: IntegrationPoints,
+    rejected_splats: usize,
+    selection: Option<capture::Selection>,
+}
+
+/// Imports and samples the scene (through [`crate::capture`] for captures).
+fn prepare(opts: &BuildOptions, budget: Budget, times: &mut StageTimes) -> Result<Prepared> {
     let settings = SampleSettings {
         spacing: opts.ip_spacing,
         scale: opts.scale,
@@ -232,13 +239,58 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         pins: opts.pins.clone(),
         budget: Some(budget),
     };
-    let loaded = times.time("import", &opts.progress, || scene::load(&opts.scene))?;
-    let rejected_splats = loaded.rejected_splats();
-    let ips = times.time("sample", &opts.progress, || {
-        scene::integration_points(loaded, &opts.scene, &settings)
+    let requested = opts.capture.requested();
+    let input = times.time("import", &opts.progress, || {
+        scene::load_capture(&opts.scene, requested)
     })?;
-    let ips = &ips;
-    let positions = &ips.position;
+    let Some(input) = input else {
+        if requested {
+            return Err(Error::Invalid(
+                "--crop, --opacity-min, --density-min, --keep, --fill and --ground apply to                  3DGS (.ply) and radiance-grid (.h5) captures only"
+                    .into(),
+            ));
+        }
+        let loaded = times.time("import", &opts.progress, || scene::load(&opts.scene))?;
+        let rejected_splats = loaded.rejected_splats();
+        let ips = times.time("sample", &opts.progress, || {
+            scene::integration_points(loaded, &opts.scene, &settings)
+        })?;
+        return Ok(Prepared {
+            ips,
+            rejected_splats,
+            selection: None,
+        });
+    };
+    let selection = times.time("select", &opts.progress, || match &input {
+        capture::Input::Splats(splats) => {
+            capture::select_splats(&opts.scene, splats, &opts.capture, &settings)
+        }
+        capture::Input::Grid(field) => {
+            capture::select_grid(field.as_ref(), &opts.capture, &settings)
+        }
+    })?;
+    Ok(Prepared {
+        ips: selection.ips.clone(),
+        rejected_splats: selection.report.screening.rejected(),
+        selection: Some(selection),
+    })
+}
+
+fn budget(opts: &BuildOptions) -> Budget {
+    Budget {
+        max_memory: opts.max_memory.unwrap_or_else(limits::machine_memory),
+        kernels: opts.kernel_count,
+        basis: opts.basis,
+        modes: opts.modes,
+    }
+}
+
+/// Places the kernels on the IPs (after the integration-density check).
+fn place(
+    opts: &BuildOptions,
+    ips: &IntegrationPoints,
+    times: &mut StageTimes,
+) -> Result<kernels::Kernels> {
     let kernel_opts = KernelOptions {
         target_count: opts
             .kernel_count
@@ -246,9 +298,101 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         ..opts.kernels.clone()
     };
     check_integration_density(ips.len(), kernel_opts.target_count)?;
-    let kernels = times.time("kernels", &opts.progress, || {
-        kernels::place_kernels(positions, &ips.volume, &kernel_opts)
+    times.time("kernels", &opts.progress, || {
+        kernels::place_kernels(&ips.position, &ips.volume, &kernel_opts)
+    })
+}
+
+/// Draws the preview of `prepared` with `kernels` to `path`.
+fn draw_preview(
+    path: &Path,
+    opts: &BuildOptions,
+    prepared: &Prepared,
+    kernels: &kernels::Kernels,
+) -> Result<()> {
+    let centres: Vec<[f64; 3]> = kernels
+        .position
+        .iter()
+        .map(|c| c.map(|v| v / opts.scale))
+        .collect();
+    match &prepared.selection {
+        Some(s) => capture::preview::write_png(path, &s.preview, &centres),
+        None => {
+            let points = prepared
+                .ips
+                .position
+                .iter()
+                .map(|p| p.map(|v| v / opts.scale))
+                .collect();
+            let scene = capture::preview::Scene::of_body(points, opts.capture.up);
+            capture::preview::write_png(path, &scene, &centres)
+        }
+    }
+}
+
+/// What `build --preview-only` did.
+pub struct PreviewReport {
+    pub ips: usize,
+    pub kernels: usize,
+    pub capture: Option<CaptureReport>,
+    pub seconds: StageTimes,
+}
+
+impl PreviewReport {
+    pub fn to_json(&self) -> serde_json::Value {
+        let seconds: serde_json::Map<String, serde_json::Value> = self
+            .seconds
+            .0
+            .iter()
+            .map(|(k, v)| (k.clone(), json!(v)))
+            .collect();
+        json!({ "ips": self.ips, "kernels": self.kernels,
+                "capture": self.capture.as_ref().map(CaptureReport::to_json),
+                "seconds": seconds })
+    }
+}
+
+/// `build --preview OUT.png --preview-only`: the import, selection, sampling and kernel
+/// placement of [`build`], then the preview picture (`opts.preview`); no model is written.
+pub fn preview(opts: &BuildOptions) -> Result<PreviewReport> {
+    let Some(path) = &opts.preview else {
+        return Err(Error::Invalid("--preview-only needs --preview OUT.png".into()));
+    };
+    validate(opts)?;
+    let total = Instant::now();
+    let mut times = StageTimes::default();
+    let prepared = prepare(opts, budget(opts), &mut times)?;
+    let kernels = place(opts, &prepared.ips, &mut times)?;
+    times.time("preview", &opts.progress, || {
+        draw_preview(path, opts, &prepared, &kernels)
     })?;
+    times
+        .0
+        .push(("total".into(), total.elapsed().as_secs_f64()));
+    Ok(PreviewReport {
+        ips: prepared.ips.len(),
+        kernels: kernels.len(),
+        capture: prepared.selection.map(|s| s.report),
+        seconds: times,
+    })
+}
+
+/// Runs the whole pipeline and writes `opts.output` (HDF5) and the `.pien` pack beside it.
+pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
+    validate(opts)?;
+    let budget = budget(opts);
+    let total = Instant::now();
+    let mut times = StageTimes::default();
+    let prepared = prepare(opts, budget, &mut times)?;
+    let kernels = place(opts, &prepared.ips, &mut times)?;
+    if let Some(path) = &opts.preview {
+        times.time("preview", &opts.progress, || {
+            draw_preview(path, opts, &prepared, &kernels)
+        })?;
+    }
+    let rejected_splats = prepared.rejected_splats;
+    let ips = &prepared.ips;
+    let positions = &ips.position;
     let (sf, coverage, cut) = times.time("shape", &opts.progress, || {
         let (allowed, cut) = supports::connected_supports(positions, &ips.volume, &kernels);
         let (sf, coverage) =
@@ -264,6 +408,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let modal = times.time("modal", &opts.progress, || {
         solve_modes(&k, &m, &kernels, ips, opts, free)
     })?;
+    check_null_modes(&modal, free)?;
     let mut modal = modal;
     let mut derivatives = None;
     if opts.modal_derivatives {
@@ -300,6 +445,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
             Cubature::default(),
         ))
     })?;
+    model.capture = prepared.selection.as_ref().map(|s| s.capture.clone());
     drop(vectors);
     let mut cubature_report = None;
     if let Some(settings) = opts.cubature {
@@ -327,6 +473,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         .push(("total".into(), total.elapsed().as_secs_f64()));
     Ok(BuildReport {
         ips: ips.len(),
+        capture: prepared.selection.map(|s| s.report),
         rejected_splats,
         max_memory: budget.max_memory,
         estimated_peak_memory: budget.estimate(ips.len()).peak_bytes,
@@ -351,6 +498,30 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         seconds: times,
         pack,
     })
+}
+
+/// An elastic eigenvalue below this fraction of the largest computed one is a null mode.
+pub const NULL_MODE_FRACTION: f64 = 1e-6;
+
+/// Refuses a free body whose elastic spectrum starts with near-zero eigenvalues: a body in
+/// several pieces (or joined by too little) has more null modes than the 6 rigid ones.
+fn check_null_modes(modal: &modal::ModalResult, free: bool) -> Result<()> {
+    if !free {
+        return Ok(());
+    }
+    let largest = modal.eigenvalues.iter().copied().fold(0.0, f64::max);
+    let null: Vec<f64> = modal.eigenvalues[modal.rigid_modes..]
+        .iter()
+        .copied()
+        .filter(|&l| l < NULL_MODE_FRACTION * largest)
+        .collect();
+    if null.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Invalid(format!(
+        "the body has {} null modes beyond the 6 rigid ones (eigenvalues {null:.3?}): it is in          several pieces or joined too weakly; use --crop or --keep largest",
+        null.len()
+    )))
 }
 
 fn validate(opts: &BuildOptions) -> Result<()> {

@@ -224,6 +224,8 @@ pub fn build_spot_model_with_pins(
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).expect("build Spot");
     out

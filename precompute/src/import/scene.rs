@@ -92,14 +92,39 @@ fn load_ply(path: &Path) -> Result<Scene> {
     }
 }
 
-/// Reads 3DGS splats, checks each (the error names the file's vertex index), drops those absurd
-/// relative to the scene ([`crate::import::splats::screen`]) and builds the field.
-fn load_gaussians(path: &Path) -> Result<Scene> {
+/// The capture input of a scene file, when it is one: a 3DGS `.ply` always, a radiance grid
+/// `.h5` when `grid` (a capture option was given); `None` for other files (and for missing
+/// ones: [`load`] reports those).
+pub fn load_capture(path: &Path, grid: bool) -> Result<Option<crate::capture::Input>> {
+    if !path.is_file() {
+        return Ok(None);
+    }
+    use crate::import::pointcloud::PlyKind;
+    match extension(path).as_str() {
+        "h5" | "hdf5" if grid => Ok(Some(crate::capture::Input::Grid(Box::new(
+            pienerf_runtime::io::grid_h5::read_grid(path)?,
+        )))),
+        "ply" if crate::import::pointcloud::classify_ply(path)? == PlyKind::Gaussians => {
+            Ok(Some(crate::capture::Input::Splats(read_checked_splats(path)?)))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// Reads 3DGS splats and checks each (the error names the file's vertex index).
+fn read_checked_splats(path: &Path) -> Result<Vec<pienerf_runtime::field::gaussians::Splat>> {
     let splats = read_splats(path)?;
     for (i, s) in splats.iter().enumerate() {
         s.check()
             .map_err(|r| Error::input(path, format!("vertex {i}: {r}")))?;
     }
+    Ok(splats)
+}
+
+/// Reads 3DGS splats, checks each (the error names the file's vertex index), drops those absurd
+/// relative to the scene ([`crate::import::splats::screen`]) and builds the field.
+fn load_gaussians(path: &Path) -> Result<Scene> {
+    let splats = read_checked_splats(path)?;
     let total = splats.len();
     let (kept, report) = screen(splats);
     report.check(total).map_err(|r| Error::input(path, r))?;

@@ -97,14 +97,25 @@ fn robust_box(splats: &[Splat]) -> ([f64; 3], [f64; 3], f64) {
 /// Keeps the splats that are neither far outside the scene nor wider than it. Splat values
 /// must be finite (as [`pienerf_runtime::field::gaussians::read_splats`] guarantees).
 pub fn screen(splats: Vec<Splat>) -> (Vec<Splat>, ScreenReport) {
-    if splats.is_empty() {
-        return (splats, ScreenReport::default());
-    }
-    let (low, high, size) = robust_box(&splats);
-    let mut report = ScreenReport::default();
+    let (keep, report) = screen_mask(&splats);
     let kept = splats
         .into_iter()
-        .filter(|s| {
+        .zip(keep)
+        .filter_map(|(s, k)| k.then_some(s))
+        .collect();
+    (kept, report)
+}
+
+/// [`screen`] as one flag per splat, `true` for the splats kept.
+pub fn screen_mask(splats: &[Splat]) -> (Vec<bool>, ScreenReport) {
+    let mut report = ScreenReport::default();
+    if splats.is_empty() {
+        return (Vec::new(), report);
+    }
+    let (low, high, size) = robust_box(splats);
+    let keep = splats
+        .iter()
+        .map(|s| {
             let far = (0..3).any(|a| {
                 s.position[a] < low[a] - FAR_FACTOR * size
                     || s.position[a] > high[a] + FAR_FACTOR * size
@@ -115,7 +126,7 @@ pub fn screen(splats: Vec<Splat>) -> (Vec<Splat>, ScreenReport) {
             !(far || wide)
         })
         .collect();
-    (kept, report)
+    (keep, report)
 }
 
 #[cfg(test)]

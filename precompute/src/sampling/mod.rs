@@ -303,12 +303,13 @@ impl Lattice {
 
 /// One occupied cell.
 #[derive(Clone, Copy, Debug)]
-struct CellSample {
-    cell: usize,
+pub(crate) struct CellSample {
+    /// Linear index of the cell in its lattice.
+    pub cell: usize,
     /// Occupied fraction of the cell in (0, 1].
-    fraction: f64,
+    pub fraction: f64,
     /// Centroid of the occupied samples, scene units.
-    centroid: [f64; 3],
+    pub centroid: [f64; 3],
 }
 
 /// Per-thread buffers for sampling cells.
@@ -421,41 +422,15 @@ fn sample_cells(
     (rows.into_iter().flat_map(|r| r.0).collect(), boundary, max)
 }
 
-/// Labels the 6-connected components of the occupied cells; returns the component of each sample.
+/// Labels the 6-connected components of the occupied cells
+/// ([`crate::capture::components::label`]); returns the component of each sample.
 fn components(lat: &Lattice, samples: &[CellSample]) -> (Vec<usize>, usize) {
-    const NONE: u32 = u32::MAX;
-    let mut index = vec![NONE; lat.count()];
-    for (i, s) in samples.iter().enumerate() {
-        index[s.cell] = i as u32;
+    let mut inside = vec![false; lat.count()];
+    for s in samples {
+        inside[s.cell] = true;
     }
-    let mut label = vec![usize::MAX; samples.len()];
-    let mut n = 0;
-    let mut stack = Vec::new();
-    for seed in 0..samples.len() {
-        if label[seed] != usize::MAX {
-            continue;
-        }
-        label[seed] = n;
-        stack.push(seed);
-        while let Some(i) = stack.pop() {
-            let c = lat.coords(samples[i].cell);
-            for (a, d) in [(0, -1), (0, 1), (1, -1), (1, 1), (2, -1), (2, 1)] {
-                let v = c[a] as i64 + d;
-                if v < 0 || v >= lat.dims[a] as i64 {
-                    continue;
-                }
-                let mut nc = c;
-                nc[a] = v as usize;
-                let j = index[(nc[2] * lat.dims[1] + nc[1]) * lat.dims[0] + nc[0]];
-                if j != NONE && label[j as usize] == usize::MAX {
-                    label[j as usize] = n;
-                    stack.push(j as usize);
-                }
-            }
-        }
-        n += 1;
-    }
-    (label, n)
+    let (labels, n) = crate::capture::components::label(lat.dims, &inside);
+    (samples.iter().map(|s| labels[s.cell] as usize).collect(), n)
 }
 
 /// Drops components below `fraction` of the total occupied volume; fills the report's speck fields.
@@ -565,7 +540,9 @@ pub fn sample_field(
     Ok((ips, report))
 }
 
-fn to_integration_points(
+/// The IPs of occupied cells of edge `h` (scene units): positions, volumes and extents in
+/// metres (`opts.scale`), material and pins from `opts`.
+pub(crate) fn to_integration_points(
     samples: &[CellSample],
     h: f64,
     opts: &SamplingOptions,

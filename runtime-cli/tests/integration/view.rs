@@ -58,6 +58,8 @@ fn fixture() -> &'static Fixture {
             modal_derivatives: false,
             cubature: None,
             max_memory: None,
+            capture: Default::default(),
+            preview: None,
         };
         pipeline::build(&opts).unwrap();
         let mesh = scene::load_mesh(&obj).unwrap();

@@ -157,6 +157,8 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).unwrap();
     out

@@ -57,6 +57,8 @@ fn spot_model(dir: &Path) -> PathBuf {
             error_target: 0.05,
         }),
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).expect("build Spot");
     dir.join("spot.pien")

@@ -291,6 +291,8 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
             error_target: 0.02,
         }),
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     let report = pipeline::build(&opts).unwrap();
     let json = report.to_json();

@@ -25,6 +25,8 @@ fn build(scene: &std::path::Path, modes: usize, pins: Vec<PinBox>) -> BuildRepor
         modal_derivatives: false,
         cubature: None,
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     let report = pipeline::build(&opts).unwrap();
     assert!(out.path().join("model.h5").is_file() && out.path().join("model.pien").is_file());

@@ -163,6 +163,8 @@ fn build_model(dir: &Path) -> PathBuf {
             error_target: 1e-3,
         }),
         max_memory: None,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).unwrap();
     output

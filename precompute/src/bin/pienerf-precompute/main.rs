@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use pienerf_precompute::capture::{CaptureOptions, CropBox, FillMode, GroundChoice, Keep};
 use pienerf_precompute::meshless::kernels::KernelOptions;
 use pienerf_precompute::meshless::qgmls::Basis;
 use pienerf_precompute::pipeline::{self, BuildOptions};
@@ -121,6 +122,82 @@ struct BuildArgs {
     /// 4GB, 512MiB) [default: 75% of the machine's memory].
     #[arg(long, value_name = "BYTES", value_parser = pienerf_precompute::limits::parse_memory)]
     max_memory: Option<u64>,
+    /// Captures: keep only the splats (grid cells) whose centre lies in the box X0 Y0 Z0 X1 Y1
+    /// Z1 (scene units).
+    #[arg(long, num_args = 6, value_names = ["X0", "Y0", "Z0", "X1", "Y1", "Z1"], allow_negative_numbers = true)]
+    crop: Option<Vec<f64>>,
+    /// 3DGS: drop splats of opacity below A.
+    #[arg(long, value_name = "A")]
+    opacity_min: Option<f64>,
+    /// Radiance grids: occupancy density threshold S (1/scene unit) [default: the grid's
+    /// surface density or the α threshold].
+    #[arg(long, value_name = "S")]
+    density_min: Option<f64>,
+    /// Captures: which connected pieces become the body (all: refuse several).
+    #[arg(long, value_enum, default_value = "largest")]
+    keep: KeepArg,
+    /// Fill the interior enclosed by the occupied shell (auto: on for 3DGS, off for grids).
+    #[arg(long, value_enum, default_value = "auto")]
+    fill: FillArg,
+    /// The scene's up axis.
+    #[arg(long, default_value = "+y", value_parser = parse_up, allow_hyphen_values = true)]
+    up: [f64; 3],
+    /// Captures: the ground plane, `auto` (fitted; none when not found), `none`, or a height
+    /// along the up axis (scene units). On grids `auto` acts only with another capture option.
+    #[arg(long, default_value = "auto", value_parser = parse_ground, allow_hyphen_values = true)]
+    ground: GroundChoice,
+    /// Draw three views of the capture (the body in colour, the rest grey, kernel centres as
+    /// dots) to OUT.png once the kernels are placed.
+    #[arg(long, value_name = "OUT.png")]
+    preview: Option<PathBuf>,
+    /// Stop after the preview: no model is written.
+    #[arg(long, requires = "preview")]
+    preview_only: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum KeepArg {
+    Largest,
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FillArg {
+    Auto,
+    On,
+    Off,
+}
+
+/// `±x`, `±y`, `±z` (a bare axis is +).
+fn parse_up(s: &str) -> Result<[f64; 3], String> {
+    let (sign, axis) = match s.as_bytes().first() {
+        Some(b'-') => (-1.0, &s[1..]),
+        Some(b'+') => (1.0, &s[1..]),
+        _ => (1.0, s),
+    };
+    let a = match axis {
+        "x" => 0,
+        "y" => 1,
+        "z" => 2,
+        _ => return Err(format!("'{s}' is not one of ±x, ±y, ±z")),
+    };
+    let mut up = [0.0; 3];
+    up[a] = sign;
+    Ok(up)
+}
+
+/// `auto`, `none` or a finite height.
+fn parse_ground(s: &str) -> Result<GroundChoice, String> {
+    match s {
+        "auto" => Ok(GroundChoice::Auto),
+        "none" => Ok(GroundChoice::None),
+        _ => s
+            .parse::<f64>()
+            .ok()
+            .filter(|h| h.is_finite())
+            .map(GroundChoice::Height)
+            .ok_or_else(|| format!("'{s}' is not auto, none or a finite height")),
+    }
 }
 
 impl BuildArgs {
@@ -159,6 +236,26 @@ impl BuildArgs {
                 error_target: self.cubature_error,
             }),
             max_memory: self.max_memory,
+            capture: CaptureOptions {
+                crop: self
+                    .crop
+                    .as_ref()
+                    .map(|b| CropBox::from_corners([b[0], b[1], b[2]], [b[3], b[4], b[5]])),
+                opacity_min: self.opacity_min,
+                density_min: self.density_min,
+                keep: match self.keep {
+                    KeepArg::Largest => Keep::Largest,
+                    KeepArg::All => Keep::All,
+                },
+                fill: match self.fill {
+                    FillArg::Auto => FillMode::Auto,
+                    FillArg::On => FillMode::On,
+                    FillArg::Off => FillMode::Off,
+                },
+                up: self.up,
+                ground: self.ground,
+            },
+            preview: self.preview.clone(),
         }
     }
 }
@@ -198,6 +295,23 @@ fn exit_code(e: &anyhow::Error) -> u8 {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Build(args) if args.preview_only => {
+            let report = pipeline::preview(&args.options())?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+            } else {
+                let path = args.preview.as_ref().map(|p| p.display().to_string());
+                println!(
+                    "wrote {} ({} IPs, {} kernels)",
+                    path.unwrap_or_default(),
+                    report.ips,
+                    report.kernels
+                );
+                if let Some(c) = &report.capture {
+                    print_capture(c);
+                }
+            }
+        }
         Command::Build(args) => {
             let report = pipeline::build(&args.options())?;
             if args.json {
@@ -274,7 +388,16 @@ fn check_voxel_memory(
     Ok(())
 }
 
+fn print_capture(c: &pienerf_precompute::capture::CaptureReport) {
+    for (name, value) in c.summary() {
+        println!("capture {name}: {value}");
+    }
+}
+
 fn print_build(args: &BuildArgs, r: &pipeline::BuildReport) {
+    if let Some(c) = &r.capture {
+        print_capture(c);
+    }
     println!(
         "{}: {} IPs ({} pinned, {:.6} m³), {} kernels, {} DOFs, K nnz {}",
         args.output.display(),
