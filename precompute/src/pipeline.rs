@@ -356,7 +356,9 @@ impl PreviewReport {
 /// placement of [`build`], then the preview picture (`opts.preview`); no model is written.
 pub fn preview(opts: &BuildOptions) -> Result<PreviewReport> {
     let Some(path) = &opts.preview else {
-        return Err(Error::Invalid("--preview-only needs --preview OUT.png".into()));
+        return Err(Error::Invalid(
+            "--preview-only needs --preview OUT.png".into(),
+        ));
     };
     validate(opts)?;
     let total = Instant::now();

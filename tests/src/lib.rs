@@ -1,6 +1,7 @@
 //! Shared fixtures for the end-to-end tests and the `studies` bench.
 
 pub mod beams;
+pub mod captures;
 pub mod cubature_fixtures;
 pub mod fuzz;
 pub mod spot_splats;

@@ -24,7 +24,7 @@ pub const OPACITY: f64 = 0.95;
 pub const SH_AMPLITUDE: f64 = 0.15;
 
 /// The Inria property names with 45 `f_rest_*` (SH degree 3).
-fn property_names() -> Vec<String> {
+pub(crate) fn property_names() -> Vec<String> {
     let mut names: Vec<String> = [
         "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
     ]
@@ -41,7 +41,7 @@ fn property_names() -> Vec<String> {
 }
 
 /// Cumulative area fractions of the mesh's triangles.
-fn cumulative_areas(mesh: &TriangleMesh) -> (Vec<f64>, f64) {
+pub(crate) fn cumulative_areas(mesh: &TriangleMesh) -> (Vec<f64>, f64) {
     let areas: Vec<f64> = (0..mesh.triangles.len())
         .map(|t| {
             let [a, b, c] = mesh.triangle_points(t).map(Vector3::from);
@@ -61,14 +61,17 @@ fn cumulative_areas(mesh: &TriangleMesh) -> (Vec<f64>, f64) {
 }
 
 /// One splat's row in [`property_names`] order.
-fn splat_row(
+pub(crate) fn splat_row(
     mesh: &TriangleMesh,
     cumulative: &[f64],
     sigma: f64,
     rng: &mut SplitMix64,
 ) -> Vec<f64> {
+    // One draw per splat (a draw inside the search's predicate skews the triangle choice and
+    // leaves parts of the surface bare).
+    let r = rng.uniform();
     let t = cumulative
-        .partition_point(|&c| c < rng.uniform())
+        .partition_point(|&c| c < r)
         .min(cumulative.len() - 1);
     let (mut u, mut v) = (rng.uniform(), rng.uniform());
     if u + v > 1.0 {

@@ -14,7 +14,11 @@ pub fn index(dims: [usize; 3], c: [usize; 3]) -> usize {
 
 /// The cell coordinates of linear index `i` in a grid of `dims`.
 pub fn coords(dims: [usize; 3], i: usize) -> [usize; 3] {
-    [i % dims[0], (i / dims[0]) % dims[1], i / (dims[0] * dims[1])]
+    [
+        i % dims[0],
+        (i / dims[0]) % dims[1],
+        i / (dims[0] * dims[1]),
+    ]
 }
 
 /// The face neighbours of cell `c` inside the grid, as linear indices.
@@ -130,8 +134,14 @@ mod tests {
         }
         let (labels, n) = label(dims, &inside);
         assert_eq!(n, 3, "{labels:?}");
-        assert_eq!(labels[index(dims, [0, 0, 0])], labels[index(dims, [1, 1, 0])]);
-        assert_ne!(labels[index(dims, [3, 2, 1])], labels[index(dims, [2, 1, 1])]);
+        assert_eq!(
+            labels[index(dims, [0, 0, 0])],
+            labels[index(dims, [1, 1, 0])]
+        );
+        assert_ne!(
+            labels[index(dims, [3, 2, 1])],
+            labels[index(dims, [2, 1, 1])]
+        );
         let weight = vec![1.0; 24];
         let p = pieces(dims, [0.0; 3], 0.5, &labels, n, &weight);
         assert_eq!(p[0].cells, 3);

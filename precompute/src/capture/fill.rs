@@ -20,9 +20,7 @@ pub fn dilate(dims: [usize; 3], inside: &[bool]) -> Vec<bool> {
         let src = out.clone();
         for (i, o) in out.iter_mut().enumerate() {
             let c = coords(dims, i)[axis];
-            *o = src[i]
-                || (c > 0 && src[i - stride])
-                || (c + 1 < dims[axis] && src[i + stride]);
+            *o = src[i] || (c > 0 && src[i - stride]) || (c + 1 < dims[axis] && src[i + stride]);
         }
     }
     out
@@ -62,10 +60,11 @@ pub fn fill(dims: [usize; 3], occupied: &[bool]) -> Vec<bool> {
         .collect()
 }
 
-/// Weight of each body cell for its volume: 1 inside, ½ for a cell on the body's boundary (a
-/// face neighbour outside the body, or the grid's face), whose surface passes through it on
-/// average halfway; 0 outside the body.
-pub fn boundary_weights(dims: [usize; 3], body: &[bool]) -> Vec<f64> {
+/// Weight of each body cell for its volume: 1 inside, `boundary` for a cell on the body's
+/// boundary (a face neighbour outside the body, or the grid's face), 0 outside the body.
+/// Cells marked by splat footprints reach past the surface, which crosses them on average
+/// halfway (weight ½); cells marked by their centre's density are unbiased (weight 1).
+pub fn boundary_weights(dims: [usize; 3], body: &[bool], boundary: f64) -> Vec<f64> {
     body.iter()
         .enumerate()
         .map(|(i, &b)| {
@@ -75,7 +74,7 @@ pub fn boundary_weights(dims: [usize; 3], body: &[bool]) -> Vec<f64> {
             let c = coords(dims, i);
             let on_face = (0..3).any(|a| c[a] == 0 || c[a] + 1 == dims[a]);
             if on_face || face_neighbours(dims, c).any(|j| !body[j]) {
-                0.5
+                boundary
             } else {
                 1.0
             }
@@ -133,7 +132,10 @@ mod tests {
         let body = fill([n; 3], &s);
         let filled = body.iter().filter(|&&b| b).count();
         // The closing may add the rim's corners, never the cup's inside.
-        assert!(filled < shell_cells + 4 * 8 + 4, "{filled} vs {shell_cells}");
+        assert!(
+            filled < shell_cells + 4 * 8 + 4,
+            "{filled} vs {shell_cells}"
+        );
         assert!(!body[index([n; 3], [7, 7, 7])]);
     }
 
@@ -143,7 +145,7 @@ mod tests {
         let body: Vec<bool> = (0..n * n * n)
             .map(|i| coords([n; 3], i).iter().all(|&v| (1..=3).contains(&v)))
             .collect();
-        let w = boundary_weights([n; 3], &body);
+        let w = boundary_weights([n; 3], &body, 0.5);
         assert_eq!(w[index([n; 3], [2, 2, 2])], 1.0);
         assert_eq!(w[index([n; 3], [1, 2, 2])], 0.5);
         assert_eq!(w[index([n; 3], [0, 2, 2])], 0.0);

@@ -9,9 +9,10 @@
 //!    selected part only, so a far background outside the crop is never counted against the
 //!    file.
 //! 2. [`ground`]: `--ground auto` fits a plane near-perpendicular to `--up` (RANSAC and least
-//!    squares) to the selected splat centres or occupied cells; cells within one fine cell of
-//!    it (or the inlier tolerance, if larger) or below it are ground, and so are the splats
-//!    whose centre lies there.
+//!    squares) to the selected splat centres or occupied cells, with inlier tolerance
+//!    [`GROUND_TOLERANCE`] × the selection's longest extent; cells less than one fine cell
+//!    plus the tolerance plus the ground splats' median half-thickness above it, or below it,
+//!    are ground, and so are the splats whose centre lies there.
 //! 3. [`occupancy`] on a fine lattice of edge h/[`SUBCELLS`] (h the IP spacing), then
 //!    [`fill`] (closing and outside flood fill) with the ground still in place, so an object
 //!    standing on it is closed at its foot; then the ground cells are removed.
@@ -157,7 +158,9 @@ impl CaptureOptions {
         if let Some(s) = self.density_min
             && !(s.is_finite() && s > 0.0)
         {
-            return Err(Error::Invalid(format!("--density-min {s} must be positive")));
+            return Err(Error::Invalid(format!(
+                "--density-min {s} must be positive"
+            )));
         }
         if let GroundChoice::Height(h) = self.ground
             && !h.is_finite()
@@ -234,7 +237,11 @@ impl CaptureReport {
     }
 
     pub fn to_json(&self) -> Value {
-        let unit = if self.kind == "3dgs" { "splats" } else { "cells" };
+        let unit = if self.kind == "3dgs" {
+            "splats"
+        } else {
+            "cells"
+        };
         let dropped: serde_json::Map<String, Value> = self
             .dropped
             .iter()
@@ -262,7 +269,11 @@ impl CaptureReport {
 
     /// The named figures stored in the model's capture record (units in the names).
     pub fn summary(&self) -> Vec<(String, f64)> {
-        let unit = if self.kind == "3dgs" { "splats" } else { "cells" };
+        let unit = if self.kind == "3dgs" {
+            "splats"
+        } else {
+            "cells"
+        };
         let mut s = vec![
             (format!("total_{unit}"), self.total as f64),
             (format!("kept_{unit}"), self.kept as f64),
@@ -312,6 +323,14 @@ enum Source<'a> {
 }
 
 impl Source<'_> {
+    /// Volume weight of a boundary cell ([`fill::boundary_weights`]).
+    fn boundary_weight(&self) -> f64 {
+        match self {
+            Source::Splats { .. } => 0.5,
+            Source::Field { .. } => 1.0,
+        }
+    }
+
     fn occupancy(&self, lattice: &Lattice) -> Vec<bool> {
         match self {
             Source::Splats { splats, sigma_min } => {
@@ -340,16 +359,19 @@ struct Body {
     pieces: Vec<Piece>,
 }
 
-/// The ground plane and the distance above it within which cells and splats are ground.
+/// The ground plane and how far above it the ground's own occupancy reaches (the inlier
+/// tolerance plus the ground splats' half-thickness, scene units).
 #[derive(Clone, Copy)]
 struct Ground {
     plane: GroundPlane,
-    band: f64,
+    margin: f64,
 }
 
 impl Ground {
-    fn holds(&self, p: [f64; 3]) -> bool {
-        self.plane.distance(p) < self.band
+    /// Whether `p` is ground on a lattice of edge `cell`: below the plane, or less than
+    /// `cell + margin` above it.
+    fn holds(&self, p: [f64; 3], cell: f64) -> bool {
+        self.plane.distance(p) < cell + self.margin
     }
 }
 
@@ -357,8 +379,7 @@ fn body_on(
     source: &Source,
     lattice: Lattice,
     fill: bool,
-    ground: Option<GroundPlane>,
-    tolerance: f64,
+    ground: Option<Ground>,
     opts: &CaptureOptions,
     spacing: f64,
 ) -> Result<Body> {
@@ -368,21 +389,14 @@ fn body_on(
     } else {
         occupied.clone()
     };
-    let band = Ground {
-        plane: ground.unwrap_or(GroundPlane {
-            height: f64::NEG_INFINITY,
-            normal: opts.up,
-        }),
-        band: lattice.cell.max(tolerance),
-    };
     let ground_cells: Vec<bool> = (0..body.len())
-        .map(|i| ground.is_some() && body[i] && band.holds(lattice.centre(i)))
+        .map(|i| body[i] && ground.is_some_and(|g| g.holds(lattice.centre(i), lattice.cell)))
         .collect();
     for (b, g) in body.iter_mut().zip(&ground_cells) {
         *b &= !g;
     }
     let weight = if fill {
-        fill::boundary_weights(lattice.dims, &body)
+        fill::boundary_weights(lattice.dims, &body, source.boundary_weight())
     } else {
         body.iter().map(|&b| b as u8 as f64).collect()
     };
@@ -423,7 +437,11 @@ fn body_on(
             "--keep all: {} disconnected pieces: {}{}; use --crop or --keep largest",
             pieces.len(),
             listed.join(", "),
-            if pieces.len() > LISTED_PIECES { ", …" } else { "" }
+            if pieces.len() > LISTED_PIECES {
+                ", …"
+            } else {
+                ""
+            }
         )));
     }
     let kept = largest.label;
@@ -458,8 +476,7 @@ fn resolution(
     source: &Source,
     bounds: ([f64; 3], [f64; 3]),
     fill: bool,
-    ground: Option<GroundPlane>,
-    tolerance: f64,
+    ground: Option<Ground>,
     opts: &CaptureOptions,
     spacing: Option<f64>,
 ) -> Result<(f64, Lattice)> {
@@ -470,15 +487,7 @@ fn resolution(
             let longest = (0..3).map(|a| max[a] - min[a]).fold(0.0, f64::max);
             let cell = longest / ESTIMATE_CELLS_ALONG_LONGEST;
             let coarse = Lattice::covering(min, max, cell, MARGIN);
-            let body = body_on(
-                source,
-                coarse,
-                fill,
-                ground,
-                tolerance,
-                opts,
-                SUBCELLS as f64 * cell,
-            )?;
+            let body = body_on(source, coarse, fill, ground, opts, SUBCELLS as f64 * cell)?;
             let volume = body.pieces[0].volume;
             (volume / sampling::DEFAULT_TARGET_IPS as f64).cbrt()
         }
@@ -571,7 +580,11 @@ fn body_ips(body: &Body, spacing: f64, settings: &SampleSettings) -> Result<Inte
 }
 
 /// The ground plane chosen by `opts.ground` for the `points` (scene units).
-fn choose_ground(points: &[[f64; 3]], opts: &CaptureOptions, tolerance: f64) -> Option<GroundPlane> {
+fn choose_ground(
+    points: &[[f64; 3]],
+    opts: &CaptureOptions,
+    tolerance: f64,
+) -> Option<GroundPlane> {
     match opts.ground {
         GroundChoice::None => None,
         GroundChoice::Height(height) => Some(GroundPlane {
@@ -582,8 +595,35 @@ fn choose_ground(points: &[[f64; 3]], opts: &CaptureOptions, tolerance: f64) -> 
     }
 }
 
+/// The median half-extent, along the plane's normal, of the footprints of the splats whose
+/// centre lies within `tolerance` of the plane (scene units; 0 without such splats).
+fn ground_thickness(splats: &[&Splat], plane: &GroundPlane, tolerance: f64, sigma_min: f64) -> f64 {
+    let n = plane.normal;
+    let mut half: Vec<f64> = splats
+        .iter()
+        .filter(|s| plane.distance(s.position).abs() <= tolerance)
+        .filter_map(|s| occupancy::footprint(s, sigma_min))
+        .map(|(_, axes, radii)| {
+            (0..3)
+                .map(|k| {
+                    let along = axes[k][0] * n[0] + axes[k][1] * n[1] + axes[k][2] * n[2];
+                    (along * radii[k]).powi(2)
+                })
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    if half.is_empty() {
+        return 0.0;
+    }
+    let mid = half.len() / 2;
+    *half.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
 fn longest(bounds: ([f64; 3], [f64; 3])) -> f64 {
-    (0..3).map(|a| bounds.1[a] - bounds.0[a]).fold(0.0, f64::max)
+    (0..3)
+        .map(|a| bounds.1[a] - bounds.0[a])
+        .fold(0.0, f64::max)
 }
 
 /// Picks the body out of a 3DGS capture (see the module documentation).
@@ -621,7 +661,11 @@ pub fn select_splats(
     if candidates.is_empty() {
         return Err(Error::Invalid(format!(
             "{}: no selected splat is opaque enough to occupy space (opacity above {sigma_min:.3})",
-            if opts.opacity_min.is_some() { "--opacity-min" } else { opts.culprit() }
+            if opts.opacity_min.is_some() {
+                "--opacity-min"
+            } else {
+                opts.culprit()
+            }
         )));
     }
     if let Some(c) = &opts.crop {
@@ -632,24 +676,23 @@ pub fn select_splats(
     let tolerance = GROUND_TOLERANCE * longest(bounds);
     let centres: Vec<[f64; 3]> = candidates.iter().map(|s| s.position).collect();
     let plane = choose_ground(&centres, opts, tolerance);
+    let ground = plane.map(|plane| Ground {
+        plane,
+        margin: tolerance + ground_thickness(&candidates, &plane, tolerance, sigma_min),
+    });
     let fill = opts.fill != FillMode::Off;
     let source = Source::Splats {
         splats: candidates,
         sigma_min,
     };
-    let (spacing, lattice) =
-        resolution(&source, bounds, fill, plane, tolerance, opts, settings.spacing)?;
-    let body = body_on(&source, lattice, fill, plane, tolerance, opts, spacing)?;
-    let ground = plane.map(|plane| Ground {
-        plane,
-        band: lattice.cell.max(tolerance),
-    });
+    let (spacing, lattice) = resolution(&source, bounds, fill, ground, opts, settings.spacing)?;
+    let body = body_on(&source, lattice, fill, ground, opts, spacing)?;
     let mut selected = vec![false; splats.len()];
     for (i, s) in splats.iter().enumerate() {
         if reasons[i].is_some() {
             continue;
         }
-        if ground.is_some_and(|g| g.holds(s.position)) {
+        if ground.is_some_and(|g| g.holds(s.position, lattice.cell)) {
             reasons[i] = Some(Dropped::Ground);
         } else if lattice.cell_of(s.position).is_some_and(|c| body.body[c]) {
             selected[i] = true;
@@ -692,7 +735,9 @@ fn screen_selected(
     splats: &[Splat],
     reasons: &mut [Option<Dropped>],
 ) -> Result<ScreenReport> {
-    let index: Vec<usize> = (0..splats.len()).filter(|&i| reasons[i].is_none()).collect();
+    let index: Vec<usize> = (0..splats.len())
+        .filter(|&i| reasons[i].is_none())
+        .collect();
     let chosen: Vec<Splat> = index.iter().map(|&i| splats[i].clone()).collect();
     let (keep, report) = screen_mask(&chosen);
     report.check(chosen.len()).map_err(|r| {
@@ -742,7 +787,12 @@ pub fn select_grid(
     };
     let bounds = (lo, hi);
     let tolerance = GROUND_TOLERANCE * longest(bounds);
-    let probe = Lattice::covering(lo, hi, longest(bounds) / ESTIMATE_CELLS_ALONG_LONGEST, MARGIN);
+    let probe = Lattice::covering(
+        lo,
+        hi,
+        longest(bounds) / ESTIMATE_CELLS_ALONG_LONGEST,
+        MARGIN,
+    );
     let probe_cells = source.occupancy(&probe);
     let points: Vec<[f64; 3]> = (0..probe_cells.len())
         .filter(|&i| probe_cells[i])
@@ -759,10 +809,13 @@ pub fn select_grid(
         )));
     }
     let plane = choose_ground(&points, opts, tolerance);
+    let ground = plane.map(|plane| Ground {
+        plane,
+        margin: tolerance,
+    });
     let fill = opts.fill == FillMode::On;
-    let (spacing, lattice) =
-        resolution(&source, bounds, fill, plane, tolerance, opts, settings.spacing)?;
-    let body = body_on(&source, lattice, fill, plane, tolerance, opts, spacing)?;
+    let (spacing, lattice) = resolution(&source, bounds, fill, ground, opts, settings.spacing)?;
+    let body = body_on(&source, lattice, fill, ground, opts, spacing)?;
     let reasons: Vec<Option<Dropped>> = (0..body.occupied.len())
         .filter(|&i| body.occupied[i])
         .map(|i| {
@@ -788,7 +841,8 @@ pub fn select_grid(
         spacing,
         settings.scale,
     );
-    let preview = preview::Scene::of_cells(&body.lattice, &body.occupied, &body.body, plane, opts.up);
+    let preview =
+        preview::Scene::of_cells(&body.lattice, &body.occupied, &body.body, plane, opts.up);
     Ok(Selection {
         capture: Capture {
             up: opts.up,
@@ -847,3 +901,5 @@ fn report(
     }
 }
 
+#[cfg(test)]
+mod tests;

@@ -5,9 +5,10 @@
 //! o·exp(−½m²) exceeds the threshold σ_min (m the Mahalanobis distance, truncated at
 //! [`CUTOFF_SIGMAS`]): the ellipsoid m ≤ m_max, m_max = min(√(2 ln(o/σ_min)), CUTOFF_SIGMAS).
 //! It is rasterized by points at most half a cell apart along each axis (an axis thinner than
-//! a quarter cell gets one point, so a flat splat marks the cells its disk crosses), which is
+//! a quarter cell, or the normal of a flat splat, gets one point, so a flat splat marks the
+//! cells its mid-plane disk crosses), which is
 //! what a thin surface needs: sampling the density at cell centres misses a sheet thinner than
-//! a cell. Positions are scene units; cells are indexed as in [`super::components`].
+//! a cell. The disks are drawn to [`RASTER_FRACTION`] of their radii. Positions are scene units; cells are indexed as in [`super::components`].
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use pienerf_runtime::field::RadianceField;
@@ -16,6 +17,17 @@ use pienerf_runtime::model::capture::VoxelMask;
 use rayon::prelude::*;
 
 use super::components::coords;
+
+/// A splat whose shortest axis is under this fraction of the next is flat: it stands for a
+/// piece of surface, and only its mid-plane disk is rasterized (its thickness would put the
+/// body's boundary half a thickness outside the surface).
+pub const FLATNESS: f64 = 0.5;
+
+/// Fraction of the occupied radii that is rasterized. A disk tangent to a convex surface stands
+/// off it by r²/2R; drawn in full, the splats of the Spot capture gave a body 3.8% larger than
+/// the solid, at 0.7 of the radii 2.3% (the torus within 0.5% either way); at 0.6 the torus's
+/// shell had holes the closing could not seal (docs/BENCHMARKS.md, captured scenes).
+pub const RASTER_FRACTION: f64 = 0.7;
 
 /// Most points rasterized per splat (a larger splat gets a coarser step).
 pub const MAX_POINTS_PER_SPLAT: usize = 32_768;
@@ -32,8 +44,8 @@ pub struct Lattice {
 impl Lattice {
     /// The lattice of edge `cell` covering `[min, max]` with `margin` empty cells on each face.
     pub fn covering(min: [f64; 3], max: [f64; 3], cell: f64, margin: usize) -> Self {
-        let dims = [0, 1, 2]
-            .map(|a| ((max[a] - min[a]) / cell).ceil().max(1.0) as usize + 2 * margin);
+        let dims =
+            [0, 1, 2].map(|a| ((max[a] - min[a]) / cell).ceil().max(1.0) as usize + 2 * margin);
         let origin = [0, 1, 2].map(|a| min[a] - margin as f64 * cell);
         Self { origin, cell, dims }
     }
@@ -106,6 +118,13 @@ pub fn footprint_half_box(axes: &[[f64; 3]; 3], radii: [f64; 3]) -> [f64; 3] {
     })
 }
 
+/// The axis of a flat splat's normal: the shortest, when under [`FLATNESS`] × the next one.
+fn flat_axis(radii: [f64; 3]) -> Option<usize> {
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| radii[a].total_cmp(&radii[b]));
+    (radii[order[0]] < FLATNESS * radii[order[1]]).then_some(order[0])
+}
+
 /// Marks the cells of `lattice` touched by the footprints of `splats` above `sigma_min`.
 pub fn rasterize_splats(lattice: &Lattice, splats: &[&Splat], sigma_min: f64) -> Vec<bool> {
     let mut inside = vec![false; lattice.count()];
@@ -113,10 +132,13 @@ pub fn rasterize_splats(lattice: &Lattice, splats: &[&Splat], sigma_min: f64) ->
         let Some((centre, axes, radii)) = footprint(s, sigma_min) else {
             continue;
         };
+        let radii = radii.map(|r| RASTER_FRACTION * r);
         let mut step = 0.5 * lattice.cell;
+        let thin = flat_axis(radii);
         let per_axis = |step: f64| {
-            radii.map(|r| {
-                if r < 0.25 * lattice.cell {
+            [0, 1, 2].map(|k| {
+                let r = radii[k];
+                if r < 0.25 * lattice.cell || Some(k) == thin {
                     1
                 } else {
                     (2.0 * r / step).ceil() as usize + 1
@@ -210,11 +232,17 @@ mod tests {
             .filter(|&i| inside[i])
             .map(|i| lattice.centre(i))
             .collect();
-        assert!(marked.iter().all(|c| (c[2] - 0.05).abs() < 1e-9), "one layer");
+        assert!(
+            marked.iter().all(|c| (c[2] - 0.05).abs() < 1e-9),
+            "one layer"
+        );
         // The disk of radius r covers about πr²/h² cells.
-        let expected = std::f64::consts::PI * radii[0].powi(2) / 0.01;
+        let expected = std::f64::consts::PI * (RASTER_FRACTION * radii[0]).powi(2) / 0.01;
         let n = marked.len() as f64;
-        assert!(n > 0.8 * expected && n < 1.6 * expected, "{n} vs {expected}");
+        assert!(
+            n > 0.8 * expected && n < 1.6 * expected,
+            "{n} vs {expected}"
+        );
         let transparent = Splat {
             opacity_logit: -4.0,
             ..s

@@ -125,7 +125,11 @@ fn views(up: [f64; 3]) -> [(usize, usize, bool, &'static str); 3] {
         .unwrap_or(1);
     let (p, q) = ((u + 1) % 3, (u + 2) % 3);
     let flip = up[u] < 0.0;
-    [(p, u, flip, "front"), (q, u, flip, "side"), (p, q, false, "top")]
+    [
+        (p, u, flip, "front"),
+        (q, u, flip, "side"),
+        (p, q, false, "top"),
+    ]
 }
 
 /// The body's centre and the half-width of the views.
@@ -189,7 +193,8 @@ fn draw_view(
     }
     for (p, c) in scene.points.iter().zip(&scene.colours) {
         if let (Some([r, g, bl]), Some(px)) = (c, to_px(p)) {
-            area.draw_pixel(px, &RGBColor(*r, *g, *bl)).map_err(plot_err)?;
+            area.draw_pixel(px, &RGBColor(*r, *g, *bl))
+                .map_err(plot_err)?;
         }
     }
     if let Some(g) = scene.ground.filter(|_| b != a && name != "top") {
@@ -197,8 +202,11 @@ fn draw_view(
     }
     for k in kernels {
         if let Some((x, y)) = to_px(k) {
-            area.draw(&Rectangle::new([(x - 1, y - 1), (x + 1, y + 1)], BLACK.filled()))
-                .map_err(plot_err)?;
+            area.draw(&Rectangle::new(
+                [(x - 1, y - 1), (x + 1, y + 1)],
+                BLACK.filled(),
+            ))
+            .map_err(plot_err)?;
         }
     }
     let axis = ["x", "y", "z"];
@@ -239,8 +247,11 @@ fn ground_line(
         }
     }
     for px in pts.iter().step_by(2) {
-        area.draw(&Rectangle::new([*px, (px.0 + 1, px.1)], RGBColor(40, 80, 220).filled()))
-            .map_err(plot_err)?;
+        area.draw(&Rectangle::new(
+            [*px, (px.0 + 1, px.1)],
+            RGBColor(40, 80, 220).filled(),
+        ))
+        .map_err(plot_err)?;
     }
     Ok(())
 }

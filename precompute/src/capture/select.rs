@@ -107,7 +107,10 @@ pub fn crop_and_opacity(
 ) -> Result<Vec<Option<Dropped>>> {
     let mut reasons: Vec<Option<Dropped>> = splats
         .iter()
-        .map(|s| crop.is_some_and(|c| !c.contains(s.position)).then_some(Dropped::Crop))
+        .map(|s| {
+            crop.is_some_and(|c| !c.contains(s.position))
+                .then_some(Dropped::Crop)
+        })
         .collect();
     if let Some(c) = crop
         && reasons.iter().all(Option::is_some)

@@ -104,9 +104,9 @@ pub fn load_capture(path: &Path, grid: bool) -> Result<Option<crate::capture::In
         "h5" | "hdf5" if grid => Ok(Some(crate::capture::Input::Grid(Box::new(
             pienerf_runtime::io::grid_h5::read_grid(path)?,
         )))),
-        "ply" if crate::import::pointcloud::classify_ply(path)? == PlyKind::Gaussians => {
-            Ok(Some(crate::capture::Input::Splats(read_checked_splats(path)?)))
-        }
+        "ply" if crate::import::pointcloud::classify_ply(path)? == PlyKind::Gaussians => Ok(Some(
+            crate::capture::Input::Splats(read_checked_splats(path)?),
+        )),
         _ => Ok(None),
     }
 }

@@ -9,6 +9,7 @@
 //! unknown name exits with status 2 before anything runs. Cargo runs the binary in `tests/`, so
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
+mod captures;
 mod embedding;
 mod fuzz;
 mod grid_render;
@@ -29,6 +30,11 @@ struct Study {
 }
 
 const STUDIES: &[Study] = &[
+    Study {
+        name: "make_capture",
+        about: "data: synthetic captures (Spot, torus; 3DGS .ply and grid .h5) in target/captures",
+        run: captures::make_capture,
+    },
     Study {
         name: "winding_spot",
         about: "timing: 128³ fast winding-number queries on Spot's bounding box",
