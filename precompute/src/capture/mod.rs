@@ -25,7 +25,9 @@
 //!    one 1.
 //!
 //! The result is the [`Capture`] record stored in the model: `region` is the kept piece on
-//! the fine lattice, `selected_splats` flags the splats whose centre lies in it.
+//! the fine lattice, `selected_splats` flags the splats whose centre lies in it (a splat in the
+//! ground band counts when the body lies right above it: the object's foot, or the ground
+//! hidden under it).
 
 pub mod components;
 pub mod fill;
@@ -49,10 +51,11 @@ use components::Piece;
 use occupancy::Lattice;
 pub use select::{CropBox, Dropped};
 
-/// Fine cells per IP cell edge.
-pub const SUBCELLS: usize = 4;
+/// Fine cells per IP cell edge (with 4, the Spot capture's body came out 3.5% above the solid
+/// at 2,500 IPs; with 6, within 3%).
+pub const SUBCELLS: usize = 6;
 /// Fine cells per IP cell edge when [`SUBCELLS`] would exceed [`MAX_FINE_CELLS`].
-pub const COARSE_SUBCELLS: usize = 2;
+pub const COARSE_SUBCELLS: usize = 3;
 /// Most fine cells a capture may use.
 pub const MAX_FINE_CELLS: f64 = 64.0e6;
 /// Empty cells around the fine lattice (the flood fill starts there).
@@ -692,9 +695,17 @@ pub fn select_splats(
         if reasons[i].is_some() {
             continue;
         }
-        if ground.is_some_and(|g| g.holds(s.position, lattice.cell)) {
-            reasons[i] = Some(Dropped::Ground);
-        } else if lattice.cell_of(s.position).is_some_and(|c| body.body[c]) {
+        let in_body = |p: [f64; 3]| lattice.cell_of(p).is_some_and(|c| body.body[c]);
+        if let Some(g) = ground.filter(|g| g.holds(s.position, lattice.cell)) {
+            // In the ground band: the object's own foot when the body lies right above.
+            let lift = lattice.cell + g.margin - g.plane.distance(s.position) + 0.5 * lattice.cell;
+            let above = [0, 1, 2].map(|a| s.position[a] + lift * g.plane.normal[a]);
+            if in_body(above) {
+                selected[i] = true;
+            } else {
+                reasons[i] = Some(Dropped::Ground);
+            }
+        } else if in_body(s.position) {
             selected[i] = true;
         } else {
             reasons[i] = Some(Dropped::Component);

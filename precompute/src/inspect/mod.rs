@@ -17,6 +17,50 @@ pub struct Summary {
     pub file_bytes: u64,
 }
 
+/// The capture record for `--json`: up, ground, region size, selected splats, summary.
+fn capture_json(c: &pienerf_runtime::model::capture::Capture) -> Value {
+    let summary: serde_json::Map<String, Value> = c
+        .summary
+        .iter()
+        .map(|(k, v)| (k.clone(), json!(v)))
+        .collect();
+    json!({
+        "up": c.up,
+        "ground": c.ground.map(|g| json!({ "height": g.height, "normal": g.normal })),
+        "region": { "origin": c.region.origin, "cell": c.region.cell, "dims": c.region.dims,
+                    "cells_inside": c.region.count() },
+        "selected_splats": c.selected_splats.as_ref().map(|v| v.iter().filter(|&&b| b).count()),
+        "summary": summary,
+    })
+}
+
+/// The capture record's lines of the text summary.
+fn write_capture(s: &mut String, c: &pienerf_runtime::model::capture::Capture) {
+    use std::fmt::Write;
+    let ground = c.ground.map_or("none".to_string(), |g| {
+        format!("height {:.6} along {:?}", g.height, g.normal)
+    });
+    let _ = writeln!(s, "  capture      up {:?}, ground {ground}", c.up);
+    let _ = writeln!(
+        s,
+        "               region {:?} cells of {:.5} ({} inside){}",
+        c.region.dims,
+        c.region.cell,
+        c.region.count(),
+        c.selected_splats
+            .as_ref()
+            .map(|v| format!(
+                ", {} of {} splats selected",
+                v.iter().filter(|&&b| b).count(),
+                v.len()
+            ))
+            .unwrap_or_default()
+    );
+    for (name, value) in &c.summary {
+        let _ = writeln!(s, "               {name} {value}");
+    }
+}
+
 /// Loads the summary of the model at `path` (HDF5).
 pub fn load(path: &Path) -> Result<Summary> {
     let model = model_h5::read_model(path)?;
@@ -67,6 +111,7 @@ impl Summary {
             "inertia_kg_m2": m.rigid.inertia,
             "file_bytes": self.file_bytes,
             "mode_data_bytes": self.mode_data_bytes(),
+            "capture": m.capture.as_ref().map(capture_json),
             "seconds": seconds,
             "provenance": {
                 "tool": p.tool, "command_line": p.command_line,
@@ -75,7 +120,7 @@ impl Summary {
         })
     }
 
-    /// The human-readable summary.
+    /// The human-readable summary (with the capture record's summary, when there is one).
     pub fn to_text(&self) -> String {
         use std::fmt::Write;
         let m = &self.model;
@@ -104,6 +149,9 @@ impl Summary {
             );
         }
         let _ = writeln!(s, "  cubature     {} points", m.cubature.ip_index.len());
+        if let Some(c) = &m.capture {
+            write_capture(&mut s, c);
+        }
         let _ = writeln!(
             s,
             "  memory       file {:.1} MB, runtime mode data {:.1} MB",

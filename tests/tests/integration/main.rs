@@ -2,6 +2,7 @@
 
 mod assembly;
 mod capi;
+mod captures;
 mod corpus;
 mod cubature;
 mod dynamics;
