@@ -223,11 +223,11 @@ fn near_box(p: [f64; 3], lo: [f64; 3], hi: [f64; 3], m: f64) -> bool {
     (0..3).all(|a| p[a] >= lo[a] - m && p[a] <= hi[a] + m)
 }
 
+/// Splat rows in [`property_names`] order, each part's index range, and the object's box.
+type Rows = (Vec<Vec<f64>>, Vec<(Part, Range<usize>)>, [f64; 3], [f64; 3]);
+
 /// The splat rows of every part, in file order.
-fn capture_rows(
-    mesh: &TriangleMesh,
-    spec: &CaptureSpec,
-) -> (Vec<Vec<f64>>, Vec<(Part, Range<usize>)>, [f64; 3], [f64; 3]) {
+fn capture_rows(mesh: &TriangleMesh, spec: &CaptureSpec) -> Rows {
     let b = mesh.bbox();
     let (lo, hi): ([f64; 3], [f64; 3]) = (b.min.into(), b.max.into());
     let size = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);

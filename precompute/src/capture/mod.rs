@@ -522,8 +522,8 @@ fn ip_cells(body: &Body, spacing: f64) -> Vec<CellSample> {
         let a = &mut acc[components::index(ip_dims, c)];
         let p = l.centre(i);
         a.0 += w;
-        for k in 0..3 {
-            a.1[k] += w * p[k];
+        for (sum, x) in a.1.iter_mut().zip(p) {
+            *sum += w * x;
         }
     }
     let full = (sub * sub * sub) as f64;
@@ -749,7 +749,7 @@ fn screen_selected(
     let index: Vec<usize> = (0..splats.len())
         .filter(|&i| reasons[i].is_none())
         .collect();
-    let chosen: Vec<Splat> = index.iter().map(|&i| splats[i].clone()).collect();
+    let chosen: Vec<Splat> = index.iter().map(|&i| splats[i]).collect();
     let (keep, report) = screen_mask(&chosen);
     report.check(chosen.len()).map_err(|r| {
         Error::input(

@@ -91,9 +91,12 @@ impl Lattice {
     }
 }
 
-/// The occupied ellipsoid of a splat: centre, rotation columns (its axes), radii along them
-/// (scene units); `None` when the splat is nowhere above `sigma_min`.
-pub fn footprint(s: &Splat, sigma_min: f64) -> Option<([f64; 3], [[f64; 3]; 3], [f64; 3])> {
+/// A splat's occupied ellipsoid: centre, rotation columns (its axes), radii along them (scene
+/// units).
+pub type Footprint = ([f64; 3], [[f64; 3]; 3], [f64; 3]);
+
+/// The occupied ellipsoid of a splat; `None` when the splat is nowhere above `sigma_min`.
+pub fn footprint(s: &Splat, sigma_min: f64) -> Option<Footprint> {
     let opacity = 1.0 / (1.0 + (-s.opacity_logit).exp());
     if opacity <= sigma_min {
         return None;

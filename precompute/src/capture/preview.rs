@@ -158,6 +158,9 @@ fn window(scene: &Scene) -> ([f64; 3], f64) {
     (centre, 0.5 * WINDOW * extent.max(1e-9))
 }
 
+/// Scene point → pixel of a view, `None` outside it.
+type ToPixel<'a> = dyn Fn(&[f64; 3]) -> Option<(i32, i32)> + 'a;
+
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 
 fn draw_view(
@@ -176,12 +179,10 @@ fn draw_view(
         if flip {
             y = -y;
         }
-        ((-1.0..=1.0).contains(&x) && (-1.0..=1.0).contains(&y)).then(|| {
-            (
-                (5.0 + 0.5 * (x + 1.0) * size) as i32,
-                (5.0 + 0.5 * (1.0 - y) * size) as i32,
-            )
-        })
+        ((-1.0..=1.0).contains(&x) && (-1.0..=1.0).contains(&y)).then_some((
+            (5.0 + 0.5 * (x + 1.0) * size) as i32,
+            (5.0 + 0.5 * (1.0 - y) * size) as i32,
+        ))
     };
     let grey = RGBColor(185, 185, 185);
     for (p, c) in scene.points.iter().zip(&scene.colours) {
@@ -230,7 +231,7 @@ fn ground_line(
     (a, b): (usize, usize),
     centre: [f64; 3],
     half: f64,
-    to_px: &dyn Fn(&[f64; 3]) -> Option<(i32, i32)>,
+    to_px: &ToPixel,
 ) -> Result<()> {
     let n = g.normal;
     if n[b].abs() < 1e-9 {
