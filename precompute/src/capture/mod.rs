@@ -490,7 +490,7 @@ fn resolution(
             let longest = (0..3).map(|a| max[a] - min[a]).fold(0.0, f64::max);
             let cell = longest / ESTIMATE_CELLS_ALONG_LONGEST;
             let coarse = Lattice::covering(min, max, cell, MARGIN);
-            let body = body_on(source, coarse, fill, ground, opts, SUBCELLS as f64 * cell)?;
+            let body = body_on(source, coarse, fill, ground, opts, cell)?;
             let volume = body.pieces[0].volume;
             (volume / sampling::DEFAULT_TARGET_IPS as f64).cbrt()
         }
