@@ -62,7 +62,7 @@ pub const MAX_FINE_CELLS: f64 = 64.0e6;
 pub const MARGIN: usize = 2;
 /// The smallest body accepted, in IP cells (h³ each): a largest piece below this is a crop
 /// of floaters or noise, not an object.
-pub const MIN_BODY_IP_CELLS: f64 = 64.0;
+pub const MIN_BODY_IP_CELLS: f64 = 8.0;
 /// Ground inlier tolerance as a fraction of the selection's longest extent.
 pub const GROUND_TOLERANCE: f64 = 0.005;
 /// Fine cells along the longest extent of the pass that estimates the body volume for the
