@@ -12,6 +12,7 @@
 pub mod accuracy;
 pub mod adaptive;
 pub mod bench;
+pub mod capture;
 pub mod error;
 pub mod export;
 pub mod import;

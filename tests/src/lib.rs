@@ -2,6 +2,7 @@
 
 pub mod beams;
 pub mod capture_scene;
+pub mod captures;
 pub mod cubature_fixtures;
 pub mod fuzz;
 pub mod spot_splats;
@@ -227,6 +228,8 @@ pub fn build_spot_model_with_pins(
         cubature: None,
         max_memory: None,
         error_estimate: false,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).expect("build Spot");
     out

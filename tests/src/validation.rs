@@ -78,6 +78,8 @@ pub fn build(shape: &str, kernels: Option<usize>, ip_spacing: Option<f64>) -> Bu
         cubature: None,
         max_memory: None,
         error_estimate: true,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).unwrap_or_else(|e| panic!("{shape}: {e}"))
 }

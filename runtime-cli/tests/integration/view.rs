@@ -59,6 +59,8 @@ fn fixture() -> &'static Fixture {
             cubature: None,
             max_memory: None,
             error_estimate: false,
+            capture: Default::default(),
+            preview: None,
         };
         pipeline::build(&opts).unwrap();
         let mesh = scene::load_mesh(&obj).unwrap();

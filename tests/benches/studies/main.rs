@@ -10,6 +10,7 @@
 //! paths in environment variables (`PIENERF_SPOT_MODEL`, `SPOT_3DGS`) are best absolute.
 
 mod capture_scene;
+mod captures;
 mod embedding;
 mod fuzz;
 mod grid_render;
@@ -43,6 +44,11 @@ const STUDIES: &[Study] = &[
         about: "timing: ms/frame with the static background vs the body alone (100k body \
                 splats at 512², the grid scene at 256²)",
         run: capture_scene::capture_render,
+    },
+    Study {
+        name: "make_capture",
+        about: "data: synthetic captures (Spot, torus; 3DGS .ply and grid .h5) in target/captures",
+        run: captures::make_capture,
     },
     Study {
         name: "winding_spot",

@@ -158,6 +158,8 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         cubature: None,
         max_memory: None,
         error_estimate: false,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).unwrap();
     out

@@ -58,6 +58,8 @@ fn spot_model(dir: &Path) -> PathBuf {
         }),
         max_memory: None,
         error_estimate: false,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).expect("build Spot");
     dir.join("spot.pien")

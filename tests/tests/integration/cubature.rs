@@ -292,6 +292,8 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
         }),
         max_memory: None,
         error_estimate: false,
+        capture: Default::default(),
+        preview: None,
     };
     let report = pipeline::build(&opts).unwrap();
     let json = report.to_json();

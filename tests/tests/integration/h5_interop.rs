@@ -164,6 +164,8 @@ fn build_model(dir: &Path) -> PathBuf {
         }),
         max_memory: None,
         error_estimate: false,
+        capture: Default::default(),
+        preview: None,
     };
     pipeline::build(&opts).unwrap();
     output

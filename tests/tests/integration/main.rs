@@ -3,6 +3,7 @@
 mod assembly;
 mod background;
 mod capi;
+mod captures;
 mod contact;
 mod corpus;
 mod cubature;
