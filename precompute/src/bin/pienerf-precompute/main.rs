@@ -31,7 +31,7 @@ struct Cli {
 enum Command {
     /// Build a reduced model from a scene (radiance grid .h5, 3DGS .ply, PIE-NeRF point .ply,
     /// or a mesh .obj/.ply/.off): writes MODEL.h5 and MODEL.pien.
-    Build(BuildArgs),
+    Build(Box<BuildArgs>),
     /// Voxelize a mesh (with its texture) into a radiance grid .h5.
     Voxelize {
         /// The mesh (.obj with .mtl/texture, .ply, .off).
