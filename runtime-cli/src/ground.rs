@@ -1,10 +1,13 @@
 //! The floor of `simulate` and `view`: `--ground HEIGHT` (scene units, +y), `--ground none`,
 //! or by default the model's capture record's ground plane.
 //!
-//! The simulator's ground is a +y plane; a capture ground whose normal is more than
-//! [`MAX_TILT_DEG`] from +y is not used (a warning says so) until planes of any normal are.
+//! A capture ground within [`MAX_TILT_DEG`] of +y is the simulator's +y ground (its height at
+//! the body's centre of mass); a more tilted one becomes a plane collider of that normal
+//! ([`Floor::colliders`]).
 
 use pienerf_runtime::ReducedModel;
+use pienerf_runtime::model::capture::GroundPlane;
+use pienerf_runtime::sim::collider::Collider;
 
 /// Largest angle between a capture ground's normal and +y that is taken as a +y floor, degrees.
 pub const MAX_TILT_DEG: f64 = 1.0;
@@ -32,12 +35,25 @@ pub fn parse(s: &str) -> Result<GroundArg, String> {
 /// Where the floor came from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Floor {
-    /// The +y plane's height, scene units (`None`: no floor).
+    /// The +y plane's height, scene units (`None`: no +y floor).
     pub height: Option<f64>,
+    /// A tilted capture ground (scene units), simulated as a plane collider.
+    pub plane: Option<GroundPlane>,
     /// `flag`, `capture`, `default` or `none`.
     pub source: &'static str,
-    /// Why the capture record's ground was not used, if it was not.
-    pub warning: Option<String>,
+}
+
+impl Floor {
+    /// The tilted ground as a collider (metres; `scale` metres per scene unit), if any.
+    pub fn colliders(&self, scale: f64) -> Vec<Collider> {
+        self.plane
+            .iter()
+            .map(|g| Collider::Plane {
+                point: g.normal.map(|n| n * g.height * scale),
+                normal: g.normal,
+            })
+            .collect()
+    }
 }
 
 /// The floor for `arg`, else the capture record's ground (its height along +y at the body's
@@ -47,44 +63,44 @@ pub fn floor(arg: Option<GroundArg>, model: &ReducedModel, fallback: Option<f64>
         Some(GroundArg::Height(y)) => {
             return Floor {
                 height: Some(y),
+                plane: None,
                 source: "flag",
-                warning: None,
             };
         }
         Some(GroundArg::None) => {
             return Floor {
                 height: None,
+                plane: None,
                 source: "none",
-                warning: None,
             };
         }
         None => {}
     }
-    let default = |warning| Floor {
-        height: fallback,
-        source: if fallback.is_some() {
-            "default"
-        } else {
-            "none"
-        },
-        warning,
-    };
     let Some(g) = model.capture.as_ref().and_then(|c| c.ground) else {
-        return default(None);
+        return Floor {
+            height: fallback,
+            plane: None,
+            source: if fallback.is_some() {
+                "default"
+            } else {
+                "none"
+            },
+        };
     };
     let n = g.normal;
     let tilt = n[1].clamp(-1.0, 1.0).acos().to_degrees();
     if tilt > MAX_TILT_DEG {
-        return default(Some(format!(
-            "the capture's ground normal {n:?} is {tilt:.1}° from +y; the simulator's floor is a \
-             +y plane, so it is not used (give --ground HEIGHT)"
-        )));
+        return Floor {
+            height: None,
+            plane: Some(g),
+            source: "capture",
+        };
     }
     let c = model.rigid.center_of_mass;
     Floor {
         height: Some((g.height - n[0] * c[0] - n[2] * c[2]) / n[1]),
+        plane: None,
         source: "capture",
-        warning: None,
     }
 }
 
@@ -128,11 +144,23 @@ mod tests {
     }
 
     #[test]
-    fn a_tilted_ground_is_not_used_and_says_why() {
+    fn a_tilted_ground_becomes_a_plane_collider_through_the_recorded_plane() {
         let s = 10f64.to_radians().sin();
-        let m = with_ground([s, (1.0 - s * s).sqrt(), 0.0]);
+        let normal = [s, (1.0 - s * s).sqrt(), 0.0];
+        let m = with_ground(normal);
         let f = floor(None, &m, Some(3.0));
-        assert_eq!((f.height, f.source), (Some(3.0), "default"));
-        assert!(f.warning.unwrap().contains("10.0°"));
+        assert_eq!((f.height, f.source), (None, "capture"));
+        let [Collider::Plane { point, normal: n }] = f.colliders(2.0)[..] else {
+            panic!("one plane expected");
+        };
+        assert_eq!(n, normal);
+        // The point lies on the plane n·x = h, in metres (h = −0.25 scene units, scale 2).
+        let d: f64 = (0..3).map(|a| n[a] * point[a]).sum();
+        assert!((d - (-0.5)).abs() < 1e-12, "{d}");
+        assert!(
+            floor(Some(GroundArg::None), &m, None)
+                .colliders(2.0)
+                .is_empty()
+        );
     }
 }

@@ -199,9 +199,6 @@ fn options(args: &SimulateArgs, model: &ReducedModel) -> anyhow::Result<Simulati
 pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     let opts = options(&args, &model)?;
     let floor = ground::floor(args.ground, &model, None);
-    if let (Some(w), false) = (&floor.warning, args.json) {
-        eprintln!("warning: {w}");
-    }
     let integrator = opts.integrator;
     let mut sim =
         Simulator::new(Arc::new(model), opts).map_err(|e| bad(args.model_path(), e.to_string()))?;
@@ -212,7 +209,9 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     )
     .map_err(|e| bad(args.model_path(), e.to_string()))?;
     let scale = sim.model().scale;
-    sim.set_colliders(&colliders(&args, scale))
+    let mut all = colliders(&args, scale);
+    all.extend(floor.colliders(scale));
+    sim.set_colliders(&all)
         .and_then(|()| sim.set_friction(args.friction))
         .map_err(|e| bad(args.model_path(), e.to_string()))?;
     let mut traj = Trajectory {
@@ -294,7 +293,6 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
             "frames": traj.len(),
             "ground": floor.height,
             "ground_source": floor.source,
-            "warnings": floor.warning.iter().collect::<Vec<_>>(),
             "output": args.output.display().to_string(),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);

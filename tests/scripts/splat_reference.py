@@ -14,7 +14,8 @@ Conventions (the same as the Rust module's documentation):
   u = W/2 + f v_x / t, w = H/2 - f v_y / t, pixel (i, j) centre at (i + 0.5, j + 0.5),
   f = W / (2 tan(fov_x / 2));
 - Sigma = R S S^T R^T (normalised quaternion w x y z, S = diag(exp(scale)));
-  Sigma2 = J W Sigma W^T J^T + 0.3 I, J = [[f/t, 0, f v_x/t^2], [0, -f/t, -f v_y/t^2]];
+  Sigma2 = J W Sigma W^T J^T + 0.3 I, J = [[f/t, 0, f v_x/t^2], [0, -f/t, -f v_y/t^2]] with
+  v_x/t, v_y/t clamped to 1.3 half fields of view (W/2f, H/2f) in J only;
 - a splat covers the pixels with q = d^T Sigma2^-1 d <= 9;
   alpha = min(0.99, sigmoid(opacity) exp(-q/2)), skipped below 1/255;
 - sorted by t (stable: ties by index), composited front to back, C += T alpha c,
@@ -128,9 +129,12 @@ def project(pos, cov, cam):
     ts = np.where(keep, t, 1.0)
     jac = np.zeros((len(pos), 2, 3))
     jac[:, 0, 0] = f / ts
-    jac[:, 0, 2] = f * v[:, 0] / ts**2
+    # The Jacobian at the view direction clamped to 1.3 half fields of view (as 3DGS does).
+    vx = np.clip(v[:, 0] / ts, -1.3 * width / (2 * f), 1.3 * width / (2 * f)) * ts
+    vy = np.clip(v[:, 1] / ts, -1.3 * height / (2 * f), 1.3 * height / (2 * f)) * ts
+    jac[:, 0, 2] = f * vx / ts**2
     jac[:, 1, 1] = -f / ts
-    jac[:, 1, 2] = -f * v[:, 1] / ts**2
+    jac[:, 1, 2] = -f * vy / ts**2
     m = jac @ r.T[None]  # J W, W = R^T
     s2 = m @ cov @ np.transpose(m, (0, 2, 1))
     a, b, c = s2[:, 0, 0] + 0.3, s2[:, 0, 1], s2[:, 1, 1] + 0.3

@@ -155,7 +155,7 @@ impl FrameRenderer for MarchRenderer {
     }
 
     fn bounds(&self) -> Aabb {
-        self.field.bbox()
+        crate::render::framing(&self.model, self.field.bbox())
     }
 
     fn warp(&self) -> Option<WarpKind> {
@@ -224,7 +224,7 @@ impl FrameRenderer for SplatFrames {
     }
 
     fn bounds(&self) -> Aabb {
-        self.cloud.bounds()
+        crate::render::framing(&self.model, self.cloud.bounds())
     }
 
     fn warp(&self) -> Option<WarpKind> {

@@ -17,6 +17,7 @@ use std::time::Instant;
 use clap::Args;
 use pienerf_runtime::render::camera::{self, Camera};
 use pienerf_runtime::render::output;
+use pienerf_runtime::sim::collider::Collider;
 use pienerf_runtime::sim::dynamics::{SimulationOptions, Simulator};
 use pienerf_runtime::sim::forces::Quadrature;
 use pienerf_runtime::warp::WarpKind;
@@ -112,7 +113,8 @@ fn parse_warp(s: &str) -> Result<WarpKind, String> {
 /// of `--ground`, else the capture record's ground, else one at the lowest rest IP of a free
 /// body (so gravity drops it onto the floor it stands on). Warns on standard error when the
 /// capture's ground cannot be used.
-fn options(args: &ViewArgs, model: &ReducedModel) -> SimulationOptions {
+/// The simulation options and the static colliders (a tilted capture ground) of the viewer.
+fn options(args: &ViewArgs, model: &ReducedModel) -> (SimulationOptions, Vec<Collider>) {
     let quadrature = if model.cubature.ip_index.is_empty() {
         Quadrature::AllIps
     } else {
@@ -133,10 +135,7 @@ fn options(args: &ViewArgs, model: &ReducedModel) -> SimulationOptions {
         })
         .filter(|y| y.is_finite());
     let floor = crate::ground::floor(args.ground, model, ground);
-    if let Some(w) = &floor.warning {
-        eprintln!("warning: {w}");
-    }
-    SimulationOptions {
+    let options = SimulationOptions {
         dt: args.dt,
         rayleigh: (args.damping[0], args.damping[1]),
         modes: args.modes,
@@ -144,7 +143,8 @@ fn options(args: &ViewArgs, model: &ReducedModel) -> SimulationOptions {
         ground: floor.height,
         threads: Some(args.sim_threads),
         ..SimulationOptions::default()
-    }
+    };
+    (options, floor.colliders(model.scale))
 }
 
 fn start_camera(args: &ViewArgs, bounds: &pienerf_runtime::field::Aabb) -> Result<Camera, Error> {
@@ -183,7 +183,9 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
     let model_path = args.model.as_deref().unwrap_or(Path::new(""));
     let model = Arc::new(ReducedModel::load(model_path)?);
     let bad = |e: Error| Error::invalid(model_path, e.to_string());
-    let sim = Simulator::new(Arc::clone(&model), options(args, &model)).map_err(bad)?;
+    let (opts, colliders) = options(args, &model);
+    let mut sim = Simulator::new(Arc::clone(&model), opts).map_err(bad)?;
+    sim.set_colliders(&colliders).map_err(bad)?;
     let renderer = frame::for_scene(
         Arc::clone(&model),
         args.scene.as_deref().unwrap_or(Path::new("")),

@@ -85,6 +85,25 @@ impl VoxelMask {
         })
     }
 
+    /// The box of the cells flagged inside, `(min, max)` in scene units (`None`: no cell).
+    pub fn inside_bounds(&self) -> Option<([f64; 3], [f64; 3])> {
+        let [nx, ny, _] = self.dims;
+        let mut lo = [usize::MAX; 3];
+        let mut hi = [0usize; 3];
+        for (f, _) in self.inside.iter().enumerate().filter(|(_, b)| **b) {
+            let ijk = [f % nx, (f / nx) % ny, f / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a] + 1);
+            }
+        }
+        (lo[0] != usize::MAX).then(|| {
+            let at =
+                |c: [usize; 3]| std::array::from_fn(|a| self.origin[a] + self.cell * c[a] as f64);
+            (at(lo), at(hi))
+        })
+    }
+
     /// Cells flagged inside.
     pub fn count(&self) -> usize {
         self.inside.iter().filter(|&&b| b).count()
@@ -149,6 +168,12 @@ mod tests {
         assert!(!m.contains([-0.75, 1.25, 2.75]));
         assert!(!m.contains([0.25, 1.25, 2.75]), "outside the grid");
         assert_eq!(m.count(), 1);
+        assert_eq!(m.inside_bounds(), Some(([-0.5, 1.0, 2.5], [0.0, 1.5, 3.0])));
+        let empty = VoxelMask {
+            inside: vec![false; 24],
+            ..mask()
+        };
+        assert_eq!(empty.inside_bounds(), None);
     }
 
     #[test]

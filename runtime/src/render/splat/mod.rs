@@ -21,7 +21,10 @@
 //!   `u = W/2 + f v_x / t`, `w = H/2 − f v_y / t` (pixel (i, j) has its centre at
 //!   `(i + ½, j + ½)`), f the focal length in pixels.
 //! - **EWA**: `Σ₂ = J Rᵀ Σ' R Jᵀ + 0.3·I` (pixels²) with the Jacobian of (u, w) at the centre,
-//!   `J = [[f/t, 0, f v_x/t²], [0, −f/t, −f v_y/t²]]` (no clamping of `v_x/t`); the 0.3 px²
+//!   `J = [[f/t, 0, f v_x/t²], [0, −f/t, −f v_y/t²]]` with `v_x/t`, `v_y/t` clamped to
+//!   `FRUSTUM_CLAMP` = 1.3 half fields of view in J only (as 3DGS does: a splat far outside
+//!   the view cone, e.g. a background shell around the camera, would otherwise be linearised
+//!   into an ellipse over the whole image); the 0.3 px²
 //!   dilation is added to the diagonal, the opacity is not rescaled.
 //! - **Footprint**: a splat covers the pixels inside its 3σ ellipse, `dᵀΣ₂⁻¹d ≤ 9` with d the
 //!   pixel centre minus the projected centre; its box is `±3√Σ₂_aa` per axis, so the result

@@ -93,6 +93,9 @@ fn push_forward(f: &[f32; 9], s: &[f32; 6]) -> [[f32; 3]; 3] {
     std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| fs[i][k] * f[3 * j + k]).sum()))
 }
 
+/// The view-direction clamp of the projection's Jacobian, in half fields of view (3DGS: 1.3).
+pub const FRUSTUM_CLAMP: f32 = 1.3;
+
 /// Splat i on screen, `None` when culled (behind the near plane, degenerate, invisible, or
 /// with an inverted F when its colour needs the rotation).
 fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) -> Option<Projected> {
@@ -111,10 +114,18 @@ fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) ->
     let f = &deformed.f[i];
     let sigma = push_forward(f, &cloud.covariance[i]);
     let (ft, ft2) = (v.focal / t, v.focal / (t * t));
+    // The Jacobian is taken at the centre's view direction clamped to [`FRUSTUM_CLAMP`] times
+    // the half field of view (as 3DGS does): far outside the view cone the linearisation would
+    // blow a splat up over the whole image.
+    let clamp = |x: f32, half: f32| {
+        let lim = FRUSTUM_CLAMP * half / v.focal;
+        (x / t).clamp(-lim, lim) * t
+    };
+    let (jx, jy) = (clamp(cs[0], v.half[0]), clamp(cs[1], v.half[1]));
     // Rows of J·W (2×3).
     let rows: [[f32; 3]; 2] = [
-        std::array::from_fn(|b| ft * v.w[0][b] + ft2 * cs[0] * v.w[2][b]),
-        std::array::from_fn(|b| -ft * v.w[1][b] - ft2 * cs[1] * v.w[2][b]),
+        std::array::from_fn(|b| ft * v.w[0][b] + ft2 * jx * v.w[2][b]),
+        std::array::from_fn(|b| -ft * v.w[1][b] - ft2 * jy * v.w[2][b]),
     ];
     let quad = |r: &[f32; 3], s: &[f32; 3]| -> f32 {
         (0..3)
