@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
-use nalgebra::Point3;
 use pienerf_runtime::field::gaussians::{GaussianField, read_splats};
 use pienerf_runtime::field::{Aabb, RadianceField};
 use pienerf_runtime::io::grid_h5;
@@ -337,27 +336,6 @@ impl Scene {
     }
 }
 
-/// The box default cameras frame: a captured body's region grown by [`FRAMING_MARGIN`] of its
-/// size on every side (so the ground under it shows), else the scene's box (scene units).
-pub fn framing(model: &ReducedModel, scene: Aabb) -> Aabb {
-    let Some((lo, hi)) = model
-        .capture
-        .as_ref()
-        .and_then(|c| c.region.inside_bounds())
-    else {
-        return scene;
-    };
-    let size = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
-    let m = FRAMING_MARGIN * size;
-    Aabb::new(
-        Point3::new(lo[0] - m, lo[1] - m, lo[2] - m),
-        Point3::new(hi[0] + m, hi[1] + m, hi[2] + m),
-    )
-}
-
-/// Margin around a captured body in [`framing`], as a fraction of its largest extent.
-pub const FRAMING_MARGIN: f64 = 0.25;
-
 /// What `--json` says of the static background: `none` (no capture record), `drawn`, or
 /// `hidden` (`--no-background`).
 fn background_json(model: &ReducedModel, hidden: bool) -> &'static str {
@@ -383,7 +361,7 @@ pub fn run(args: &RenderArgs, model: &ReducedModel) -> anyhow::Result<()> {
     let gif = args.output.extension().and_then(|e| e.to_str()) == Some("gif");
     check_output(&args.output, gif)?;
     let scene = Scene::load(args, renderer)?;
-    let cams = cameras(args, &framing(model, scene.bbox()), w, h)?;
+    let cams = cameras(args, &camera::framing(model, scene.bbox()), w, h)?;
     let states = states(args, model)?;
     if !gif {
         std::fs::create_dir_all(&args.output).map_err(|e| Error::io(&args.output, e))?;

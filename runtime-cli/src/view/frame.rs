@@ -155,7 +155,7 @@ impl FrameRenderer for MarchRenderer {
     }
 
     fn bounds(&self) -> Aabb {
-        crate::render::framing(&self.model, self.field.bbox())
+        pienerf_runtime::render::camera::framing(&self.model, self.field.bbox())
     }
 
     fn warp(&self) -> Option<WarpKind> {
@@ -224,7 +224,7 @@ impl FrameRenderer for SplatFrames {
     }
 
     fn bounds(&self) -> Aabb {
-        crate::render::framing(&self.model, self.cloud.bounds())
+        pienerf_runtime::render::camera::framing(&self.model, self.cloud.bounds())
     }
 
     fn warp(&self) -> Option<WarpKind> {

@@ -115,6 +115,27 @@ pub fn orbit(bbox: &Aabb, n: usize, width: usize, height: usize) -> Vec<Camera> 
         .collect()
 }
 
+/// The box default cameras frame: a captured body's region grown by [`FRAMING_MARGIN`] of its
+/// size on every side (so the ground under it shows), else the scene's box (scene units).
+pub fn framing(model: &crate::ReducedModel, scene: Aabb) -> Aabb {
+    let Some((lo, hi)) = model
+        .capture
+        .as_ref()
+        .and_then(|c| c.region.inside_bounds())
+    else {
+        return scene;
+    };
+    let size = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+    let m = FRAMING_MARGIN * size;
+    Aabb::new(
+        Point3::new(lo[0] - m, lo[1] - m, lo[2] - m),
+        Point3::new(hi[0] + m, hi[1] + m, hi[2] + m),
+    )
+}
+
+/// Margin around a captured body in [`framing`], as a fraction of its largest extent.
+pub const FRAMING_MARGIN: f64 = 0.25;
+
 /// Cameras of a NeRF `transforms.json` text (`camera_angle_x`, `frames[].transform_matrix`),
 /// rendered at `width × height`; `path` only names the file in errors.
 pub fn from_transforms_json(

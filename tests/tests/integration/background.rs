@@ -246,7 +246,9 @@ fn render_draws_the_background_unless_told_not_to() {
     assert_ne!(with, without, "the background shows");
     // The scene at rest through the model is the scene as captured.
     let cloud = SplatCloud::new(&read_splats(&f.scene_ply).unwrap()).unwrap();
-    let cam = camera::orbit(&cloud.bounds(), 1, 64, 64).remove(0);
+    // The default camera frames the captured body (and the ground around it).
+    let model = pienerf_runtime::ReducedModel::load(&f.capture_model).unwrap();
+    let cam = camera::orbit(&camera::framing(&model, cloud.bounds()), 1, 64, 64).remove(0);
     let whole = render_image(&cloud, &cloud.at_rest(), &cam, &SplatOptions::default());
     let expected = pienerf_runtime::render::output::encode_png(&whole).unwrap();
     assert_eq!(with, expected);
