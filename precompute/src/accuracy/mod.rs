@@ -21,7 +21,7 @@
 //! every elastic mode is √(e_K² + g²) with g = |V_ip − V| / V ([`geometric_error`]).
 //!
 //! The order p is not observed (that needs a third level); it is [`ASSUMED_ORDER`], calibrated
-//! on the validation set (`tests/data/validation`, docs/BENCHMARKS.md §14). Modes are
+//! on the validation set (`tests/data/validation`, docs/BENCHMARKS.md §17). Modes are
 //! matched by sorting: the i-th frequency of one level against the i-th of the other, so a
 //! near-degenerate pair is compared as a sorted pair. Rigid modes get 0.
 
@@ -30,7 +30,7 @@ pub const COARSE_RATIO: f64 = 2.0;
 
 /// Convergence order p in h of the frequencies, f − f_∞ ∝ h^p, assumed by the extrapolation:
 /// 1, calibrated on the validation set (observed between 400 and 800 kernels: p ≈ 0.9 on the
-/// dumbbell, 1.3 on the quadruped; docs/BENCHMARKS.md §14).
+/// dumbbell, 1.3 on the quadruped; docs/BENCHMARKS.md §17).
 pub const ASSUMED_ORDER: f64 = 1.0;
 
 /// Kernel count of the coarse level for a build with `kernels` kernels (at least 1).

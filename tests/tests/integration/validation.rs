@@ -80,7 +80,7 @@ fn fem_references_have_six_rigid_modes_and_converged_elastic_modes() {
 
 /// The ring (thick everywhere, the cheapest shape) at 250 kernels and ~5.5k IPs: every compared
 /// mode within 2% of the FEM reference, and the worst-mode estimate at least the worst true
-/// error (measured: true 0.13%, estimate 0.76%, docs/BENCHMARKS.md §14).
+/// error (measured: true 0.13%, estimate 0.76%, docs/BENCHMARKS.md §17).
 #[test]
 fn cheap_ring_build_is_within_two_percent_and_its_estimate_does_not_under_report() {
     let report = validation::build("ring", Some(250), Some(0.03));
