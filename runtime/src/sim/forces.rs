@@ -38,7 +38,8 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::model::{ModeData, ReducedModel};
 use crate::sim::material::{
-    CuboidPoint, LocalKinematics, MaterialModel, cofactor_derivative, flatten, local_response,
+    CuboidPoint, LocalKinematics, LocalResponse, LocalSecondOrder, MaterialModel,
+    cofactor_derivative, flatten, local_response, local_response_with_hessian,
     quadratic_gradient_coefficient, triple_product_matrix, unflatten,
 };
 
@@ -294,9 +295,23 @@ impl ReducedForces {
     fn kinematics(&self, i: usize, z: &[f64]) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
         let mut acc = [0.0f64; PACKED];
         simd::combine_rows(z, self.packed_of(i), &mut acc);
-        let hm = Matrix3::from_fn(|c, j| acc[3 * c + j]);
-        let d = [0, 1, 2].map(|l| Matrix3::from_fn(|c, j| acc[9 + 9 * c + 3 * j + l]));
-        (hm, d)
+        // acc: 9 gradient entries (row-major), then D as `[c][j][l]` (row-major c, j per l).
+        let hm = Matrix3::from_row_slice(&acc[..9]);
+        let dl = |l: usize| {
+            let v = |c: usize, j: usize| acc[9 + 9 * c + 3 * j + l];
+            Matrix3::new(
+                v(0, 0),
+                v(0, 1),
+                v(0, 2),
+                v(1, 0),
+                v(1, 1),
+                v(1, 2),
+                v(2, 0),
+                v(2, 1),
+                v(2, 2),
+            )
+        };
+        (hm, [dl(0), dl(1), dl(2)])
     }
 
     /// The buffers of [`ReducedForces::energy_in`], [`ReducedForces::force_in`] and
@@ -345,8 +360,8 @@ impl ReducedForces {
                 .map(|i| {
                     let (k, w) = (self.points[i] as usize, self.weights[i]);
                     let (h, d) = self.kinematics(i, z);
-                    let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
-                    w * local_response(self.material, &self.cuboids[k], &kin, false).energy
+                    let kin = LocalKinematics::from_displacement_gradient(&h, &d);
+                    w * local_response(self.material, &self.cuboids[k], &kin).energy
                 })
                 .sum();
         });
@@ -443,8 +458,8 @@ impl ReducedForces {
     fn accumulate_force(&self, i: usize, z: &[f64], w: f64, force: &mut [f64]) -> f64 {
         let k = self.points[i] as usize;
         let (h, d) = self.kinematics(i, z);
-        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
-        let resp = local_response(self.material, &self.cuboids[k], &kin, false);
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d);
+        let resp = local_response(self.material, &self.cuboids[k], &kin);
         // P = ∂W/∂F + Σ_l (c_l Y_l + d_l cof D_l), Q_l = c_l cof F + d_l Y_l.
         let mut p = unflatten(resp.d_f.as_slice());
         let mut q = [Matrix3::zeros(); 3];
@@ -496,11 +511,11 @@ impl ReducedForces {
     fn local_tangent(&self, i: usize, z: &[f64], w: f64, g: &mut TangentGroup) {
         let k = self.points[i] as usize;
         let (h, d) = self.kinematics(i, z);
-        let kin = LocalKinematics::from_displacement_gradient(&h, &d, true);
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d);
         let f = kin.f;
-        let resp = local_response(self.material, &self.cuboids[k], &kin, true);
+        let (resp, second) = local_response_with_hessian(self.material, &self.cuboids[k], &kin);
         let d_hat = d[0] * resp.d_g[0] + d[1] * resp.d_g[1] + d[2] * resp.d_g[2];
-        let t = local_hessian(&kin, &resp, &d, &d_hat);
+        let t = local_hessian(&kin, &resp, &second, &d, &d_hat);
         let y = [0, 1, 2].map(|l| flatten(&cofactor_derivative(&f, &d[l])));
         let cof_d = kin.cof_d.each_ref().map(flatten);
         let cof = flatten(&kin.cof);
@@ -540,27 +555,29 @@ impl ReducedForces {
 /// docs): `W`'s own second derivatives plus `W_g`, `W_e` times the second derivatives of g, e.
 fn local_hessian(
     kin: &LocalKinematics,
-    resp: &crate::sim::material::LocalResponse,
+    resp: &LocalResponse,
+    second: &LocalSecondOrder,
     d: &[Matrix3<f64>; 3],
     d_hat: &Matrix3<f64>,
 ) -> SMatrix<f64, LOCAL_VARS, LOCAL_VARS> {
+    let det_hessian = kin.det_hessian();
     let mut t = SMatrix::<f64, LOCAL_VARS, LOCAL_VARS>::zeros();
     t.fixed_view_mut::<9, 9>(0, 0)
-        .copy_from(&(resp.d_ff + triple_product_matrix(d_hat)));
-    t.fixed_view_mut::<9, 3>(0, 9).copy_from(&resp.d_fg);
+        .copy_from(&(second.d_ff + triple_product_matrix(d_hat)));
+    t.fixed_view_mut::<9, 3>(0, 9).copy_from(&second.d_fg);
     t.fixed_view_mut::<3, 9>(9, 0)
-        .copy_from(&resp.d_fg.transpose());
-    t.fixed_view_mut::<9, 3>(0, 12).copy_from(&resp.d_fe);
+        .copy_from(&second.d_fg.transpose());
+    t.fixed_view_mut::<9, 3>(0, 12).copy_from(&second.d_fe);
     t.fixed_view_mut::<3, 9>(12, 0)
-        .copy_from(&resp.d_fe.transpose());
+        .copy_from(&second.d_fe.transpose());
     for l in 0..3 {
-        t[(9 + l, 9 + l)] = resp.d_gg[l];
-        let fd = kin.det_hessian * resp.d_g[l] + triple_product_matrix(&d[l]) * resp.d_e[l];
+        t[(9 + l, 9 + l)] = second.d_gg[l];
+        let fd = det_hessian * resp.d_g[l] + triple_product_matrix(&d[l]) * resp.d_e[l];
         let at = 15 + 9 * l;
         t.fixed_view_mut::<9, 9>(0, at).copy_from(&fd);
         t.fixed_view_mut::<9, 9>(at, 0).copy_from(&fd.transpose());
         t.fixed_view_mut::<9, 9>(at, at)
-            .copy_from(&(kin.det_hessian * resp.d_e[l]));
+            .copy_from(&(det_hessian * resp.d_e[l]));
     }
     t
 }
@@ -696,16 +713,101 @@ mod simd {
         upper_product_generic(acc, bt, tb, r)
     }
 
+    /// Lanes of 4 f64 per packed row (PACKED = 36 = 9 × 4).
+    #[cfg(target_arch = "x86_64")]
+    const QUADS: usize = PACKED / 4;
+
+    /// [`combine_generic`] with AVX2 intrinsics: the 36 sums live in 9 registers, and each
+    /// row is widened 4 floats at a time and multiply-added with `z_m` broadcast.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn combine_avx2(z: &[f64], rows: &[f32], acc: &mut [f64; PACKED]) {
-        combine_generic(z, rows, acc)
+        use std::arch::x86_64::*;
+        assert!(rows.len() >= z.len() * PACKED);
+        // SAFETY: every load reads `rows[m·36 + 4q .. +4]` with m < z.len() and q < 9, inside
+        // `rows` (asserted); the stores write `acc[4q .. +4]`, q < 9, inside the 36-array.
+        unsafe {
+            let mut a: [__m256d; QUADS] = [_mm256_setzero_pd(); QUADS];
+            for (q, aq) in a.iter_mut().enumerate() {
+                *aq = _mm256_loadu_pd(acc.as_ptr().add(4 * q));
+            }
+            for (m, &zm) in z.iter().enumerate() {
+                let zv = _mm256_set1_pd(zm);
+                let row = rows.as_ptr().add(m * PACKED);
+                for (q, aq) in a.iter_mut().enumerate() {
+                    let x = _mm256_cvtps_pd(_mm_loadu_ps(row.add(4 * q)));
+                    *aq = _mm256_fmadd_pd(zv, x, *aq);
+                }
+            }
+            for (q, aq) in a.iter().enumerate() {
+                _mm256_storeu_pd(acc.as_mut_ptr().add(4 * q), *aq);
+            }
+        }
     }
 
+    /// [`project_generic`] with AVX2 intrinsics: the dual held in 9 registers, four rows per
+    /// pass with two partial sums each (eight independent multiply-add chains), the four
+    /// rows' sums reduced together into one register and added to `force` scaled by w.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn project_avx2(dual: &[f64; PACKED], rows: &[f32], w: f64, force: &mut [f64]) {
-        project_generic(dual, rows, w, force)
+        use std::arch::x86_64::*;
+        let r = force.len();
+        assert!(rows.len() >= r * PACKED);
+        let full = r - r % 4;
+        // SAFETY: loads read `dual[4q .. +4]` (q < 9, inside the 36-array) and
+        // `rows[m·36 + 4q .. +4]` with m < r (asserted inside `rows`); the stores write
+        // `force[m .. m + 4]` with m + 4 ≤ full ≤ r.
+        unsafe {
+            let mut d: [__m256d; QUADS] = [_mm256_setzero_pd(); QUADS];
+            for (q, dq) in d.iter_mut().enumerate() {
+                *dq = _mm256_loadu_pd(dual.as_ptr().add(4 * q));
+            }
+            let wv = _mm256_set1_pd(w);
+            for m in (0..full).step_by(4) {
+                let base = rows.as_ptr().add(m * PACKED);
+                let s0 = row_dot_avx2(&d, base);
+                let s1 = row_dot_avx2(&d, base.add(PACKED));
+                let s2 = row_dot_avx2(&d, base.add(2 * PACKED));
+                let s3 = row_dot_avx2(&d, base.add(3 * PACKED));
+                // [s0₀+s0₁, s1₀+s1₁, s0₂+s0₃, s1₂+s1₃] and the same for rows 2, 3.
+                let h01 = _mm256_hadd_pd(s0, s1);
+                let h23 = _mm256_hadd_pd(s2, s3);
+                let lo = _mm256_permute2f128_pd(h01, h23, 0x20);
+                let hi = _mm256_permute2f128_pd(h01, h23, 0x31);
+                let sums = _mm256_add_pd(lo, hi);
+                let out = force.as_mut_ptr().add(m);
+                _mm256_storeu_pd(out, _mm256_fmadd_pd(wv, sums, _mm256_loadu_pd(out)));
+            }
+        }
+        project_generic(dual, &rows[full * PACKED..], w, &mut force[full..]);
+    }
+
+    /// The 4-lane partial sums of `dual · row` (one packed row of 36 floats at `row`), as two
+    /// independent chains.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA, and `row` points to 36 readable floats.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn row_dot_avx2(
+        d: &[std::arch::x86_64::__m256d; QUADS],
+        row: *const f32,
+    ) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller guarantees 36 floats at `row`; q + 1 < 9 and 4·8 + 4 = 36.
+        unsafe {
+            let (mut s0, mut s1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            for q in (0..QUADS - 1).step_by(2) {
+                let x0 = _mm256_cvtps_pd(_mm_loadu_ps(row.add(4 * q)));
+                let x1 = _mm256_cvtps_pd(_mm_loadu_ps(row.add(4 * q + 4)));
+                s0 = _mm256_fmadd_pd(d[q], x0, s0);
+                s1 = _mm256_fmadd_pd(d[q + 1], x1, s1);
+            }
+            let last = _mm256_cvtps_pd(_mm_loadu_ps(row.add(4 * (QUADS - 1))));
+            _mm256_add_pd(_mm256_fmadd_pd(d[QUADS - 1], last, s0), s1)
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -737,7 +839,7 @@ mod simd {
 
         #[test]
         fn dispatched_loops_match_the_generic_ones() {
-            for r in [6, 7, 9] {
+            for r in [1, 4, 6, 7, 9, 24, 30] {
                 let rows: Vec<f32> = (0..r * PACKED)
                     .map(|i| ((i * 37 % 101) as f32) * 0.01 - 0.5)
                     .collect();

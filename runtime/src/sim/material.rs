@@ -87,7 +87,8 @@ pub struct CuboidPoint {
     pub lambda: f64,
 }
 
-/// The continued logarithm ℓ and its first four derivatives at J.
+/// The continued logarithm ℓ and its first four derivatives at J (given as `J − 1`, so that
+/// `ℓ = log1p(J − 1)` loses nothing at small strain).
 #[derive(Clone, Copy, Debug)]
 pub struct SafeLog {
     pub value: f64,
@@ -98,10 +99,11 @@ pub struct SafeLog {
 }
 
 impl SafeLog {
-    pub fn at(j: f64) -> Self {
+    pub fn at(j_minus_one: f64) -> Self {
+        let j = 1.0 + j_minus_one;
         if j >= J_SAFE {
             SafeLog {
-                value: j.ln(),
+                value: j_minus_one.ln_1p(),
                 d1: 1.0 / j,
                 d2: -1.0 / (j * j),
                 d3: 2.0 / (j * j * j),
@@ -195,6 +197,10 @@ pub fn unflatten(v: &[f64]) -> Matrix3<f64> {
 ///
 /// The full energy is `W(F, g(F, D), e(F, D)) + ½ c_D Σ h_l² ‖D_l‖²`. W is linear in e and
 /// has no g–e coupling (`∂²W/∂e² = ∂²W/∂g∂e = 0`) for both models.
+///
+/// The first derivatives only ([`local_response`]); the second ones are [`LocalSecondOrder`]
+/// ([`local_response_with_hessian`]), kept apart so that a force evaluation neither fills
+/// nor moves them.
 #[derive(Clone, Debug)]
 pub struct LocalResponse {
     /// `W`, J.
@@ -203,14 +209,19 @@ pub struct LocalResponse {
     pub d_f: SVector<f64, 9>,
     /// `∂W/∂g_l`, J·m.
     pub d_g: [f64; 3],
+    /// `∂W/∂e_l`, J·m².
+    pub d_e: [f64; 3],
+}
+
+/// The second derivatives of W in `(F, g, e)` (see [`LocalResponse`]).
+#[derive(Clone, Debug)]
+pub struct LocalSecondOrder {
     /// `∂²W/∂F²` at fixed g.
     pub d_ff: Matrix9,
     /// `∂²W/∂F∂g_l`, column l.
     pub d_fg: SMatrix<f64, 9, 3>,
     /// `∂²W/∂g²` (diagonal).
     pub d_gg: [f64; 3],
-    /// `∂W/∂e_l`, J·m².
-    pub d_e: [f64; 3],
     /// `∂²W/∂F∂e_l`, column l.
     pub d_fe: SMatrix<f64, 9, 3>,
 }
@@ -222,9 +233,11 @@ pub struct LocalKinematics {
     pub h: Matrix3<f64>,
     /// `J − 1 = tr H + tr cof H + det H`, free of cancellation.
     pub j_minus_one: f64,
+    /// `cof H`.
+    pub cof_h: Matrix3<f64>,
+    /// `tr cof H + det H` (the part of J − 1 above first order in H).
+    pub i2_det: f64,
     pub cof: Matrix3<f64>,
-    /// `∂²J/∂F² = Z(F)`.
-    pub det_hessian: Matrix9,
     /// `g_l = cof F : D_l` (`∂_l J`).
     pub g: [f64; 3],
     /// `e_l = F : cof D_l` (`½ ∂_l² J` along the cuboid).
@@ -234,38 +247,36 @@ pub struct LocalKinematics {
 }
 
 impl LocalKinematics {
-    /// Kinematics with `∂²J/∂F²` (needed for Hessians).
+    /// Kinematics at F.
     pub fn new(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
-        Self::from_displacement_gradient(&(f - Matrix3::identity()), d, true)
+        Self::from_displacement_gradient(&(f - Matrix3::identity()), d)
     }
 
-    /// Kinematics for energy and gradient only (`det_hessian` left zero).
-    pub fn without_hessian(f: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
-        Self::from_displacement_gradient(&(f - Matrix3::identity()), d, false)
+    /// `∂²J/∂F² = Z(F)` (for Hessians).
+    pub fn det_hessian(&self) -> Matrix9 {
+        triple_product_matrix(&self.f)
     }
 
-    /// Kinematics from the displacement gradient `H = F − I` (the precise form; with
-    /// `hessian`, also `∂²J/∂F²`).
-    pub fn from_displacement_gradient(
-        h: &Matrix3<f64>,
-        d: &[Matrix3<f64>; 3],
-        hessian: bool,
-    ) -> Self {
+    /// Kinematics from the displacement gradient `H = F − I` (the precise form).
+    pub fn from_displacement_gradient(h: &Matrix3<f64>, d: &[Matrix3<f64>; 3]) -> Self {
         let f = h + Matrix3::identity();
-        let cof = cofactor(&f);
+        let cof_h = cofactor(h);
+        // det H by cofactor expansion along the first row.
+        let det_h =
+            h[(0, 0)] * cof_h[(0, 0)] + h[(0, 1)] * cof_h[(0, 1)] + h[(0, 2)] * cof_h[(0, 2)];
+        let i2_det = cof_h.trace() + det_h;
+        // cof(I + H) = cof H + (1 + tr H) I − Hᵀ.
+        let cof = cof_h + Matrix3::identity() * (1.0 + h.trace()) - h.transpose();
         let g = [cof.dot(&d[0]), cof.dot(&d[1]), cof.dot(&d[2])];
-        let cof_d = d.each_ref().map(cofactor);
-        let e = cof_d.each_ref().map(|c| f.dot(c));
+        let cof_d = [cofactor(&d[0]), cofactor(&d[1]), cofactor(&d[2])];
+        let e = [f.dot(&cof_d[0]), f.dot(&cof_d[1]), f.dot(&cof_d[2])];
         LocalKinematics {
             f,
             h: *h,
-            j_minus_one: h.trace() + cofactor(h).trace() + h.determinant(),
+            j_minus_one: h.trace() + i2_det,
+            cof_h,
+            i2_det,
             cof,
-            det_hessian: if hessian {
-                triple_product_matrix(&f)
-            } else {
-                Matrix9::zeros()
-            },
             g,
             e,
             cof_d,
@@ -282,27 +293,39 @@ pub fn quadratic_gradient_coefficient(model: MaterialModel, p: &CuboidPoint) -> 
     }
 }
 
-/// Evaluates `W` and its derivatives in `(F, g)` (see [`LocalResponse`]). With `hessian`
-/// false the second derivatives are left zero.
-pub fn local_response(
-    model: MaterialModel,
-    p: &CuboidPoint,
-    k: &LocalKinematics,
-    hessian: bool,
-) -> LocalResponse {
+/// Evaluates `W` and its first derivatives in `(F, g, e)` (see [`LocalResponse`]).
+pub fn local_response(model: MaterialModel, p: &CuboidPoint, k: &LocalKinematics) -> LocalResponse {
     match model {
-        MaterialModel::NeoHookean => neo_hookean_local(p, k, hessian),
-        MaterialModel::Arap => arap_local(p, k, hessian),
+        MaterialModel::NeoHookean => neo_hookean_local(p, k, &NeoHookeanScalars::at(p, k)),
+        MaterialModel::Arap => arap_local(p, k, &polar(&k.f)),
     }
 }
 
-/// `j − log(1 + j)`, accurate also for small j.
-fn log1p_remainder(j: f64) -> f64 {
+/// Evaluates `W` with its first and second derivatives in `(F, g, e)`.
+pub fn local_response_with_hessian(
+    model: MaterialModel,
+    p: &CuboidPoint,
+    k: &LocalKinematics,
+) -> (LocalResponse, LocalSecondOrder) {
+    match model {
+        MaterialModel::NeoHookean => {
+            let sc = NeoHookeanScalars::at(p, k);
+            (neo_hookean_local(p, k, &sc), neo_hookean_second(p, k, &sc))
+        }
+        MaterialModel::Arap => {
+            let pol = polar(&k.f);
+            (arap_local(p, k, &pol), arap_second(p, &pol))
+        }
+    }
+}
+
+/// `j − log(1 + j)` given `log1p_j = log(1 + j)`, accurate also for small j.
+fn log1p_remainder(j: f64, log1p_j: f64) -> f64 {
     if j.abs() < 1e-3 {
         let j2 = j * j;
         j2 * (0.5 - j / 3.0 + j2 / 4.0 - j2 * j / 5.0 + j2 * j2 / 6.0)
     } else {
-        j - j.ln_1p()
+        j - log1p_j
     }
 }
 
@@ -311,9 +334,9 @@ fn log1p_remainder(j: f64) -> f64 {
 fn neo_hookean_mu_part(mu: f64, k: &LocalKinematics, l: &SafeLog) -> (f64, Matrix3<f64>) {
     let j = 1.0 + k.j_minus_one;
     if j >= J_SAFE {
-        let ch = cofactor(&k.h);
-        let i2_det = ch.trace() + k.h.determinant();
-        let energy = mu * (0.5 * k.h.norm_squared() - i2_det + log1p_remainder(k.j_minus_one));
+        let (ch, i2_det) = (&k.cof_h, k.i2_det);
+        let energy =
+            mu * (0.5 * k.h.norm_squared() - i2_det + log1p_remainder(k.j_minus_one, l.value));
         // F − cof F / J = H + ((i₂ + det H) I + Hᵀ − cof H) / J.
         let diff = k.h + (Matrix3::identity() * i2_det + k.h.transpose() - ch) / j;
         (energy, diff * mu)
@@ -323,55 +346,96 @@ fn neo_hookean_mu_part(mu: f64, k: &LocalKinematics, l: &SafeLog) -> (f64, Matri
     }
 }
 
-fn neo_hookean_local(p: &CuboidPoint, k: &LocalKinematics, hessian: bool) -> LocalResponse {
-    let (mu, lambda, v) = (p.mu, p.lambda, p.volume);
-    let j = 1.0 + k.j_minus_one;
-    let mut l = SafeLog::at(j);
-    if j >= J_SAFE {
-        l.value = k.j_minus_one.ln_1p();
+/// The scalars shared by the Neo-Hookean energy, its gradient and its Hessian at one IP.
+struct NeoHookeanScalars {
+    log: SafeLog,
+    /// `q = Σ h² g²`, `pe = Σ h² e`.
+    q: f64,
+    pe: f64,
+    /// The cuboid terms `A(J) q + B(J) pe`: A = s ℓ'² − t ℓ'', B = −2t ℓ' (s = λV/24,
+    /// t = μV/24) and their
+    /// J-derivatives a1, a2, b1, b2.
+    a0: f64,
+    a1: f64,
+    a2: f64,
+    b0: f64,
+    b1: f64,
+    b2: f64,
+}
+
+impl NeoHookeanScalars {
+    fn at(p: &CuboidPoint, k: &LocalKinematics) -> Self {
+        let (mu, lambda, v) = (p.mu, p.lambda, p.volume);
+        let l = SafeLog::at(k.j_minus_one);
+        let (s, t) = (lambda * v / 24.0, mu * v / 24.0);
+        NeoHookeanScalars {
+            q: (0..3).map(|i| p.extent_sq[i] * k.g[i] * k.g[i]).sum(),
+            pe: (0..3).map(|i| p.extent_sq[i] * k.e[i]).sum(),
+            a0: s * l.d1 * l.d1 - t * l.d2,
+            a1: 2.0 * s * l.d1 * l.d2 - t * l.d3,
+            a2: 2.0 * s * (l.d2 * l.d2 + l.d1 * l.d3) - t * l.d4,
+            b0: -2.0 * t * l.d1,
+            b1: -2.0 * t * l.d2,
+            b2: -2.0 * t * l.d3,
+            log: l,
+        }
     }
-    let (mu_energy, mu_stress) = neo_hookean_mu_part(mu, k, &l);
-    let (s, t) = (lambda * v / 24.0, mu * v / 24.0);
-    // The cuboid terms are A(J) q + B(J) p with q = Σ h² g², p = Σ h² e (module docs):
-    // A = s ℓ'² − t ℓ'', B = −2t ℓ'; a1, a2 and b1, b2 are their J-derivatives.
-    let a0 = s * l.d1 * l.d1 - t * l.d2;
-    let a1 = 2.0 * s * l.d1 * l.d2 - t * l.d3;
-    let a2 = 2.0 * s * (l.d2 * l.d2 + l.d1 * l.d3) - t * l.d4;
-    let (b0, b1, b2) = (-2.0 * t * l.d1, -2.0 * t * l.d2, -2.0 * t * l.d3);
-    let q: f64 = (0..3).map(|i| p.extent_sq[i] * k.g[i] * k.g[i]).sum();
-    let pe: f64 = (0..3).map(|i| p.extent_sq[i] * k.e[i]).sum();
-    let energy = v * (mu_energy + 0.5 * lambda * l.value * l.value) + a0 * q + b0 * pe;
-    let cof = flatten(&k.cof);
-    let coef_j = v * (-mu + lambda * l.value) * l.d1 + a1 * q + b1 * pe;
-    let d_f = flatten(&mu_stress) * v + cof * (v * lambda * l.value * l.d1 + a1 * q + b1 * pe);
-    let mut out = LocalResponse {
+}
+
+fn neo_hookean_local(
+    p: &CuboidPoint,
+    k: &LocalKinematics,
+    sc: &NeoHookeanScalars,
+) -> LocalResponse {
+    let (lambda, v, l) = (p.lambda, p.volume, &sc.log);
+    let (mu_energy, mu_stress) = neo_hookean_mu_part(p.mu, k, l);
+    let energy = v * (mu_energy + 0.5 * lambda * l.value * l.value) + sc.a0 * sc.q + sc.b0 * sc.pe;
+    let coef = v * lambda * l.value * l.d1 + sc.a1 * sc.q + sc.b1 * sc.pe;
+    LocalResponse {
         energy,
-        d_f,
-        d_g: [0, 1, 2].map(|i| 2.0 * a0 * p.extent_sq[i] * k.g[i]),
-        d_ff: Matrix9::zeros(),
+        d_f: flatten(&mu_stress) * v + flatten(&k.cof) * coef,
+        d_g: [0, 1, 2].map(|i| 2.0 * sc.a0 * p.extent_sq[i] * k.g[i]),
+        d_e: [0, 1, 2].map(|i| sc.b0 * p.extent_sq[i]),
+    }
+}
+
+fn neo_hookean_second(
+    p: &CuboidPoint,
+    k: &LocalKinematics,
+    sc: &NeoHookeanScalars,
+) -> LocalSecondOrder {
+    let (mu, lambda, v, l) = (p.mu, p.lambda, p.volume, &sc.log);
+    let cof = flatten(&k.cof);
+    let coef_j = v * (-mu + lambda * l.value) * l.d1 + sc.a1 * sc.q + sc.b1 * sc.pe;
+    let coef_cc =
+        v * (lambda * l.d1 * l.d1 + (-mu + lambda * l.value) * l.d2) + sc.a2 * sc.q + sc.b2 * sc.pe;
+    let mut out = LocalSecondOrder {
+        d_ff: Matrix9::identity() * (v * mu)
+            + cof * cof.transpose() * coef_cc
+            + k.det_hessian() * coef_j,
         d_fg: SMatrix::zeros(),
         d_gg: [0.0; 3],
-        d_e: [0, 1, 2].map(|i| b0 * p.extent_sq[i]),
         d_fe: SMatrix::zeros(),
     };
-    if hessian {
-        let cc = cof * cof.transpose();
-        let coef_cc =
-            v * (lambda * l.d1 * l.d1 + (-mu + lambda * l.value) * l.d2) + a2 * q + b2 * pe;
-        out.d_ff = Matrix9::identity() * (v * mu) + cc * coef_cc + k.det_hessian * coef_j;
-        for i in 0..3 {
-            out.d_fg
-                .set_column(i, &(cof * (2.0 * a1 * p.extent_sq[i] * k.g[i])));
-            out.d_fe.set_column(i, &(cof * (b1 * p.extent_sq[i])));
-            out.d_gg[i] = 2.0 * a0 * p.extent_sq[i];
-        }
+    for i in 0..3 {
+        out.d_fg
+            .set_column(i, &(cof * (2.0 * sc.a1 * p.extent_sq[i] * k.g[i])));
+        out.d_fe.set_column(i, &(cof * (sc.b1 * p.extent_sq[i])));
+        out.d_gg[i] = 2.0 * sc.a0 * p.extent_sq[i];
     }
     out
 }
 
-/// Rotation of the polar decomposition `F = R S` (det R = +1 also for inverted F) and the
-/// signed singular values with the SVD factors: `F = U diag(σ) Vᵀ`, U and V rotations.
-fn polar(f: &Matrix3<f64>) -> (Matrix3<f64>, Matrix3<f64>, [f64; 3], Matrix3<f64>) {
+/// The polar decomposition `F = R S` (det R = +1 also for inverted F) with the signed
+/// singular values and the SVD factors: `F = U diag(σ) Vᵀ`, U and V rotations.
+struct Polar {
+    r: Matrix3<f64>,
+    u: Matrix3<f64>,
+    sigma: [f64; 3],
+    v: Matrix3<f64>,
+}
+
+fn polar(f: &Matrix3<f64>) -> Polar {
     let svd = f.svd(true, true);
     let mut u = svd.u.expect("svd u");
     let mut vt = svd.v_t.expect("svd v_t");
@@ -388,51 +452,58 @@ fn polar(f: &Matrix3<f64>) -> (Matrix3<f64>, Matrix3<f64>, [f64; 3], Matrix3<f64
         vt.row_mut(2).neg_mut();
         sigma[2] = -sigma[2];
     }
-    (u * vt, u, sigma, vt.transpose())
+    Polar {
+        r: u * vt,
+        u,
+        sigma,
+        v: vt.transpose(),
+    }
 }
 
 /// Smallest denominator σ_i + σ_j used in the rotation derivative (degenerate F).
 const MIN_SIGMA_SUM: f64 = 1e-8;
 
-fn arap_local(p: &CuboidPoint, k: &LocalKinematics, hessian: bool) -> LocalResponse {
+fn arap_local(p: &CuboidPoint, k: &LocalKinematics, pol: &Polar) -> LocalResponse {
     let c = p.mu * p.volume;
-    let (r, u, sigma, vmat) = polar(&k.f);
-    let diff = k.f - r;
-    let mut out = LocalResponse {
+    let diff = k.f - pol.r;
+    LocalResponse {
         energy: c * diff.norm_squared(),
         d_f: flatten(&diff) * (2.0 * c),
         d_g: [0.0; 3],
-        d_ff: Matrix9::zeros(),
-        d_fg: SMatrix::zeros(),
-        d_gg: [0.0; 3],
         d_e: [0.0; 3],
-        d_fe: SMatrix::zeros(),
-    };
-    if hessian {
-        let mut dr = Matrix9::zeros();
-        for col in 0..9 {
-            let mut x = Matrix3::zeros();
-            x[(col / 3, col % 3)] = 1.0;
-            let m = u.transpose() * x * vmat;
-            let mut omega = Matrix3::zeros();
-            for i in 0..3 {
-                for j in 0..3 {
-                    if i != j {
-                        let sum = sigma[i] + sigma[j];
-                        let den = if sum.abs() < MIN_SIGMA_SUM {
-                            MIN_SIGMA_SUM.copysign(sum)
-                        } else {
-                            sum
-                        };
-                        omega[(i, j)] = (m[(i, j)] - m[(j, i)]) / den;
-                    }
+    }
+}
+
+fn arap_second(p: &CuboidPoint, pol: &Polar) -> LocalSecondOrder {
+    let c = p.mu * p.volume;
+    let (u, sigma, vmat) = (&pol.u, &pol.sigma, &pol.v);
+    let mut dr = Matrix9::zeros();
+    for col in 0..9 {
+        let mut x = Matrix3::zeros();
+        x[(col / 3, col % 3)] = 1.0;
+        let m = u.transpose() * x * vmat;
+        let mut omega = Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..3 {
+                if i != j {
+                    let sum = sigma[i] + sigma[j];
+                    let den = if sum.abs() < MIN_SIGMA_SUM {
+                        MIN_SIGMA_SUM.copysign(sum)
+                    } else {
+                        sum
+                    };
+                    omega[(i, j)] = (m[(i, j)] - m[(j, i)]) / den;
                 }
             }
-            dr.set_column(col, &flatten(&(u * omega * vmat.transpose())));
         }
-        out.d_ff = (Matrix9::identity() - dr) * (2.0 * c);
+        dr.set_column(col, &flatten(&(u * omega * vmat.transpose())));
     }
-    out
+    LocalSecondOrder {
+        d_ff: (Matrix9::identity() - dr) * (2.0 * c),
+        d_fg: SMatrix::zeros(),
+        d_gg: [0.0; 3],
+        d_fe: SMatrix::zeros(),
+    }
 }
 
 /// Unpacks the flat 36-vector of the module docs.
@@ -454,8 +525,8 @@ pub fn energy(
     f: &Matrix3<f64>,
     d: &[Matrix3<f64>; 3],
 ) -> f64 {
-    let k = LocalKinematics::without_hessian(f, d);
-    let w = local_response(model, p, &k, false).energy;
+    let k = LocalKinematics::new(f, d);
+    let w = local_response(model, p, &k).energy;
     let cd = quadratic_gradient_coefficient(model, p);
     w + 0.5
         * cd
@@ -471,8 +542,8 @@ pub fn gradient(
     f: &Matrix3<f64>,
     d: &[Matrix3<f64>; 3],
 ) -> Vector36 {
-    let k = LocalKinematics::without_hessian(f, d);
-    let w = local_response(model, p, &k, false);
+    let k = LocalKinematics::new(f, d);
+    let w = local_response(model, p, &k);
     let cd = quadratic_gradient_coefficient(model, p);
     let mut out = Vector36::zeros();
     let mut pf = w.d_f;
@@ -502,7 +573,8 @@ pub fn hessian(
     d: &[Matrix3<f64>; 3],
 ) -> Hessian36 {
     let k = LocalKinematics::new(f, d);
-    let w = local_response(model, p, &k, true);
+    let (w, w2) = local_response_with_hessian(model, p, &k);
+    let det_hessian = k.det_hessian();
     let cd = quadratic_gradient_coefficient(model, p);
     let cof = flatten(&k.cof);
     // Jacobians of g and e with respect to v: dg_l/dv = [Y_l, cof F at block l],
@@ -524,27 +596,27 @@ pub fn hessian(
     let mut h = Hessian36::zeros();
     // W_FF + Σ_l (∂W/∂g_l) ∂²g_l/∂F² (∂²e_l/∂F² = 0).
     h.fixed_view_mut::<9, 9>(0, 0)
-        .copy_from(&(w.d_ff + triple_product_matrix(&d_hat)));
+        .copy_from(&(w2.d_ff + triple_product_matrix(&d_hat)));
     for (l, dl) in d.iter().enumerate() {
         // ∂²g_l/∂F∂D_l = Z(F), ∂²e_l/∂F∂D_l = Z(D_l), ∂²e_l/∂D_l² = Z(F).
-        let block = k.det_hessian * w.d_g[l] + triple_product_matrix(dl) * w.d_e[l];
+        let block = det_hessian * w.d_g[l] + triple_product_matrix(dl) * w.d_e[l];
         h.fixed_view_mut::<9, 9>(0, 9 + 9 * l).copy_from(&block);
         h.fixed_view_mut::<9, 9>(9 + 9 * l, 0)
             .copy_from(&block.transpose());
-        let dd = k.det_hessian * w.d_e[l] + Matrix9::identity() * (cd * p.extent_sq[l]);
+        let dd = det_hessian * w.d_e[l] + Matrix9::identity() * (cd * p.extent_sq[l]);
         h.fixed_view_mut::<9, 9>(9 + 9 * l, 9 + 9 * l)
             .copy_from(&dd);
     }
     // Chain terms through g and e: dgᵀ W_gg dg + W_Fg dg + dgᵀ W_gF + W_Fe de + deᵀ W_eF.
     let mut wgg = SMatrix::<f64, 3, 3>::zeros();
     for l in 0..3 {
-        wgg[(l, l)] = w.d_gg[l];
+        wgg[(l, l)] = w2.d_gg[l];
     }
     h += dg.transpose() * wgg * dg;
     let mut wfg36 = SMatrix::<f64, 36, 3>::zeros();
-    wfg36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w.d_fg);
+    wfg36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w2.d_fg);
     let mut wfe36 = SMatrix::<f64, 36, 3>::zeros();
-    wfe36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w.d_fe);
+    wfe36.fixed_view_mut::<9, 3>(0, 0).copy_from(&w2.d_fe);
     let cross = wfg36 * dg + wfe36 * de;
     h += cross + cross.transpose();
     h
@@ -739,8 +811,8 @@ mod tests {
             v[i] = 1e-7 * (((i * 5 + 3) % 7) as f64 / 7.0 - 0.4);
         }
         let (h, d) = unpack(v.as_slice());
-        let kin = LocalKinematics::from_displacement_gradient(&h, &d, false);
-        let e = local_response(MaterialModel::NeoHookean, &p, &kin, false);
+        let kin = LocalKinematics::from_displacement_gradient(&h, &d);
+        let e = local_response(MaterialModel::NeoHookean, &p, &kin);
         let quad = 0.5 * v.dot(&(k0 * v));
         assert!(
             (e.energy - quad).abs() < 1e-5 * quad,
@@ -753,8 +825,8 @@ mod tests {
 
     #[test]
     fn safe_log_is_c2_at_the_switch() {
-        let a = SafeLog::at(J_SAFE * (1.0 + 1e-12));
-        let b = SafeLog::at(J_SAFE * (1.0 - 1e-12));
+        let a = SafeLog::at(J_SAFE * (1.0 + 1e-12) - 1.0);
+        let b = SafeLog::at(J_SAFE * (1.0 - 1e-12) - 1.0);
         assert!((a.value - b.value).abs() < 1e-9);
         assert!((a.d1 - b.d1).abs() < 1e-7 * a.d1);
         assert!((a.d2 - b.d2).abs() < 1e-7 * a.d2.abs());
