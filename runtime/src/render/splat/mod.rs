@@ -47,6 +47,7 @@
 //! rotation), `project` (EWA projection), `raster` (binning, sorting, shading), `tests`.
 
 pub mod bind;
+mod composite;
 mod project;
 mod raster;
 pub mod scene;

@@ -18,6 +18,9 @@ pub struct Projected {
     /// Σ₂⁻¹ as (a, b, c): `q = a du² + 2b du dw + c dw²`.
     pub conic: [f32; 3],
     pub opacity: f32,
+    /// The footprint's cut on q: the 3σ ellipse (9), or the smaller one outside which α falls
+    /// below [`MIN_ALPHA`], `2 ln(o / MIN_ALPHA)`.
+    pub cut: f32,
     pub colour: [f32; 3],
     /// View depth t of the centre, scene units.
     pub depth: f32,
@@ -140,7 +143,8 @@ fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) ->
         return None;
     }
     let mean = [v.half[0] + ft * cs[0], v.half[1] - ft * cs[1]];
-    let ext = [CUTOFF_SIGMAS * a.sqrt(), CUTOFF_SIGMAS * c.sqrt()];
+    let cut = (CUTOFF_SIGMAS * CUTOFF_SIGMAS).min(2.0 * (opacity / MIN_ALPHA).ln());
+    let ext = [(cut * a).sqrt(), (cut * c).sqrt()];
     // Pixel k has its centre at k + ½.
     let lo = |a: usize| ((mean[a] - ext[a] - 0.5).ceil().max(0.0)).min(v.size[a] as f32) as i32;
     let hi =
@@ -159,6 +163,7 @@ fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) ->
         mean,
         conic: [c / det, -b / det, a / det],
         opacity,
+        cut,
         colour: sh::colour(&cloud.sh[i], dir, cloud.sh_degree),
         depth: t,
         x0,

@@ -3,25 +3,34 @@
 
 use rayon::prelude::*;
 
-use super::{CUTOFF_SIGMAS, MAX_ALPHA, MIN_ALPHA, MIN_TRANSMITTANCE, Projected, TILE};
+#[cfg(target_arch = "x86_64")]
+use super::composite::row_avx2;
+use super::composite::{Kernel, RowSplat, TilePixels, row_scalar};
+use super::{Projected, TILE};
 use crate::render::Image;
 
-/// Tiles sorted sequentially below this many per task.
-const SORT_GRAIN: usize = 8;
-
-/// Per tile, its splats sorted front to back: the entries of tile `ty·tiles_x + tx` are
-/// `keys[offsets[t]..offsets[t + 1]]`, each `depth_bits << 32 | splat` (a positive f32's bits
-/// order as the float, so sorting the keys sorts by depth, then by splat index).
+/// Per tile, its splats front to back: the splats of tile `ty·tiles_x + tx` are
+/// `entries[offsets[t]..offsets[t + 1]]`, by view depth, ties by splat index. The visible
+/// splats are sorted once by depth (a stable radix sort of the f32 depth bits: a positive
+/// f32's bits order as the float), then listed in that order in every tile their box
+/// overlaps, so each tile's list comes out sorted.
 #[derive(Clone, Debug, Default)]
 pub struct TileLists {
     tiles_x: usize,
     tiles_y: usize,
     /// `[tiles + 1]`.
     offsets: Vec<u32>,
-    keys: Vec<u64>,
+    entries: Vec<u32>,
     /// Fill cursor per tile (scratch).
     cursor: Vec<u32>,
+    /// The visible splats as `(depth bits, splat)`, sorted by depth (scratch).
+    order: Vec<(u32, u32)>,
+    /// The radix sort's other buffer (scratch).
+    swap: Vec<(u32, u32)>,
 }
+
+/// Bits per radix-sort pass.
+const RADIX_BITS: u32 = 8;
 
 /// The tiles a projected splat overlaps, as inclusive tile ranges.
 fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
@@ -35,15 +44,20 @@ fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
 }
 
 impl TileLists {
-    /// Lists the visible splats of `projected` in the tiles of a `width × height` image and
-    /// sorts each tile's list (reusing the buffers).
+    /// Lists the visible splats of `projected` in the tiles of a `width × height` image,
+    /// front to back (reusing the buffers).
     pub fn build(&mut self, projected: &[Projected], width: usize, height: usize) {
         self.tiles_x = width.div_ceil(TILE);
         self.tiles_y = height.div_ceil(TILE);
         let tiles = self.tiles_x * self.tiles_y;
+        self.order.clear();
         self.cursor.clear();
         self.cursor.resize(tiles, 0);
-        for p in projected.iter().filter(|p| p.is_visible()) {
+        for (i, p) in projected.iter().enumerate() {
+            if !p.is_visible() {
+                continue;
+            }
+            self.order.push((p.depth.to_bits(), i as u32));
             let (tx0, tx1, ty0, ty1) = tile_range(p);
             for ty in ty0..=ty1 {
                 for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
@@ -51,6 +65,7 @@ impl TileLists {
                 }
             }
         }
+        radix_sort(&mut self.order, &mut self.swap);
         self.offsets.clear();
         self.offsets.push(0);
         let mut total = 0u32;
@@ -60,48 +75,53 @@ impl TileLists {
             total += n;
             self.offsets.push(total);
         }
-        self.keys.resize(total as usize, 0);
-        for (i, p) in projected.iter().enumerate().filter(|(_, p)| p.is_visible()) {
-            let key = (u64::from(p.depth.to_bits()) << 32) | i as u64;
-            let (tx0, tx1, ty0, ty1) = tile_range(p);
+        self.entries.resize(total as usize, 0);
+        for &(_, i) in &self.order {
+            let (tx0, tx1, ty0, ty1) = tile_range(&projected[i as usize]);
             for ty in ty0..=ty1 {
                 for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
-                    self.keys[*c as usize] = key;
+                    self.entries[*c as usize] = i;
                     *c += 1;
                 }
             }
         }
-        sort_tiles(&mut self.keys, &self.offsets, 0);
     }
 
     /// Number of (tile, splat) entries.
     pub fn entries(&self) -> usize {
-        self.keys.len()
+        self.entries.len()
     }
 
-    /// The sorted keys of tile t.
-    fn tile(&self, t: usize) -> &[u64] {
-        &self.keys[self.offsets[t] as usize..self.offsets[t + 1] as usize]
+    /// The splats of tile t, front to back.
+    fn tile(&self, t: usize) -> &[u32] {
+        &self.entries[self.offsets[t] as usize..self.offsets[t + 1] as usize]
     }
 }
 
-/// Sorts each tile's keys; `keys` holds the entries of the tiles `offsets[0]..offsets[n]`
-/// (`offsets` is a window of the full table, `base` = its first entry's global index).
-fn sort_tiles(keys: &mut [u64], offsets: &[u32], base: u32) {
-    let tiles = offsets.len().saturating_sub(1);
-    if tiles <= SORT_GRAIN {
-        for w in offsets.windows(2) {
-            keys[(w[0] - base) as usize..(w[1] - base) as usize].sort_unstable();
+/// Sorts `keys` by their first member, stably (least significant digit first, [`RADIX_BITS`]
+/// per pass, passes whose digit is the same for every key skipped); `swap` is scratch.
+fn radix_sort(keys: &mut Vec<(u32, u32)>, swap: &mut Vec<(u32, u32)>) {
+    const BUCKETS: usize = 1 << RADIX_BITS;
+    swap.resize(keys.len(), (0, 0));
+    for pass in 0..u32::BITS / RADIX_BITS {
+        let shift = pass * RADIX_BITS;
+        let digit = |k: &(u32, u32)| ((k.0 >> shift) as usize) & (BUCKETS - 1);
+        let mut start = [0usize; BUCKETS];
+        keys.iter().for_each(|k| start[digit(k)] += 1);
+        if start.contains(&keys.len()) {
+            continue;
         }
-        return;
+        let mut sum = 0;
+        for s in start.iter_mut() {
+            (*s, sum) = (sum, sum + *s);
+        }
+        for k in keys.iter() {
+            let d = digit(k);
+            swap[start[d]] = *k;
+            start[d] += 1;
+        }
+        std::mem::swap(keys, swap);
     }
-    let mid = tiles / 2;
-    let split = offsets[mid];
-    let (left, right) = keys.split_at_mut((split - base) as usize);
-    rayon::join(
-        || sort_tiles(left, &offsets[..=mid], base),
-        || sort_tiles(right, &offsets[mid..], split),
-    );
 }
 
 /// Composites every tile into `image` (resized to `width × height`), one row of tiles per
@@ -117,56 +137,111 @@ pub fn shade(
     image.width = width;
     image.height = height;
     image.rgb.resize(width * height * 3, 0.0);
+    let kernel = Kernel::detect();
     image
         .rgb
         .par_chunks_mut(width * TILE * 3)
         .enumerate()
         .for_each(|(ty, rows)| {
             for tx in 0..tiles.tiles_x {
-                shade_tile(
-                    projected,
-                    tiles.tile(ty * tiles.tiles_x + tx),
-                    tx,
-                    ty,
+                let tile = Tile {
+                    px0: tx * TILE,
+                    py0: ty * TILE,
                     width,
                     height,
-                    background,
-                    rows,
-                );
+                };
+                let mut px = TilePixels::default();
+                let splats = tiles.tile(ty * tiles.tiles_x + tx);
+                composite_tile(kernel, projected, splats, &tile, &mut px);
+                tile.write(&px, background, rows);
             }
         });
 }
 
-/// One tile: `rows` is the image's band of tile row `ty` (`[TILE or fewer][width][3]`).
-#[allow(clippy::too_many_arguments)]
-fn shade_tile(
-    projected: &[Projected],
-    keys: &[u64],
-    tx: usize,
-    ty: usize,
+/// One tile of a `width × height` image, its first pixel at (px0, py0).
+struct Tile {
+    px0: usize,
+    py0: usize,
     width: usize,
     height: usize,
-    background: [f32; 3],
-    rows: &mut [f32],
+}
+
+impl Tile {
+    /// Its size in pixels (TILE or fewer at the image's right and bottom edges).
+    fn size(&self) -> (usize, usize) {
+        (
+            TILE.min(self.width - self.px0),
+            TILE.min(self.height - self.py0),
+        )
+    }
+
+    /// `C + T·background` into `rows`, the image's band of this tile's row
+    /// (`[TILE or fewer][width][3]`).
+    fn write(&self, px: &TilePixels, background: [f32; 3], rows: &mut [f32]) {
+        let (tw, th) = self.size();
+        for ly in 0..th {
+            for lx in 0..tw {
+                let k = ly * TILE + lx;
+                let o = (ly * self.width + self.px0 + lx) * 3;
+                for c in 0..3 {
+                    rows[o + c] = px.rgb[c][k] + px.trans[k] * background[c];
+                }
+            }
+        }
+    }
+}
+
+/// Composites `splats` (front to back) into the tile's pixels with the chosen row kernel.
+fn composite_tile(
+    kernel: Kernel,
+    projected: &[Projected],
+    splats: &[u32],
+    tile: &Tile,
+    px: &mut TilePixels,
 ) {
-    let (px0, py0) = (tx * TILE, ty * TILE);
-    let (tw, th) = (TILE.min(width - px0), TILE.min(height - py0));
-    let mut trans = [1.0f32; TILE * TILE];
-    let mut rgb = [[0.0f32; 3]; TILE * TILE];
+    match kernel {
+        Kernel::Scalar => composite_with(projected, splats, tile, px, row_scalar),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
+        Kernel::Avx2 => unsafe { composite_avx2(projected, splats, tile, px) },
+    }
+}
+
+/// [`composite_with`] compiled for AVX2+FMA around [`row_avx2`] (inlined).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn composite_avx2(projected: &[Projected], splats: &[u32], tile: &Tile, px: &mut TilePixels) {
+    composite_with(projected, splats, tile, px, |px, ly, lo, hi, s| {
+        row_avx2(px, ly, lo, hi, s)
+    });
+}
+
+/// The tile loop: per splat, per row of its box in the tile, the row's chord of the ellipse
+/// (skipped when empty or when all its pixels have stopped), composited by `row`.
+#[inline(always)]
+fn composite_with(
+    projected: &[Projected],
+    splats: &[u32],
+    tile: &Tile,
+    px: &mut TilePixels,
+    mut row: impl FnMut(&mut TilePixels, usize, usize, usize, &RowSplat) -> u32,
+) {
+    let (px0, py0) = (tile.px0, tile.py0);
+    let (tw, th) = tile.size();
     // Bit lx of `done[ly]`: that pixel has stopped (T < MIN_TRANSMITTANCE); a row span whose
     // pixels have all stopped is skipped with one test (occluded splats cost almost nothing).
     let mut done = [0u32; TILE];
     let full_row = (1u32 << tw) - 1;
     let mut rows_left = th;
-    let cut = CUTOFF_SIGMAS * CUTOFF_SIGMAS;
-    for &key in keys {
-        let p = &projected[(key & 0xffff_ffff) as usize];
+    for &i in splats {
+        let p = &projected[i as usize];
         let xa = (p.x0 as usize).max(px0) - px0;
         let xb = (p.x1 as usize).min(px0 + tw - 1) - px0;
         let ya = (p.y0 as usize).max(py0) - py0;
         let yb = (p.y1 as usize).min(py0 + th - 1) - py0;
         let [a, b, c] = p.conic;
         let box_span = span_bits(xa, xb);
+        let cut = p.cut;
         let (inv_a, b_over_a) = (1.0 / a, b / a);
         let (disc_y, disc_0) = (b * b - a * c, a * cut);
         let centre_0 = p.mean[0] - 0.5 - px0 as f32;
@@ -176,7 +251,7 @@ fn shade_tile(
             }
             let dy = (py0 + ly) as f32 + 0.5 - p.mean[1];
             // The row's chord of the ellipse q ≤ cut, widened by a pixel against rounding;
-            // the exact test below decides.
+            // the exact test in `row` decides.
             let disc = disc_y * dy * dy + disc_0;
             if disc < 0.0 {
                 continue;
@@ -194,47 +269,23 @@ fn shade_tile(
             if *row_done & span == span {
                 continue;
             }
-            let (qy, by) = (c * dy * dy, 2.0 * b * dy);
-            for lx in lo..=hi {
-                let k = ly * TILE + lx;
-                let t = trans[k];
-                if t < MIN_TRANSMITTANCE {
-                    continue;
-                }
-                let dx = (px0 + lx) as f32 + 0.5 - p.mean[0];
-                let q = (a * dx + by) * dx + qy;
-                if q > cut {
-                    continue;
-                }
-                let alpha = (p.opacity * exp_neg(-0.5 * q)).min(MAX_ALPHA);
-                if alpha < MIN_ALPHA {
-                    continue;
-                }
-                let w = t * alpha;
-                for (acc, col) in rgb[k].iter_mut().zip(p.colour) {
-                    *acc += w * col;
-                }
-                let next = t * (1.0 - alpha);
-                trans[k] = next;
-                if next < MIN_TRANSMITTANCE {
-                    *row_done |= 1 << lx;
-                    if *row_done == full_row {
-                        rows_left -= 1;
-                    }
-                }
+            let s = RowSplat {
+                dx0: (px0 as f32) + 0.5 - p.mean[0],
+                a,
+                by: 2.0 * b * dy,
+                qy: c * dy * dy,
+                cut,
+                opacity: p.opacity,
+                colour: p.colour,
+            };
+            let was_full = *row_done == full_row;
+            *row_done |= row(px, ly, lo, hi, &s) & full_row;
+            if !was_full && *row_done == full_row {
+                rows_left -= 1;
             }
         }
         if rows_left == 0 {
             break;
-        }
-    }
-    for ly in 0..th {
-        for lx in 0..tw {
-            let k = ly * TILE + lx;
-            let o = (ly * width + px0 + lx) * 3;
-            for c in 0..3 {
-                rows[o + c] = rgb[k][c] + trans[k] * background[c];
-            }
         }
     }
 }
@@ -243,21 +294,4 @@ fn shade_tile(
 #[inline]
 fn span_bits(lo: usize, hi: usize) -> u32 {
     (((1u64 << (hi + 1)) - 1) as u32) & !((1u32 << lo) - 1)
-}
-
-/// `eˣ` for x in [−5, 0] (the footprint's range; any x ≤ 0 above −87) to a relative error of about 2e-7: x·log₂e is
-/// split into an integer n and f ∈ [−½, ½], 2ᶠ by its degree-6 Taylor polynomial, 2ⁿ through
-/// the exponent bits. Faster than the library `expf`, which dominates the compositing loop.
-#[inline]
-pub fn exp_neg(x: f32) -> f32 {
-    let y = x * std::f32::consts::LOG2_E;
-    // Round half away from zero for y ≤ 0 (a cast, not the library `roundf`).
-    let n = (y - 0.5) as i32 as f32;
-    let f = (y - n) * std::f32::consts::LN_2;
-    let p = 1.0
-        + f * (1.0
-            + f * (0.5
-                + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
-    let scale = f32::from_bits((((n as i32) + 127).max(0) as u32) << 23);
-    p * scale
 }

@@ -108,7 +108,8 @@ fn inverse_transpose(a: &[f32; 9]) -> Option<[f32; 9]> {
         a[0] * a[4] - a[1] * a[3],
     ];
     let det = a[0] * c[0] + a[1] * c[1] + a[2] * c[2];
-    (det.is_finite() && det != 0.0).then(|| c.map(|v| v / det))
+    let inv = 1.0 / det;
+    (det.is_finite() && det != 0.0).then(|| c.map(|v| v * inv))
 }
 
 /// `Rᵀ d` for a row-major rotation R.

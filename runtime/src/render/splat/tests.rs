@@ -251,7 +251,7 @@ fn binding_is_exact_at_rest_and_follows_a_twist() {
 fn fast_exp_matches_the_library_on_the_footprint_range() {
     let worst = (0..=10_000)
         .map(|i| -5.0 * i as f32 / 10_000.0)
-        .map(|x| ((raster::exp_neg(x) - x.exp()) / x.exp()).abs())
+        .map(|x| ((composite::exp_neg(x) - x.exp()) / x.exp()).abs())
         .fold(0.0f32, f32::max);
     assert!(worst < 1e-6, "{worst}");
 }
