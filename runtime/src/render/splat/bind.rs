@@ -19,6 +19,7 @@
 
 use rayon::prelude::*;
 
+use super::composite::Kernel;
 use super::{DeformedSplats, SplatCloud};
 use crate::error::{Error, Result};
 use crate::math::cell_grid::{CellGrid, CellLayout, bounding_box, distance_squared};
@@ -134,21 +135,53 @@ impl SplatBinding {
         let n = self.len();
         out.position.resize(n, [0.0; 3]);
         out.f.resize(n, [0.0; 9]);
+        let kernel = Kernel::detect();
         out.position
             .par_chunks_mut(CHUNK)
             .zip(out.f.par_chunks_mut(CHUNK))
             .enumerate()
             .for_each(|(c, (pos, f))| {
-                for (j, (p, fo)) in pos.iter_mut().zip(f).enumerate() {
-                    let i = c * CHUNK + j;
-                    (*p, *fo) = blend(&self.bound[i], self.rest[i], ips);
+                let first = c * CHUNK;
+                match kernel {
+                    Kernel::Scalar => self.apply_chunk(ips, first, pos, f),
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
+                    Kernel::Avx2 => unsafe { self.apply_chunk_avx2(ips, first, pos, f) },
                 }
             });
+    }
+
+    /// [`SplatBinding::apply_chunk`] compiled for AVX2+FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn apply_chunk_avx2(
+        &self,
+        ips: &[DeformedIp],
+        first: usize,
+        pos: &mut [[f32; 3]],
+        f: &mut [[f32; 9]],
+    ) {
+        self.apply_chunk(ips, first, pos, f);
+    }
+
+    /// Moves splats `first..first + pos.len()` into `pos` and `f`.
+    #[inline(always)]
+    fn apply_chunk(
+        &self,
+        ips: &[DeformedIp],
+        first: usize,
+        pos: &mut [[f32; 3]],
+        f: &mut [[f32; 9]],
+    ) {
+        for (j, (p, fo)) in pos.iter_mut().zip(f).enumerate() {
+            let i = first + j;
+            (*p, *fo) = blend(&self.bound[i], self.rest[i], ips);
+        }
     }
 }
 
 /// Centre and F of one splat from its bound IPs (see the module documentation).
-#[inline]
+#[inline(always)]
 fn blend(b: &Bound, rest: [f32; 3], ips: &[DeformedIp]) -> ([f32; 3], [f32; 9]) {
     let mut u = [0.0f32; 3];
     let mut f = [0.0f32; 9];

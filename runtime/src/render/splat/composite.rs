@@ -40,7 +40,9 @@ pub struct RowSplat {
     pub colour: [f32; 3],
 }
 
-/// Which row kernel runs: AVX2+FMA where the CPU has both, else the portable one.
+/// Which code the hot loops run (the row kernel here; projection and the per-splat
+/// deformation are the same code compiled for the instruction set): AVX2+FMA where the CPU
+/// has both, else the portable one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Kernel {
     Scalar,
@@ -49,7 +51,7 @@ pub enum Kernel {
 }
 
 impl Kernel {
-    /// The fastest kernel this CPU runs.
+    /// The fastest one this CPU runs.
     pub fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {

@@ -10,10 +10,13 @@
 //!    the 3σ ellipse's pixel box, and the view-dependent colour (SH up to degree 3) evaluated
 //!    at the view direction rotated back by the rotation of F (polar decomposition `F = R U`),
 //!    so highlights follow the object.
-//! 3. **Bin and sort** (`raster`): each splat is listed in every 16×16 tile its ellipse box
-//!    overlaps; each tile's list is sorted by view depth.
-//! 4. **Shade** (`raster`): per tile (in parallel, rayon, whatever pool the caller runs in),
-//!    front-to-back alpha compositing with early termination.
+//! 3. **Sort and bin** (`raster`): the visible splats are sorted once by view depth (a stable
+//!    radix sort), then listed in that order in every 16×16 tile their ellipse box overlaps,
+//!    so each tile's list is front to back.
+//! 4. **Shade** (`raster`, `composite`): per tile (in parallel, rayon, whatever pool the
+//!    caller runs in), front-to-back alpha compositing with early termination, one splat's
+//!    row chord at a time: with AVX2+FMA (run-time detection) 8 pixels per instruction,
+//!    else a portable scalar loop (the same pixels up to f32 rounding).
 //!
 //! # Conventions (the same in `tests/scripts/splat_reference.py`)
 //! - **Camera**: [`Camera`]'s OpenGL convention. Camera space `v = Rᵀ(p − o)`, view depth
@@ -27,8 +30,9 @@
 //!   into an ellipse over the whole image); the 0.3 px²
 //!   dilation is added to the diagonal, the opacity is not rescaled.
 //! - **Footprint**: a splat covers the pixels inside its 3σ ellipse, `dᵀΣ₂⁻¹d ≤ 9` with d the
-//!   pixel centre minus the projected centre; its box is `±3√Σ₂_aa` per axis, so the result
-//!   does not depend on the tiling.
+//!   pixel centre minus the projected centre; its box is `±√(cut·Σ₂_aa)` per axis with
+//!   `cut = min(9, 2 ln(o / MIN_ALPHA))` (outside that smaller ellipse α < [`MIN_ALPHA`]
+//!   anyway), so the result does not depend on the tiling.
 //! - **Tiles**: [`TILE`]×[`TILE`] pixels. **Sort key**: view depth t of the centre (f32), ties
 //!   by splat index.
 //! - **Alpha**: `α = min(0.99, o·exp(−½ dᵀΣ₂⁻¹d))` with `o = sigmoid(opacity)`; a splat with
@@ -44,7 +48,8 @@
 //!
 //! Files: `bind` (binding and per-frame deformation), `scene` (a captured scene: the selected
 //! body bound and moved, the static background passed through in the same cloud), `sh` (spherical harmonics, polar
-//! rotation), `project` (EWA projection), `raster` (binning, sorting, shading), `tests`.
+//! rotation), `project` (EWA projection), `raster` (sorting, binning, the tile loop),
+//! `composite` (the row kernels), `tests`.
 
 pub mod bind;
 mod composite;

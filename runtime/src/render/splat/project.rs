@@ -3,6 +3,7 @@
 
 use rayon::prelude::*;
 
+use super::composite::Kernel;
 use super::sh;
 use super::{CUTOFF_SIGMAS, DILATION, DeformedSplats, MIN_ALPHA, NEAR, SplatCloud};
 use crate::render::camera::Camera;
@@ -68,7 +69,8 @@ impl View {
     }
 }
 
-/// Projects every splat into `out` (resized to the cloud's length), in parallel.
+/// Projects every splat into `out` (resized to the cloud's length), in parallel; on a CPU with
+/// AVX2+FMA the same code is compiled for it (rounding and the like inline, no library calls).
 pub fn project_all(
     cloud: &SplatCloud,
     deformed: &DeformedSplats,
@@ -76,18 +78,47 @@ pub fn project_all(
     out: &mut Vec<Projected>,
 ) {
     let view = View::new(cam);
+    let kernel = Kernel::detect();
     out.resize(cloud.len(), Projected::default());
     out.par_chunks_mut(CHUNK)
         .enumerate()
-        .for_each(|(c, chunk)| {
-            for (j, o) in chunk.iter_mut().enumerate() {
-                let i = c * CHUNK + j;
-                *o = project(cloud, deformed, i, &view).unwrap_or_else(Projected::culled);
-            }
+        .for_each(|(c, chunk)| match kernel {
+            Kernel::Scalar => project_chunk(cloud, deformed, c * CHUNK, &view, chunk),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
+            Kernel::Avx2 => unsafe { project_chunk_avx2(cloud, deformed, c * CHUNK, &view, chunk) },
         });
 }
 
+/// [`project_chunk`] compiled for AVX2+FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn project_chunk_avx2(
+    cloud: &SplatCloud,
+    deformed: &DeformedSplats,
+    first: usize,
+    view: &View,
+    out: &mut [Projected],
+) {
+    project_chunk(cloud, deformed, first, view, out);
+}
+
+/// Splats `first..first + out.len()` into `out`.
+#[inline(always)]
+fn project_chunk(
+    cloud: &SplatCloud,
+    deformed: &DeformedSplats,
+    first: usize,
+    view: &View,
+    out: &mut [Projected],
+) {
+    for (j, o) in out.iter_mut().enumerate() {
+        *o = project(cloud, deformed, first + j, view).unwrap_or_else(Projected::culled);
+    }
+}
+
 /// `F Σ Fᵀ` for Σ as (xx, yy, zz, xy, xz, yz), F row-major; the result as a full 3×3.
+#[inline(always)]
 fn push_forward(f: &[f32; 9], s: &[f32; 6]) -> [[f32; 3]; 3] {
     let m = [[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]];
     let fs: [[f32; 3]; 3] = std::array::from_fn(|i| {
@@ -101,6 +132,7 @@ pub const FRUSTUM_CLAMP: f32 = 1.3;
 
 /// Splat i on screen, `None` when culled (behind the near plane, degenerate, invisible, or
 /// with an inverted F when its colour needs the rotation).
+#[inline(always)]
 fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) -> Option<Projected> {
     let opacity = cloud.opacity[i];
     if opacity < MIN_ALPHA {

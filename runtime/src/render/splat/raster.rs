@@ -27,21 +27,21 @@ pub struct TileLists {
     order: Vec<(u32, u32)>,
     /// The radix sort's other buffer (scratch).
     swap: Vec<(u32, u32)>,
+    /// Per splat, its inclusive tile ranges `[tx0, tx1, ty0, ty1]` when visible (scratch: the
+    /// fill pass reads them in depth order, from a small table rather than the projections).
+    ranges: Vec<[u16; 4]>,
 }
 
 /// Bits per radix-sort pass.
 const RADIX_BITS: u32 = 8;
 
-/// The tiles a projected splat overlaps, as inclusive tile ranges.
-fn tile_range(p: &Projected) -> (usize, usize, usize, usize) {
-    let t = TILE as i32;
-    (
-        (p.x0 / t) as usize,
-        (p.x1 / t) as usize,
-        (p.y0 / t) as usize,
-        (p.y1 / t) as usize,
-    )
+/// The tiles a projected splat overlaps, as inclusive tile ranges `[tx0, tx1, ty0, ty1]`.
+fn tile_range(p: &Projected) -> [u16; 4] {
+    [p.x0, p.x1, p.y0, p.y1].map(|v| (v / TILE as i32) as u16)
 }
+
+/// The image's tiles at most, so that a tile index fits [`TileLists::ranges`].
+const MAX_TILES_PER_AXIS: usize = u16::MAX as usize;
 
 impl TileLists {
     /// Lists the visible splats of `projected` in the tiles of a `width × height` image,
@@ -49,8 +49,10 @@ impl TileLists {
     pub fn build(&mut self, projected: &[Projected], width: usize, height: usize) {
         self.tiles_x = width.div_ceil(TILE);
         self.tiles_y = height.div_ceil(TILE);
+        assert!(self.tiles_x.max(self.tiles_y) <= MAX_TILES_PER_AXIS);
         let tiles = self.tiles_x * self.tiles_y;
         self.order.clear();
+        self.ranges.resize(projected.len(), [0; 4]);
         self.cursor.clear();
         self.cursor.resize(tiles, 0);
         for (i, p) in projected.iter().enumerate() {
@@ -58,7 +60,8 @@ impl TileLists {
                 continue;
             }
             self.order.push((p.depth.to_bits(), i as u32));
-            let (tx0, tx1, ty0, ty1) = tile_range(p);
+            self.ranges[i] = tile_range(p);
+            let [tx0, tx1, ty0, ty1] = self.ranges[i].map(usize::from);
             for ty in ty0..=ty1 {
                 for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
                     *c += 1;
@@ -77,7 +80,7 @@ impl TileLists {
         }
         self.entries.resize(total as usize, 0);
         for &(_, i) in &self.order {
-            let (tx0, tx1, ty0, ty1) = tile_range(&projected[i as usize]);
+            let [tx0, tx1, ty0, ty1] = self.ranges[i as usize].map(usize::from);
             for ty in ty0..=ty1 {
                 for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
                     self.entries[*c as usize] = i;
@@ -233,7 +236,11 @@ fn composite_with(
     let mut done = [0u32; TILE];
     let full_row = (1u32 << tw) - 1;
     let mut rows_left = th;
-    for &i in splats {
+    for (k, &i) in splats.iter().enumerate() {
+        // The projections are read in depth order, i.e. at random: fetch ahead.
+        if let Some(&ahead) = splats.get(k + PREFETCH_AHEAD) {
+            prefetch(&projected[ahead as usize]);
+        }
         let p = &projected[i as usize];
         let xa = (p.x0 as usize).max(px0) - px0;
         let xb = (p.x1 as usize).min(px0 + tw - 1) - px0;
@@ -288,6 +295,26 @@ fn composite_with(
             break;
         }
     }
+}
+
+/// Tile entries fetched ahead of the one composited.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Asks the CPU to bring `p`'s cache lines in (a hint; nothing where no instruction is known).
+#[inline(always)]
+fn prefetch(p: &Projected) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let first = (p as *const Projected).cast::<i8>();
+        // SAFETY: a prefetch is a hint that never faults; both addresses lie inside `*p`.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(first);
+            _mm_prefetch::<_MM_HINT_T0>(first.add(size_of::<Projected>() - 1));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// Bits lo..=hi set (hi < 32).

@@ -27,6 +27,7 @@ const POLAR_ITERATIONS: usize = 8;
 const POLAR_TOLERANCE: f32 = 1e-5;
 
 /// The SH basis `Y_k(d)` for k < (degree + 1)² at the unit direction d; higher entries 0.
+#[inline(always)]
 pub fn basis(d: [f32; 3], degree: usize) -> [f32; SH_COEFFS] {
     let [x, y, z] = d;
     let mut b = [0.0; SH_COEFFS];
@@ -57,6 +58,7 @@ pub fn basis(d: [f32; 3], degree: usize) -> [f32; SH_COEFFS] {
 }
 
 /// The colour `max(0, 0.5 + Σ_k sh[k] Y_k(d))` per channel, d a unit direction.
+#[inline(always)]
 pub fn colour(sh: &[[f32; 3]; SH_COEFFS], d: [f32; 3], degree: usize) -> [f32; 3] {
     let b = basis(d, degree);
     let n = (degree + 1) * (degree + 1);
@@ -72,6 +74,7 @@ pub fn colour(sh: &[[f32; 3]; SH_COEFFS], d: [f32; 3], degree: usize) -> [f32; 3
 /// The rotation R of the polar decomposition `F = R U` (F row-major, `det F > 0`), by Newton's
 /// iteration `X ← ½(X + X⁻ᵀ)` (quadratic convergence; a few steps for the stretches of elastic
 /// objects); `None` when F is singular or the iteration meets a non-finite value.
+#[inline(always)]
 pub fn polar_rotation(f: &[f32; 9]) -> Option<[f32; 9]> {
     let mut x = *f;
     for _ in 0..POLAR_ITERATIONS {
@@ -94,6 +97,7 @@ pub fn polar_rotation(f: &[f32; 9]) -> Option<[f32; 9]> {
 }
 
 /// `A⁻ᵀ` of a row-major 3×3, `None` when singular.
+#[inline(always)]
 fn inverse_transpose(a: &[f32; 9]) -> Option<[f32; 9]> {
     // Cofactor matrix C: A⁻ᵀ = C / det.
     let c = [
@@ -113,6 +117,7 @@ fn inverse_transpose(a: &[f32; 9]) -> Option<[f32; 9]> {
 }
 
 /// `Rᵀ d` for a row-major rotation R.
+#[inline(always)]
 pub fn rotate_back(r: &[f32; 9], d: [f32; 3]) -> [f32; 3] {
     std::array::from_fn(|j| r[j] * d[0] + r[3 + j] * d[1] + r[6 + j] * d[2])
 }

@@ -255,3 +255,58 @@ fn fast_exp_matches_the_library_on_the_footprint_range() {
         .fold(0.0f32, f32::max);
     assert!(worst < 1e-6, "{worst}");
 }
+
+/// The AVX2 row kernel composites the same pixels as the portable one (where the CPU has it):
+/// random splats over random partly stopped rows, every pixel and the stopped bits compared.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn the_avx2_row_kernel_matches_the_scalar_one() {
+    use composite::{Kernel, RowSplat, TilePixels, row_avx2, row_scalar};
+    if Kernel::detect() != Kernel::Avx2 {
+        return;
+    }
+    let mut rng = SplitMix64::new(11);
+    let mut u = |lo: f64, hi: f64| (lo + (hi - lo) * rng.uniform()) as f32;
+    let mut px = TilePixels::default();
+    let (mut blended, mut worst) = (0usize, 0.0f32);
+    for case in 0..2000 {
+        if case % 50 == 0 {
+            px = TilePixels::default();
+        }
+        let s = RowSplat {
+            dx0: u(-16.0, 1.0),
+            a: u(0.02, 1.5),
+            by: u(-2.0, 2.0),
+            qy: u(0.0, 6.0),
+            cut: 9.0,
+            opacity: u(0.0, 1.0),
+            colour: [u(0.0, 1.0), u(0.0, 1.0), u(0.0, 1.0)],
+        };
+        let (lo, hi) = {
+            let (a, b) = (u(0.0, 15.99) as usize, u(0.0, 15.99) as usize);
+            (a.min(b), a.max(b))
+        };
+        let ly = u(0.0, 15.99) as usize;
+        let before = px.trans;
+        let mut scalar = px.clone();
+        let bits_scalar = row_scalar(&mut scalar, ly, lo, hi, &s);
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        let bits_avx2 = unsafe { row_avx2(&mut px, ly, lo, hi, &s) };
+        let span = (lo..=hi).fold(0u32, |m, lx| m | 1 << lx);
+        assert_eq!(bits_scalar, bits_avx2 & span, "case {case}");
+        for k in 0..TILE * TILE {
+            let pairs = [(scalar.trans[k], px.trans[k])]
+                .into_iter()
+                .chain((0..3).map(|c| (scalar.rgb[c][k], px.rgb[c][k])));
+            for (a, b) in pairs {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        blended += (0..TILE * TILE)
+            .filter(|&k| scalar.trans[k] < before[k])
+            .count();
+        px = scalar;
+    }
+    assert!(worst < 1e-5, "{worst}");
+    assert!(blended > 0);
+}
