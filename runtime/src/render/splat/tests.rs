@@ -292,7 +292,7 @@ fn the_avx2_row_kernel_matches_the_scalar_one() {
         let bits_scalar = row_scalar(&mut scalar, ly, lo, hi, &s);
         // SAFETY: the CPU has AVX2 and FMA (checked above).
         let bits_avx2 = unsafe { row_avx2(&mut px, ly, lo, hi, &s) };
-        let span = (lo..=hi).fold(0u32, |m, lx| m | 1 << lx);
+        let span = (lo..=hi).fold(0u32, |m, lx| m | (1 << lx));
         assert_eq!(bits_scalar, bits_avx2 & span, "case {case}");
         for k in 0..TILE * TILE {
             let pairs = [(scalar.trans[k], px.trans[k])]
