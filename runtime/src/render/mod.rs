@@ -16,9 +16,10 @@
 //!
 //! # Speed without changing the image
 //! After an unexplained sample the renderer asks the map for an empty run
-//! ([`RestMap::empty_run`]; the warp answers from its deformed-space occupancy blocks) and
-//! steps over the lattice samples inside it, which the map would have left unexplained anyway:
-//! the image is the same as marching every sample (tested). Rays are traced in [`TILE`]²
+//! ([`RestMap::empty_run`]; the warp answers from its deformed-space occupancy blocks, cell
+//! lists and IP balls) and steps over the lattice samples inside it, which the map would have
+//! left unexplained anyway: the image is the same as marching every sample (tested). A probe
+//! that finds no run is not repeated at the next sample. Rays are traced in [`TILE`]²
 //! pixel tiles, one parallel task each, and a grid answers σ and c from one trilinear stencil
 //! ([`RadianceField::density_then_rgb`]).
 //!
@@ -279,7 +280,8 @@ fn march(
         let first = (t0 / opts.step - 0.5).ceil().max(0.0) as u64;
         let last = (t1 / opts.step - 0.5).floor();
         let mut i = first;
-        // Only after an unexplained sample can an empty run begin.
+        // Only after an unexplained sample can an empty run begin; after a probe that found
+        // none, the next unexplained sample is followed by a lookup, not another probe.
         let mut probe = true;
         loop {
             let t = (i as f64 + 0.5) * opts.step;
@@ -288,6 +290,7 @@ fn march(
             }
             let x = o + t * d;
             let run = if probe { map.empty_run(&x, &d) } else { 0.0 };
+            let failed = probe && run <= 0.0;
             if run > 0.0 {
                 // The first lattice sample at or beyond t + run.
                 let next = ((t + run) / opts.step - 0.5)
@@ -302,7 +305,7 @@ fn march(
             stats.samples += 1;
             let rest = map.to_rest(&x);
             let also = map.background_at(&x);
-            probe = rest.is_none() && also.is_none();
+            probe = rest.is_none() && also.is_none() && !failed;
             let Some((sigma, c)) = sample(field, rest, also) else {
                 continue;
             };

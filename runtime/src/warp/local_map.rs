@@ -54,13 +54,62 @@ impl WarpIp {
         std::array::from_fn(|c| (0..3).map(|j| self.f_inv[3 * c + j] as f64 * d[j]).sum())
     }
 
+    /// F and the symmetrised ∇F widened to f64 once per solve (each Newton step reads them).
+    #[inline]
+    fn expansion(&self) -> Expansion {
+        Expansion {
+            f: self.f.map(f64::from),
+            grad_f: self.grad_f.map(f64::from),
+        }
+    }
+
+    /// `g(q) = F q + ½ (∇F·q) q − d` and its Jacobian `J[c][m]` (see the module docs).
+    #[cfg(test)]
+    pub(super) fn residual_and_jacobian(
+        &self,
+        q: [f64; 3],
+        d: [f64; 3],
+    ) -> ([f64; 3], [[f64; 3]; 3]) {
+        let e = self.expansion();
+        let sq = e.grad_f_times(q);
+        (e.residual(q, d, &sq), e.jacobian(&sq))
+    }
+
+    /// Newton from the linear solution; `None` when it does not converge (see the fallback).
+    /// The Jacobian is formed only for the steps taken.
+    pub(super) fn quadratic(&self, d: [f64; 3], tol: f64, iterations: usize) -> Option<[f64; 3]> {
+        let e = self.expansion();
+        let mut q = self.linear(d);
+        for _ in 0..=iterations {
+            let sq = e.grad_f_times(q);
+            let g = e.residual(q, d, &sq);
+            if norm(g) <= tol {
+                return Some(q);
+            }
+            let step = solve3(&e.jacobian(&sq), g)?;
+            (0..3).for_each(|c| q[c] -= step[c]);
+            if !q.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+        }
+        None
+    }
+}
+
+/// An IP's `F` (`3c + j`) and symmetrised `∇F` (`9c + 3j + l`) in f64, for a Newton solve.
+struct Expansion {
+    f: [f64; 9],
+    grad_f: [f64; 27],
+}
+
+impl Expansion {
     /// `(∇F·q)[c][j] = Σ_l ∇F[c][j][l] q_l` (symmetrised ∇F), shared by g and J.
     #[inline]
     fn grad_f_times(&self, q: [f64; 3]) -> [[f64; 3]; 3] {
         std::array::from_fn(|c| {
             std::array::from_fn(|j| {
                 let s = &self.grad_f[9 * c + 3 * j..9 * c + 3 * j + 3];
-                (0..3).map(|l| s[l] as f64 * q[l]).sum()
+                (0..3).map(|l| s[l] * q[l]).sum()
             })
         })
     }
@@ -71,7 +120,7 @@ impl WarpIp {
         std::array::from_fn(|c| {
             let mut gc = -d[c];
             for j in 0..3 {
-                gc += (self.f[3 * c + j] as f64 + 0.5 * sq[c][j]) * q[j];
+                gc += (self.f[3 * c + j] + 0.5 * sq[c][j]) * q[j];
             }
             gc
         })
@@ -80,37 +129,7 @@ impl WarpIp {
     /// `J[c][m] = F[c][m] + (∇F·q)[c][m]` from `sq = ∇F·q`.
     #[inline]
     fn jacobian(&self, sq: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-        std::array::from_fn(|c| std::array::from_fn(|j| self.f[3 * c + j] as f64 + sq[c][j]))
-    }
-
-    /// `g(q) = F q + ½ (∇F·q) q − d` and its Jacobian `J[c][m]` (see the module docs).
-    #[cfg(test)]
-    pub(super) fn residual_and_jacobian(
-        &self,
-        q: [f64; 3],
-        d: [f64; 3],
-    ) -> ([f64; 3], [[f64; 3]; 3]) {
-        let sq = self.grad_f_times(q);
-        (self.residual(q, d, &sq), self.jacobian(&sq))
-    }
-
-    /// Newton from the linear solution; `None` when it does not converge (see the fallback).
-    /// The Jacobian is formed only for the steps taken.
-    pub(super) fn quadratic(&self, d: [f64; 3], tol: f64, iterations: usize) -> Option<[f64; 3]> {
-        let mut q = self.linear(d);
-        for _ in 0..=iterations {
-            let sq = self.grad_f_times(q);
-            let g = self.residual(q, d, &sq);
-            if norm(g) <= tol {
-                return Some(q);
-            }
-            let step = solve3(&self.jacobian(&sq), g)?;
-            (0..3).for_each(|c| q[c] -= step[c]);
-            if !q.iter().all(|v| v.is_finite()) {
-                return None;
-            }
-        }
-        None
+        std::array::from_fn(|c| std::array::from_fn(|j| self.f[3 * c + j] + sq[c][j]))
     }
 }
 

@@ -9,8 +9,9 @@
 //!    rebuilt per frame (in parallel over z-slabs); each cell lists the IPs that can explain
 //!    its samples, sorted by a lower bound on their distance from the cell, so that a query
 //!    stops reading once no later IP can be nearer (exact: the selection equals a full scan);
-//!    and coarse occupancy blocks from which [`Warp::empty_run`] tells a ray how far it may
-//!    skip. [`Warp::timings`] reports the build's stages.
+//!    and coarse occupancy blocks; [`Warp::empty_run`] tells a ray how far it may skip
+//!    (empty blocks, empty cells, and up to its first entry into an IP's ball).
+//!    [`Warp::timings`] reports the build's stages.
 //! 3. [`Warp::warp`]: for a deformed sample `x`, the (up to) [`WarpOptions::neighbours`] IPs
 //!    nearest to `x` **in deformed space**, among those within their radius `r_k`, each give a rest point
 //!    `X_k + q_k` by solving their local map for `q_k`; the accepted ones are blended with
@@ -295,8 +296,9 @@ impl Warp {
     }
 
     /// A distance s ≥ 0 such that every point `x + u·d`, `0 ≤ u < s`, is empty (`d` a unit
-    /// vector): the run of empty occupancy blocks (module `search`) from x's block on, 0 when
-    /// x's block holds candidates, infinite when the run leaves the grid.
+    /// vector): the run (module `search`) through empty occupancy blocks and cells and up to
+    /// the ray's first entry into an IP's ball; 0 when x is inside a ball (or outside the
+    /// grid), infinite when the run leaves the grid.
     pub fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
         self.hash.empty_run([x.x, x.y, x.z], [d.x, d.y, d.z])
     }

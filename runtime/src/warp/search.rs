@@ -14,9 +14,13 @@
 //! exactly that of a scan of the whole list, and a query reads about half of it (13.6 of 30.4
 //! entries in the `warp_throughput` study).
 //!
-//! # Occupancy
+//! # Occupancy and empty runs
 //! Blocks of [`BLOCK_CELLS`]³ cells, aligned with the grid: a block is empty when every cell
-//! in it has an empty list, so every sample in it is empty (no IP explains it).
+//! in it has an empty list, so every sample in it is empty (no IP explains it). An empty run
+//! ([`SpatialHash::empty_run`]) crosses empty blocks and empty cells whole and, in a cell with
+//! candidates, runs to the first entry of the ray into one of the listed balls: a sample
+//! outside every ball of its cell's list is outside every ball, so none of its IPs is
+//! selected and the warp leaves it unexplained.
 //!
 //! [`CellGrid::from_balls`]: crate::math::cell_grid::CellGrid::from_balls
 
@@ -35,6 +39,8 @@ const CELLS_PER_RADIUS: f64 = 2.0;
 pub(super) const BLOCK_CELLS: usize = 4;
 /// Margin of the distance bounds, in cell edges (see the module documentation).
 const BOUND_MARGIN: f64 = 1e-4;
+/// Most steps of one empty-run walk (blocks or cells crossed).
+const MAX_RUN_STEPS: usize = 64;
 /// Grid z-layers per parallel build task.
 const LAYERS_PER_TASK: usize = 2;
 
@@ -211,51 +217,72 @@ impl SpatialHash {
     }
 
     /// A distance s ≥ 0 along the unit direction `d` from `p` such that no IP explains any
-    /// point `p + u·d`, `0 ≤ u < s`: the run of empty occupancy blocks from p's block on (0
-    /// when p's block is occupied or p is outside the grid; infinite when the run leaves the
-    /// grid).
+    /// point `p + u·d`, `0 ≤ u < s` (0 when p is outside the grid; infinite when the run
+    /// leaves the grid). The walk crosses empty occupancy blocks and cells with empty lists
+    /// whole, and in a cell with candidates goes on to where the ray first enters one of
+    /// their balls ([`ray_entry`]) or leaves the cell; at most [`MAX_RUN_STEPS`] steps.
     pub(super) fn empty_run(&self, p: [f64; 3], d: [f64; 3]) -> f64 {
         let cell = self.layout.cell();
         let margin = 1e-6 * cell;
-        let edge = BLOCK_CELLS as f64 * cell;
-        let origin = self.layout.origin();
+        let block_edge = BLOCK_CELLS as f64 * cell;
         let (mut s, mut safe) = (0.0, 0.0);
-        loop {
+        for _ in 0..MAX_RUN_STEPS {
             let y: [f64; 3] = std::array::from_fn(|a| p[a] + s * d[a]);
-            let Some(b) = self.block_of(y) else {
+            let Some(c) = self.cell_of(y) else {
                 // Outside the (convex) grid: beyond the start nothing is explained.
                 return if s == 0.0 { 0.0 } else { f64::INFINITY };
             };
-            if self.occupied[(b[2] * self.block_dims[1] + b[1]) * self.block_dims[0] + b[0]] {
+            let b = c.map(|v| v / BLOCK_CELLS);
+            let (lo, edge, entry) =
+                if !self.occupied[(b[2] * self.block_dims[1] + b[1]) * self.block_dims[0] + b[0]] {
+                    (b.map(|v| v * BLOCK_CELLS), block_edge, f64::INFINITY)
+                } else {
+                    let list = self.list(self.layout.flat(c));
+                    (c, cell, ray_entry(y, d, list, BOUND_MARGIN * cell))
+                };
+            if entry <= 0.0 {
                 return safe;
             }
-            let exit = (0..3)
-                .filter(|&a| d[a] != 0.0)
-                .map(|a| {
-                    let lo = origin[a] + b[a] as f64 * edge;
-                    let face = if d[a] > 0.0 { lo + edge } else { lo };
-                    (face - y[a]) / d[a]
-                })
-                .fold(f64::INFINITY, f64::min)
-                .max(0.0);
+            let exit = self.exit_distance(y, d, lo, edge);
+            if entry < exit {
+                // The ray enters a ball inside this cell: every point before is outside all.
+                return (s + entry).max(safe);
+            }
             safe = (s + exit - margin).max(safe);
             s += exit + margin;
         }
+        safe
     }
 
-    /// Block coordinates of p (through its cell, as [`CellLayout::flat_of`] finds it).
+    /// Distance from `y` along `d` to the far faces of the box of edge `edge` whose lowest
+    /// cell is `lo` (cell coordinates), ≥ 0.
     #[inline]
-    fn block_of(&self, p: [f64; 3]) -> Option<[usize; 3]> {
+    fn exit_distance(&self, y: [f64; 3], d: [f64; 3], lo: [usize; 3], edge: f64) -> f64 {
+        let (origin, cell) = (self.layout.origin(), self.layout.cell());
+        (0..3)
+            .filter(|&a| d[a] != 0.0)
+            .map(|a| {
+                let low = origin[a] + lo[a] as f64 * cell;
+                let face = if d[a] > 0.0 { low + edge } else { low };
+                (face - y[a]) / d[a]
+            })
+            .fold(f64::INFINITY, f64::min)
+            .max(0.0)
+    }
+
+    /// Cell coordinates of p (as [`CellLayout::flat_of`] finds its cell), `None` outside.
+    #[inline]
+    fn cell_of(&self, p: [f64; 3]) -> Option<[usize; 3]> {
         let (origin, cell, dims) = (self.layout.origin(), self.layout.cell(), self.layout.dims());
-        let mut b = [0; 3];
+        let mut c = [0; 3];
         for a in 0..3 {
             let u = (p[a] - origin[a]) / cell;
             if !(u >= 0.0 && u < dims[a] as f64) {
                 return None;
             }
-            b[a] = u as usize / BLOCK_CELLS;
+            c[a] = u as usize;
         }
-        Some(b)
+        Some(c)
     }
 }
 
@@ -268,9 +295,10 @@ struct ListBuilder<'a> {
 }
 
 impl ListBuilder<'_> {
-    /// Calls `visit(local cell, k)` for every cell of layers `zs` that IP k's ball reaches
-    /// (strictly: distance² from the centre to the cell's box below r²), IPs ascending.
-    fn cover(&self, zs: &std::ops::Range<usize>, mut visit: impl FnMut(usize, u32)) {
+    /// Calls `visit(local cell, [x, y, z], k)` for every cell of layers `zs` that IP k's ball
+    /// reaches (strictly: distance² from the centre to the cell's box below r²), IPs
+    /// ascending; `[x, y, z]` are the cell's global coordinates.
+    fn cover(&self, zs: &std::ops::Range<usize>, mut visit: impl FnMut(usize, [usize; 3], u32)) {
         let [nx, ny, _] = self.layout.dims();
         let (origin, size) = (self.layout.origin(), self.layout.cell());
         let gap2 = |a: usize, p: f64, i: usize| {
@@ -296,7 +324,7 @@ impl ListBuilder<'_> {
                     let row = ((z - zs.start) * ny + y) * nx;
                     for x in b[0][0]..=b[0][1] {
                         if gap2(0, p[0], x) + gyz < r2 {
-                            visit(row + x, k as u32);
+                            visit(row + x, [x, y, z], k as u32);
                         }
                     }
                 }
@@ -308,7 +336,7 @@ impl ListBuilder<'_> {
     fn count(&self, zs: &std::ops::Range<usize>) -> Vec<u32> {
         let [nx, ny, _] = self.layout.dims();
         let mut count = vec![0u32; nx * ny * zs.len()];
-        self.cover(zs, |c, _| count[c] += 1);
+        self.cover(zs, |c, _, _| count[c] += 1);
         count
     }
 
@@ -321,14 +349,14 @@ impl ListBuilder<'_> {
             .iter()
             .map(|&s| s - base)
             .collect();
-        self.cover(zs, |c, k| {
-            let cell = [c % nx, (c / nx) % ny, zs.start + c / (nx * ny)];
+        self.cover(zs, |c, cell, k| {
             out[next[c] as usize] = self.candidate(cell, k);
             next[c] += 1;
         });
         for c in 0..nx * ny * zs.len() {
             let list = &mut out[(start[c] - base) as usize..(start[c + 1] - base) as usize];
-            list.sort_unstable_by(|a, b| a.bound.total_cmp(&b.bound));
+            // Bounds are ≥ 0, so their bit patterns order as the values do.
+            list.sort_unstable_by_key(|a| a.bound.to_bits());
         }
     }
 
@@ -370,6 +398,29 @@ fn occupancy(layout: &CellLayout, start: &[u32]) -> ([usize; 3], Vec<bool>) {
         }
     }
     (block_dims, occupied)
+}
+
+/// How far the ray `y + u·d` (unit d) runs before it enters the ball of an IP of `list`: 0
+/// when y is inside one, infinite when it meets none. The balls are grown by `margin` plus
+/// a relative 1e-5, far above the f32 rounding of the scan's test `|x − x_j|² < r_j²`, so
+/// that no point before the entry is ever selected (even on a ray that grazes a ball).
+fn ray_entry(y: [f64; 3], d: [f64; 3], list: &[Candidate], margin: f64) -> f64 {
+    let mut first = f64::INFINITY;
+    for cand in list {
+        let e: [f64; 3] = std::array::from_fn(|a| y[a] - cand.position[a] as f64);
+        let r = (cand.radius2 as f64).sqrt() * (1.0 + 1e-5) + margin;
+        let c = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] - r * r;
+        if c <= 0.0 {
+            return 0.0;
+        }
+        let b = e[0] * d[0] + e[1] * d[1] + e[2] * d[2];
+        let disc = b * b - c;
+        if b < 0.0 && disc >= 0.0 {
+            // The nearer root of u² + 2bu + c, in the form without cancellation.
+            first = first.min(c / (-b + disc.sqrt()));
+        }
+    }
+    first
 }
 
 /// Inserts `item` into the first `found` entries of `out`, sorted by (distance, index),

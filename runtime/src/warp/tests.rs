@@ -332,3 +332,50 @@ fn empty_runs_cover_only_unexplained_points() {
     }
     assert!(skipped > 0.0, "no empty space was skipped");
 }
+
+#[test]
+fn empty_runs_reach_the_first_ball_entry_and_no_explained_point() {
+    let h = 0.08;
+    let ips = deformed_ips(&ball_lattice(h), &twist(1.0));
+    let warp = Warp::new(&ips, h, WarpOptions::default()).unwrap();
+    let b = warp.bounds();
+    let cell = 0.5 * warp.search_radius();
+    let step = 0.01 * h;
+    let mut hits = 0;
+    for i in 0..200 {
+        let t = i as f64;
+        let o = Point3::new(
+            0.8 * (t * 0.618_034).fract() - 0.4,
+            0.8 * (t * 0.414_214).fract() - 0.4,
+            b.min.z,
+        );
+        let d = Vector3::new(0.3 * (t * 0.732_051).fract() - 0.15, 0.1, 1.0).normalize();
+        // The first entry of the ray into any IP's ball, by brute force.
+        let entry = (0..ips.len())
+            .filter_map(|k| {
+                let e = o.coords - Vector3::from(warp.hash.position[k].map(f64::from));
+                let r = warp.hash.radius[k];
+                let (bb, c) = (e.dot(&d), e.norm_squared() - r * r);
+                let disc = bb * bb - c;
+                (disc >= 0.0 && -bb + disc.sqrt() > 0.0).then(|| (-bb - disc.sqrt()).max(0.0))
+            })
+            .fold(f64::INFINITY, f64::min);
+        let Some(first) = (0..(4.0 / step) as usize)
+            .map(|s| s as f64 * step)
+            .find(|&u| warp.warp(&(o + u * d)).is_some())
+        else {
+            continue;
+        };
+        let run = warp.empty_run(&o, &d);
+        assert!(
+            run <= first,
+            "ray {i}: run {run} passes an explained point at {first}"
+        );
+        assert!(
+            run >= entry - 1e-3 * cell,
+            "ray {i}: run {run} stops short of the first ball entry {entry}"
+        );
+        hits += 1;
+    }
+    assert!(hits > 100, "{hits} rays met the ball");
+}

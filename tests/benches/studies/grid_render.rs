@@ -50,7 +50,8 @@ fn frames(model: &ReducedModel) -> Vec<State> {
     }
 }
 
-/// Seconds per stage summed over one pass of the trajectory.
+/// Seconds per stage summed over one pass of the trajectory: wall clock, and CPU time of the
+/// whole process (all threads; what the stage would cost on idle cores).
 #[derive(Default)]
 struct Pass {
     deform: f64,
@@ -58,8 +59,26 @@ struct Pass {
     /// Part of `warp`.
     occupancy: f64,
     render: f64,
+    cpu_deform: f64,
+    cpu_warp: f64,
+    cpu_render: f64,
     samples: usize,
     explained: usize,
+}
+
+/// User plus system CPU seconds of this process so far, all threads (`/proc/self/stat`,
+/// clock ticks of 1/100 s).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let ticks: f64 = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse::<f64>().ok())
+        .sum();
+    ticks / 100.0
 }
 
 /// PSNR of renders with early termination at `1e-3` against the default threshold, for the
@@ -119,17 +138,20 @@ pub fn grid_frame_rate() {
         for _ in 0..2 {
             pass = Pass::default();
             for state in &states {
-                let t = Instant::now();
+                let (t, c) = (Instant::now(), cpu_seconds());
                 let ips = deformer.deform(state).unwrap();
                 pass.deform += t.elapsed().as_secs_f64();
-                let t = Instant::now();
+                pass.cpu_deform += cpu_seconds() - c;
+                let (t, c) = (Instant::now(), cpu_seconds());
                 let warp =
                     Warp::new(&ips, spacing, WarpOptions::with_kind(WarpKind::Quadratic)).unwrap();
                 pass.warp += t.elapsed().as_secs_f64();
+                pass.cpu_warp += cpu_seconds() - c;
                 pass.occupancy += warp.timings().occupancy;
-                let t = Instant::now();
+                let (t, c) = (Instant::now(), cpu_seconds());
                 let (img, stats) = render::render(&grid, &warp, &cam, &opts);
                 pass.render += t.elapsed().as_secs_f64();
+                pass.cpu_render += cpu_seconds() - c;
                 pass.samples += stats.samples;
                 pass.explained += stats.explained;
                 std::hint::black_box(img);
@@ -148,6 +170,17 @@ pub fn grid_frame_rate() {
             1e3 * pass.render / n,
             pass.samples as f64 / n / 1e6,
             pass.explained as f64 / n / 1e6
+        );
+        let cpu = pass.cpu_deform + pass.cpu_warp + pass.cpu_render;
+        println!(
+            "{size}x{size} CPU time: {:.1} ms/frame (deform {:.1}, warp build {:.1}, render {:.1}): \
+             {:.2} frames/s on {} idle cores",
+            1e3 * cpu / n,
+            1e3 * pass.cpu_deform / n,
+            1e3 * pass.cpu_warp / n,
+            1e3 * pass.cpu_render / n,
+            n * rayon::current_num_threads() as f64 / cpu,
+            rayon::current_num_threads()
         );
     }
 }
