@@ -51,19 +51,6 @@ pub fn default_kernel_count(ips: usize) -> usize {
     DEFAULT_KERNELS.min(ips / DEFAULT_IPS_PER_KERNEL).max(1)
 }
 
-/// IP spacings wanted per kernel spacing across a thin part: the sampler cuts the lattice
-/// cells of parts thinner than this × κ cells ([`ip_cells_across`]), so that the κ kernels
-/// across them keep IPs between them (`sampling::refine`).
-pub const IPS_PER_KERNEL_ACROSS: f64 = 2.0;
-
-/// IPs wanted across a thin part for κ = `kernels_across` kernels across it.
-pub fn ip_cells_across(kernels_across: f64) -> f64 {
-    std::env::var("PIENERF_IP_ACROSS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(IPS_PER_KERNEL_ACROSS * kernels_across)
-}
-
 /// Everything `build` needs to know.
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
@@ -333,7 +320,6 @@ fn prepare(opts: &BuildOptions, budget: Budget, times: &mut StageTimes) -> Resul
         material: opts.material,
         pins: opts.pins.clone(),
         budget: Some(budget),
-        cells_across: Some(ip_cells_across(opts.kernels.kernels_across_thickness)),
     };
     let requested = opts.capture.requested();
     let input = times.time("import", &opts.progress, || {

@@ -53,7 +53,6 @@ fn settings(spacing: f64) -> SampleSettings {
         material: crate::sampling::Material::default(),
         pins: Vec::new(),
         budget: None::<Budget>,
-        cells_across: None,
     }
 }
 

@@ -47,9 +47,6 @@ pub struct SampleSettings {
     /// The resource limit the IP count is checked against, before sampling (from the cheap
     /// occupancy pass) and after it (`None`: unchecked).
     pub budget: Option<Budget>,
-    /// Thin parts get about this many IPs across (`SamplingOptions::cells_across`; `None`:
-    /// the uniform lattice).
-    pub cells_across: Option<f64>,
 }
 
 fn extension(path: &Path) -> String {
@@ -167,7 +164,6 @@ pub fn integration_points(
         scale: settings.scale,
         material: settings.material,
         pins: settings.pins.clone(),
-        cells_across: settings.cells_across,
         ..SamplingOptions::default()
     };
     let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {

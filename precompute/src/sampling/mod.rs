@@ -11,8 +11,6 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-mod refine;
-
 /// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
 /// type from sampling to the exported model), holding rest positions in **metres** here; the
 /// export divides them by the scene scale. All arrays have length N.
@@ -135,9 +133,6 @@ pub struct SamplingOptions {
     /// Drop 6-connected components of occupied cells holding less than this fraction of the
     /// total volume (floaters); `None` keeps everything.
     pub min_speck_fraction: Option<f64>,
-    /// n_min: cut cells into slabs along every axis where the part is thinner than this many
-    /// cells, so that it gets about n_min IPs across ([`refine`]); `None` keeps the lattice.
-    pub cells_across: Option<f64>,
 }
 
 impl Default for SamplingOptions {
@@ -152,7 +147,6 @@ impl Default for SamplingOptions {
             material: Material::default(),
             pins: Vec::new(),
             min_speck_fraction: None,
-            cells_across: None,
         }
     }
 }
@@ -217,10 +211,8 @@ pub struct SamplingReport {
     pub dims: [usize; 3],
     /// Lattice cells in all.
     pub cells: usize,
-    /// IPs made (after speck removal and the thin-part cuts).
+    /// Cells that became IPs (after speck removal).
     pub occupied_cells: usize,
-    /// Lattice cells cut into slabs across thin parts ([`refine`]).
-    pub cut_cells: usize,
     /// Cells resampled as partly occupied.
     pub boundary_cells: usize,
     /// Sum of IP volumes, m³.
@@ -239,14 +231,12 @@ pub struct SamplingReport {
     pub seconds: f64,
 }
 
-/// The cell lattice: cell (i, j, k) spans `origin + [i, i+1]·edge[0]` etc., linear index
-/// `(k·ny + j)·nx + i`. A sampling lattice is cubic (`edge = [h; 3]`); a single cuboid cell of
-/// [`refine`] is not.
+/// The cell lattice: cell (i, j, k) spans `origin + [i, i+1]·h` etc., linear index
+/// `(k·ny + j)·nx + i`.
 #[derive(Clone, Copy, Debug)]
 struct Lattice {
     origin: [f64; 3],
     h: f64,
-    edge: [f64; 3],
     dims: [usize; 3],
 }
 
@@ -274,19 +264,8 @@ impl Lattice {
         Ok(Self {
             origin: [0, 1, 2].map(|a| c[a] - 0.5 * dims[a] as f64 * h),
             h,
-            edge: [h; 3],
             dims,
         })
-    }
-
-    /// One cuboid cell with lower corner `origin` and edges `edge` (scene units).
-    fn cuboid(origin: [f64; 3], edge: [f64; 3]) -> Self {
-        Self {
-            origin,
-            h: edge.iter().copied().fold(0.0, f64::max),
-            edge,
-            dims: [1; 3],
-        }
     }
 
     fn count(&self) -> usize {
@@ -302,20 +281,19 @@ impl Lattice {
     /// Lower and upper corners of `cell`.
     fn bounds(&self, cell: usize) -> ([f64; 3], [f64; 3]) {
         let ijk = self.coords(cell);
-        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.edge[a]);
-        let hi = [0, 1, 2].map(|a| lo[a] + self.edge[a]);
-        (lo, hi)
+        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
+        (lo, lo.map(|v| v + self.h))
     }
 
     fn points(&self, cell: usize, n: usize, out: &mut Vec<Point3<f64>>) {
         let ijk = self.coords(cell);
-        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.edge[a]);
-        let step = self.edge.map(|e| e / n as f64);
+        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
+        let step = self.h / n as f64;
         out.clear();
         for k in 0..n {
             for j in 0..n {
                 for i in 0..n {
-                    let off = [0, 1, 2].map(|a| ([i, j, k][a] as f64 + 0.5) * step[a]);
+                    let off = [i, j, k].map(|m| (m as f64 + 0.5) * step);
                     out.push(Point3::new(lo[0] + off[0], lo[1] + off[1], lo[2] + off[2]));
                 }
             }
@@ -555,9 +533,7 @@ pub fn sample_field(
             )));
         }
     }
-    let refined = refine::refine_thin(field, &lat, samples, opts, sigma_min);
-    report.cut_cells = refined.cut_cells;
-    let ips = graded_integration_points(&refined.samples, &refined.edges, opts);
+    let ips = to_integration_points(&samples, lat.h, opts);
     report.occupied_cells = ips.len();
     report.total_volume = ips.volume.iter().sum();
     report.seconds = start.elapsed().as_secs_f64();
@@ -571,16 +547,6 @@ pub(crate) fn to_integration_points(
     h: f64,
     opts: &SamplingOptions,
 ) -> IntegrationPoints {
-    graded_integration_points(samples, &vec![[h; 3]; samples.len()], opts)
-}
-
-/// [`to_integration_points`] with each sample's own cell edges `edges[i]` along x, y, z (scene
-/// units): volume = fraction × the cuboid's, extent = the cuboid shrunk uniformly to that volume.
-fn graded_integration_points(
-    samples: &[CellSample],
-    edges: &[[f64; 3]],
-    opts: &SamplingOptions,
-) -> IntegrationPoints {
     let (mu, lambda) = opts.material.lame();
     let s = opts.scale;
     let n = samples.len();
@@ -590,11 +556,10 @@ fn graded_integration_points(
         density: vec![opts.material.density; n],
         ..Default::default()
     };
-    for (c, e) in samples.iter().zip(edges) {
+    for c in samples {
         ips.position.push(c.centroid.map(|v| v * s));
-        ips.volume
-            .push(c.fraction * e.iter().map(|&v| v * s).product::<f64>());
-        ips.extent.push(e.map(|v| v * s * c.fraction.cbrt()));
+        ips.volume.push(c.fraction * (h * s).powi(3));
+        ips.extent.push([h * s * c.fraction.cbrt(); 3]);
         ips.pinned
             .push(opts.pins.iter().any(|b| b.contains(c.centroid)));
     }

@@ -297,35 +297,3 @@ fn default_spacing_and_bad_settings() {
     };
     assert!(sample_field(&flat, &SamplingOptions::default()).is_err());
 }
-
-/// A slab 3.6 cells thick along z: with `cells_across` 6 its cells are cut into two slabs
-/// along z, slivers the coarse probe missed are recovered, and the volume stays exact.
-#[test]
-fn thin_slab_is_cut_across_its_thickness_only() {
-    let (lo, hi) = ([0.1, 0.1, 0.433], [0.9, 0.9, 0.611]);
-    let slab = FnField {
-        f: move |p: &Point3<f64>| if in_box(p, lo, hi) { 1000.0 } else { 0.0 },
-        bbox: unit_box(),
-    };
-    let uniform = SamplingOptions {
-        spacing: Some(0.05),
-        ..Default::default()
-    };
-    let graded = SamplingOptions {
-        cells_across: Some(6.0),
-        ..uniform.clone()
-    };
-    let (a, ra) = sample_field(&slab, &uniform).unwrap();
-    let (b, rb) = sample_field(&slab, &graded).unwrap();
-    assert_eq!(ra.cut_cells, 0);
-    assert!(rb.cut_cells >= a.len(), "{} of {}", rb.cut_cells, a.len());
-    assert!(b.len() > 3 * a.len() / 2, "{} {}", a.len(), b.len());
-    let exact = box_volume(lo, hi);
-    let err = (rb.total_volume - exact).abs() / exact;
-    assert!(
-        err < 0.01,
-        "{} {} {exact}",
-        ra.total_volume,
-        rb.total_volume
-    );
-}

@@ -128,7 +128,6 @@ fn sample_scene_ply(path: &Path) -> Result<(), String> {
         scale: 1.0,
         material: Material::default(),
         pins: Vec::new(),
-        cells_across: None,
         budget: Some(Budget {
             max_memory: 2_000_000_000,
             kernels: Some(20),
