@@ -7,7 +7,7 @@ use std::sync::Arc;
 use pienerf_runtime::ReducedModel;
 use pienerf_runtime::sim::collider::Collider;
 use pienerf_runtime::sim::dynamics::{MAX_PROXIES, SimulationOptions, Simulator};
-use pienerf_runtime::sim::world::World;
+use pienerf_runtime::sim::world::{BodyId, World};
 use pienerf_tests::box_model;
 use pienerf_tests::cubature_fixtures::RUBBER;
 
@@ -125,49 +125,111 @@ fn a_body_dropped_on_a_sphere_and_on_a_box_stays_above_them() {
     }
 }
 
-/// Two free boxes meet head on without gravity, ground or friction: the collision reverses
-/// the slower box. The momentum error of the splitting is printed, not asserted: it is far
-/// above issue 18's 1% (docs/CONTACT.md, "Known gaps").
-#[test]
-fn two_free_bodies_colliding_conserve_momentum() {
-    let model = free_box(0.025);
+/// The total linear momentum of a world's bodies, kg·m/s.
+fn total_momentum(world: &World) -> nalgebra::Vector3<f64> {
+    (0..world.len())
+        .map(|i| nalgebra::Vector3::from(world.body(BodyId(i)).linear_momentum()))
+        .sum()
+}
+
+/// Two free bodies `model` thrown at each other without gravity, ground or friction: body a
+/// at the origin with velocity `va`, body b at `pb` (m) with `vb` (m/s), stepped `steps` times
+/// at `dt`. Returns the world, the relative momentum error, the steps in contact, the deepest
+/// pair overlap seen (m), the Newton iterations of all steps and the most closing sub-steps of
+/// a step; every state stays finite.
+fn collide(
+    model: &Arc<ReducedModel>,
+    dt: f64,
+    steps: usize,
+    (va, pb, vb): ([f64; 3], [f64; 3], [f64; 3]),
+) -> (World, f64, usize, f64, usize, usize) {
     let opts = SimulationOptions {
-        dt: 0.001,
+        dt,
         ..options(false, None)
     };
     let mut world = World::new();
+    let (mut its, mut sub) = (0, 0);
     let a = world.add_body(Simulator::new(model.clone(), opts.clone()).unwrap());
-    let b = world.add_body(Simulator::new(model, opts).unwrap());
-    world
-        .body_mut(a)
-        .set_rigid(None, [1.5, 0.0, 0.0], [0.0; 3])
-        .unwrap();
-    world
-        .body_mut(b)
-        .set_rigid(Some([0.4, 0.05, 0.05]), [-0.5, 0.0, 0.0], [0.0; 3])
-        .unwrap();
-    let momentum = |w: &World| {
-        let (pa, pb) = (w.body(a).linear_momentum(), w.body(b).linear_momentum());
-        [pa[0] + pb[0], pa[1] + pb[1], pa[2] + pb[2]]
-    };
-    let before = momentum(&world);
-    let mut touched = 0;
-    for _ in 0..1000 {
+    let b = world.add_body(Simulator::new(model.clone(), opts).unwrap());
+    world.body_mut(a).set_rigid(None, va, [0.0; 3]).unwrap();
+    world.body_mut(b).set_rigid(Some(pb), vb, [0.0; 3]).unwrap();
+    let before = total_momentum(&world);
+    let (mut touched, mut deepest) = (0, 0.0f64);
+    for i in 0..steps {
         let rep = world.step().unwrap();
-        touched += usize::from(rep.contacts > 0);
+        touched += usize::from(rep.pair_penetration > 0.0);
+        deepest = deepest.max(rep.pair_penetration);
+        its += rep.newton_iterations;
+        sub = sub.max(rep.closing_substeps);
+        let finite = (0..world.len()).all(|k| world.body(BodyId(k)).kinetic_energy().is_finite());
+        assert!(finite, "step {i} is not finite");
     }
-    let after = momentum(&world);
-    let error = ((after[0] - before[0]).powi(2)
-        + (after[1] - before[1]).powi(2)
-        + (after[2] - before[2]).powi(2))
-    .sqrt();
-    let vb = world.body(b).linear_momentum()[0] / world.body(b).model().rigid.mass;
-    eprintln!(
-        "collision: momentum {before:?} -> {after:?} (error {:.3}%), {touched} steps in contact, vb {vb:.3} m/s",
-        100.0 * error / before[0].abs()
+    let error = (total_momentum(&world) - before).norm() / before.norm();
+    (world, error, touched, deepest, its, sub)
+}
+
+/// Two free boxes meet head on, and off centre (offset by half their height and depth, so
+/// that they also spin), without gravity, ground or friction: the collision reverses the
+/// slower box, and the total linear momentum is kept within issue 18's 1%.
+#[test]
+fn two_free_bodies_colliding_conserve_momentum() {
+    let model = free_box(0.025);
+    let mass = model.rigid.mass;
+    for (name, pb) in [
+        ("head on", [0.4, 0.05, 0.05]),
+        ("off centre", [0.4, 0.1, 0.1]),
+    ] {
+        let throw = ([1.5, 0.0, 0.0], pb, [-0.5, 0.0, 0.0]);
+        let (world, error, touched, deepest, _, _) = collide(&model, 0.001, 1000, throw);
+        let vb = world.body(BodyId(1)).linear_momentum()[0] / mass;
+        let spin = world.body(BodyId(1)).kinetic_energy() - 0.5 * mass * vb * vb;
+        eprintln!(
+            "{name}: momentum error {:.2e}%, {touched} steps in contact, deepest {deepest:.2e} m, \
+             vb {vb:.3} m/s, other KE {spin:.2e} J",
+            100.0 * error
+        );
+        assert!(touched > 0, "{name}: the boxes met");
+        assert!(
+            vb > 0.0,
+            "{name}: the slower box was pushed back ({vb} m/s)"
+        );
+        assert!(error < 0.01, "{name}: momentum error {:.3}%", 100.0 * error);
+    }
+}
+
+/// Two 0.2 m cubes closing at 10 m/s at dt = 1/30 (a cube size every 0.6 step) bounce off
+/// each other instead of passing through: afterwards they separate, overlapped by less than
+/// 2% of their size at the deepest, and keep their total momentum within 1%.
+#[test]
+fn fast_bodies_bounce_instead_of_tunnelling() {
+    let b = box_model(
+        [0.0, 0.0, 0.0],
+        [0.2, 0.2, 0.2],
+        0.04,
+        RUBBER,
+        |_| false,
+        16,
+        10,
     );
-    assert!(touched > 0, "the boxes met");
-    assert!(vb > 0.0, "the slower box was pushed back ({vb} m/s)");
+    let model = Arc::new(b.model);
+    let throw = ([6.0, 0.0, 0.0], [0.6, 0.1, 0.1], [-4.0, 0.0, 0.0]);
+    let (world, error, touched, deepest, iterations, substeps) =
+        collide(&model, 1.0 / 30.0, 30, throw);
+    let x = |i: usize| world.body(BodyId(i)).state().frame.translation[0];
+    let v = |i: usize| world.body(BodyId(i)).linear_momentum()[0] / model.rigid.mass;
+    eprintln!(
+        "10 m/s: momentum error {:.2e}%, {touched} steps in contact, deepest {deepest:.2e} m, \
+         x {:.3} {:.3} m, v {:.3} {:.3} m/s, {iterations} iterations, {substeps} sub-steps",
+        100.0 * error,
+        x(0),
+        x(1),
+        v(0),
+        v(1)
+    );
+    assert!(touched > 0, "the cubes met");
+    assert!(x(0) < x(1) && v(0) < v(1), "the cubes bounced apart");
+    assert!(deepest < 0.02 * 0.2, "overlap {deepest:.4} m");
+    assert!(error < 0.01, "momentum error {:.3}%", 100.0 * error);
 }
 
 /// A box sliding at 1 m/s on the ground stops within 0.5 s with μ = 0.5 (Coulomb: 0.2 s), and

@@ -228,9 +228,9 @@ fn a_long_stress_run_with_large_pokes_and_fast_throws_stays_finite() {
     let dir = tempfile::tempdir().unwrap();
     cube(dir.path());
     // 10⁴ steps at dt = 1/30 under gravity, no ground: the cubes thrown into each other at
-    // 1.5 m/s each (they meet after ≈ 0.2 s; at this dt a closing speed of 6 m/s moves them a
-    // whole cube size per step, and they pass through each other: docs/CONTACT.md), one
-    // spinning at 42 rad/s, then pokes of ≈ 7 g on each, twice.
+    // 4.5 m/s each (a closing speed of 9 m/s: 1.5 cube sizes per step; they meet after
+    // ≈ 0.09 s and bounce, the world sub-stepping on the closing speed: docs/CONTACT.md),
+    // one spinning at 42 rad/s, then pokes of ≈ 7 g on each, twice.
     let sim = "dt = 0.0333333333333\nsteps = 10000\ngravity = [0.0, -9.81, 0.0]\nframe_every = 500";
     let poke = |object: usize, force: &str, start: f64| {
         format!(
@@ -250,11 +250,11 @@ fn a_long_stress_run_with_large_pokes_and_fast_throws_stays_finite() {
         .replace("ground = 0.0\n", "")
         .replace(
             "linear_velocity = [1.0, 0.0, 0.0]",
-            "linear_velocity = [1.5, 0.0, 0.0]",
+            "linear_velocity = [4.5, 0.0, 0.0]",
         )
         .replace(
             "linear_velocity = [-1.0, 0.0, 0.0]",
-            "linear_velocity = [-1.5, 0.0, 0.0]",
+            "linear_velocity = [-4.5, 0.0, 0.0]",
         )
         .replace("position = [-1.0, 0.4, 0.0]", "position = [-0.5, 0.4, 0.0]")
         .replace("position = [1.0, 0.4, 0.0]", "position = [0.5, 0.4, 0.05]")

@@ -69,6 +69,9 @@ pub(crate) struct Proxy {
 pub(crate) struct ProxyState {
     /// World position, m.
     pub(crate) position: Vector3<f64>,
+    /// World velocity, m/s (rigid and elastic).
+    pub(crate) velocity: Vector3<f64>,
+    /// Radius, m, and penalty stiffness, N/m.
     pub(crate) radius: f64,
     pub(crate) stiffness: f64,
 }
@@ -80,8 +83,6 @@ pub(crate) struct Candidate {
     pub(crate) shape: Collider,
     /// Penalty stiffness, N/m.
     pub(crate) stiffness: f64,
-    /// The shape's displacement over the step, m (zero for static colliders).
-    pub(crate) surface_motion: Vector3<f64>,
     /// Filled at the step's start: the lagged normal force (N), the normal and the proxy's
     /// position (m).
     pub(crate) normal_force: f64,
@@ -92,17 +93,11 @@ pub(crate) struct Candidate {
 impl Candidate {
     /// A candidate of `proxy` against `shape` (the start-of-step fields are filled by the
     /// step).
-    pub(crate) fn new(
-        proxy: usize,
-        shape: Collider,
-        stiffness: f64,
-        surface_motion: Vector3<f64>,
-    ) -> Self {
+    pub(crate) fn new(proxy: usize, shape: Collider, stiffness: f64) -> Self {
         Candidate {
             proxy,
             shape,
             stiffness,
-            surface_motion,
             normal_force: 0.0,
             normal: Vector3::zeros(),
             start: Vector3::zeros(),
@@ -226,7 +221,7 @@ fn surface_ips(model: &ReducedModel, offsets: &[Vector3<f64>]) -> Vec<usize> {
 /// The smoothed slip potential of IPC, `h(s) = −s³/(3ε²) + s²/ε + ε/3` for s < ε and s
 /// beyond (m, C² at ε), with `h'(s)/s` (1/m, the weight of the slip in the gradient) and `h''(s)`
 /// (1/m), at slip length s (m) over `eps` (m).
-fn slip_potential(s: f64, eps: f64) -> (f64, f64, f64) {
+pub(super) fn slip_potential(s: f64, eps: f64) -> (f64, f64, f64) {
     if s < eps {
         let h = -s * s * s / (3.0 * eps * eps) + s * s / eps + eps / 3.0;
         (
@@ -240,7 +235,7 @@ fn slip_potential(s: f64, eps: f64) -> (f64, f64, f64) {
 }
 
 /// A unit vector perpendicular to the unit vector `n`.
-fn any_tangent(n: &Vector3<f64>) -> Vector3<f64> {
+pub(super) fn any_tangent(n: &Vector3<f64>) -> Vector3<f64> {
     let axis = if n.x.abs() < 0.9 {
         Vector3::x()
     } else {
@@ -297,11 +292,10 @@ impl Simulator {
             for (p, proxy) in self.proxies.iter().enumerate() {
                 let x = self.ip_world(proxy.ip, z, &pose);
                 if shape.distance(&x).0 < margin {
-                    out.push(Candidate::new(p, shape, proxy.stiffness, Vector3::zeros()));
+                    out.push(Candidate::new(p, shape, proxy.stiffness));
                 }
             }
         }
-        out.extend_from_slice(&self.pair_contacts);
         for c in out.iter_mut() {
             let x = self.ip_world(self.proxies[c.proxy].ip, z, &pose);
             let (d, n) = c.shape.distance(&x);
@@ -370,8 +364,7 @@ impl Simulator {
                 }
             }
             if rubbing {
-                let slip = (x - c.start - c.surface_motion)
-                    - c.normal * c.normal.dot(&(x - c.start - c.surface_motion));
+                let slip = (x - c.start) - c.normal * c.normal.dot(&(x - c.start));
                 let len = slip.norm();
                 let (h_s, dh, d2h) = slip_potential(len, eps);
                 let scale = mu * c.normal_force;
@@ -396,28 +389,34 @@ impl Simulator {
         (phi, contacts)
     }
 
-    /// Each proxy's world position, radius and stiffness now, into `out`.
+    /// Each proxy's world position, velocity, radius and stiffness now, into `out`.
     pub(crate) fn proxy_states(&self, out: &mut Vec<ProxyState>) {
         let pose = self.pose_now();
         let z = self.z.as_slice();
+        let omega = if self.free {
+            self.world_inertia()
+                .try_inverse()
+                .unwrap_or_else(Matrix3::zeros)
+                * self.rigid.momentum
+        } else {
+            Vector3::zeros()
+        };
         out.clear();
-        out.extend(self.proxies.iter().map(|p| ProxyState {
-            position: self.ip_world(p.ip, z, &pose),
-            radius: p.radius,
-            stiffness: p.stiffness,
+        out.extend(self.proxies.iter().map(|p| {
+            let arm = self.ip_arm(p.ip, z, &pose);
+            let elastic = pose.rot * self.displacement(p.ip, self.v.as_slice());
+            ProxyState {
+                position: pose.c + arm,
+                velocity: self.rigid.v + omega.cross(&arm) + elastic,
+                radius: p.radius,
+                stiffness: p.stiffness,
+            }
         }));
     }
 
     /// Centre (m, world) and radius (m) of the body's bounding ball now.
     pub(crate) fn bounding_ball(&self) -> (Vector3<f64>, f64) {
         (self.rigid.c, self.bounding_radius(self.z.as_slice()))
-    }
-
-    /// Replaces the contacts with other bodies for the next step (a world's broad phase).
-    pub(crate) fn set_pair_contacts(&mut self, pairs: impl Iterator<Item = Candidate>) {
-        self.pair_contacts.clear();
-        self.pair_contacts.extend(pairs);
-        self.reserve_contacts();
     }
 
     /// Number of contact proxies.

@@ -166,7 +166,7 @@ impl Simulator {
     /// and the pair contacts.
     pub(super) fn reserve_contacts(&mut self) {
         let shapes = self.colliders.len() + usize::from(self.opts.ground.is_some());
-        let room = self.proxies.len() * shapes.max(2) + self.pair_contacts.len();
+        let room = self.proxies.len() * shapes.max(2);
         let c = &mut self.work.frame.contact_candidates;
         c.reserve(room.saturating_sub(c.len()));
     }

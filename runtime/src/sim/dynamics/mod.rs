@@ -108,7 +108,7 @@ use crate::sim::forces::{Quadrature, ReducedForces};
 use crate::sim::material::MaterialModel;
 use crate::sim::newton::{DenseFactor, NewtonOptions};
 
-use contact::{Candidate, Proxy};
+use contact::Proxy;
 use live::Grab;
 use loads::ResolvedPoke;
 use rigid::Rigid;
@@ -120,6 +120,7 @@ pub use placement::ORTHONORMAL_TOLERANCE;
 pub use query::{DeformedPoint, PointBinding};
 
 pub(crate) mod contact;
+pub(crate) mod group;
 mod live;
 mod loads;
 mod placement;
@@ -337,8 +338,6 @@ pub struct Simulator {
     colliders: Vec<Collider>,
     /// Regularised Coulomb friction coefficient.
     friction: f64,
-    /// Contacts with other bodies for the next step, from a world's broad phase.
-    pair_contacts: Vec<Candidate>,
     /// The contact at the end of the last step.
     contact: ContactReport,
     /// Radius of the rest shape about the centre of mass, m, and the largest IP displacement of
@@ -428,7 +427,6 @@ impl Simulator {
             proxies,
             colliders: Vec::new(),
             friction: 0.0,
-            pair_contacts: Vec::new(),
             contact: ContactReport::default(),
             rest_radius,
             mode_reach: Vec::new(),

@@ -35,7 +35,7 @@ impl Simulator {
     /// Mechanical energy (J): kinetic + elastic + contact penalty (over the step's contact
     /// candidates, as in Φ) + grabs + gravity potential, and a positive scale for relative
     /// comparisons (the same without the gravity potential).
-    fn mechanical_energy(&self, candidates: &[Candidate]) -> (f64, f64) {
+    pub(super) fn mechanical_energy(&self, candidates: &[Candidate]) -> (f64, f64) {
         let ground = self.contact_now(candidates).energy;
         let gravity = if self.free {
             -self.model.rigid.mass * Vector3::from(self.opts.gravity).dot(&self.rigid.c)
@@ -232,30 +232,13 @@ impl Simulator {
     }
 
     fn step_adaptive(&mut self, dt: f64, depth: usize, ws: &mut Workspace) -> StepReport {
-        ws.saved[depth].save(self);
-        if self.opts.dt != dt {
-            self.opts.dt = dt;
-            self.factor.clear();
-        }
-        self.contact_candidates(dt, &mut ws.frame.contact_candidates);
-        let check_energy = self.opts.integrator == Integrator::Newmark;
-        let before = check_energy.then(|| {
-            self.poke_positions(&mut ws.poke_start);
-            self.mechanical_energy(&ws.frame.contact_candidates)
-        });
+        let before = self.begin_attempt(dt, depth, ws);
         let mut rep = self.single_step(ws);
         rep.substeps = 1;
-        let finite = self.z.iter().chain(self.v.iter()).all(|x| x.is_finite())
-            && self
-                .rigid
-                .c
-                .iter()
-                .chain(self.rigid.v.iter())
-                .all(|x| x.is_finite());
-        if let (Some((e0, scale)), true) = (before, finite && rep.converged) {
-            let work = self.poke_work(&ws.poke_start);
-            let (e1, _) = self.mechanical_energy(&ws.frame.contact_candidates);
-            if e1 - e0 - work > ENERGY_GROWTH_LIMIT * (scale + work.abs()) {
+        let finite = self.is_finite_state();
+        if let (Some(e0), true) = (before, finite && rep.converged) {
+            let (gain, allowance) = self.energy_gain(e0, ws);
+            if gain > allowance {
                 rep.converged = false;
                 rep.energy_rejections += 1;
             }
@@ -265,42 +248,78 @@ impl Simulator {
             return rep;
         }
         if depth == MAX_SUBSTEP_DEPTH {
-            // Last resort: keep the configuration with the lowest incremental potential found
-            // (or the previous one if it is not finite) and drop the elastic velocity, so that
-            // a failed step can only remove energy.
-            if !finite {
-                ws.saved[depth].restore(self);
-                self.rigid.v = Vector3::zeros();
-                self.rigid.momentum = Vector3::zeros();
-                self.time += dt;
-            }
-            self.v.fill(0.0);
-            self.a.fill(0.0);
+            self.give_up(finite, dt, depth, ws);
             rep.converged = false;
-            self.contact = self.contact_now(&ws.frame.contact_candidates);
             return rep;
         }
         ws.saved[depth].restore(self);
         let first = self.step_adaptive(dt / 2.0, depth + 1, ws);
         let second = self.step_adaptive(dt / 2.0, depth + 1, ws);
-        StepReport {
-            newton_iterations: rep.newton_iterations
-                + first.newton_iterations
-                + second.newton_iterations,
-            tangent_evaluations: rep.tangent_evaluations
-                + first.tangent_evaluations
-                + second.tangent_evaluations,
-            converged: first.converged && second.converged,
-            relative_residual: first.relative_residual.max(second.relative_residual),
-            regularized: rep.regularized || first.regularized || second.regularized,
-            contacts: second.contacts,
-            substeps: first.substeps + second.substeps,
-            energy_rejections: rep.energy_rejections
-                + first.energy_rejections
-                + second.energy_rejections,
-        }
+        merge_halves(&rep, &first, &second)
     }
 
+    /// Starts an attempt at a step of `dt` at sub-step level `depth`: saves the state for its
+    /// rollback, sets the time step, finds the static contact candidates, fills the step frame
+    /// and writes the Newton start into `ws.y`. Returns, for Newmark's energy check, the
+    /// mechanical energy and its scale before the step ([`Simulator::energy_gain`]).
+    pub(super) fn begin_attempt(
+        &mut self,
+        dt: f64,
+        depth: usize,
+        ws: &mut Workspace,
+    ) -> Option<(f64, f64)> {
+        ws.saved[depth].save(self);
+        if self.opts.dt != dt {
+            self.opts.dt = dt;
+            self.factor.clear();
+        }
+        self.contact_candidates(dt, &mut ws.frame.contact_candidates);
+        let before = (self.opts.integrator == Integrator::Newmark).then(|| {
+            self.poke_positions(&mut ws.poke_start);
+            self.mechanical_energy(&ws.frame.contact_candidates)
+        });
+        self.prepare(&mut ws.frame);
+        self.start_point(&ws.frame, &mut ws.y);
+        before
+    }
+
+    /// Whether the dynamic state is finite.
+    pub(super) fn is_finite_state(&self) -> bool {
+        self.z.iter().chain(self.v.iter()).all(|x| x.is_finite())
+            && self
+                .rigid
+                .c
+                .iter()
+                .chain(self.rigid.v.iter())
+                .all(|x| x.is_finite())
+    }
+
+    /// Newmark's energy check after an attempt that started with the energy and scale
+    /// `before` (J): the gain of mechanical energy less the pokes' work, and the gain allowed,
+    /// [`ENERGY_GROWTH_LIMIT`] times the scale plus the work's size.
+    pub(super) fn energy_gain(&self, before: (f64, f64), ws: &Workspace) -> (f64, f64) {
+        let (e0, scale) = before;
+        let work = self.poke_work(&ws.poke_start);
+        let (e1, _) = self.mechanical_energy(&ws.frame.contact_candidates);
+        (e1 - e0 - work, ENERGY_GROWTH_LIMIT * (scale + work.abs()))
+    }
+
+    /// The last resort of a sub-step that failed at the deepest level: keep the configuration
+    /// with the lowest incremental potential found (or the previous one if it is not
+    /// `finite`) and drop the elastic velocity, so that a failed step can only remove energy.
+    pub(super) fn give_up(&mut self, finite: bool, dt: f64, depth: usize, ws: &mut Workspace) {
+        if !finite {
+            ws.saved[depth].restore(self);
+            self.rigid.v = Vector3::zeros();
+            self.rigid.momentum = Vector3::zeros();
+            self.time += dt;
+        }
+        self.v.fill(0.0);
+        self.a.fill(0.0);
+        self.contact = self.contact_now(&ws.frame.contact_candidates);
+    }
+
+    /// The Newton solve of an attempt that [`Simulator::begin_attempt`] set up.
     fn single_step(&mut self, ws: &mut Workspace) -> StepReport {
         let Workspace {
             frame,
@@ -309,8 +328,6 @@ impl Simulator {
             eval,
             ..
         } = ws;
-        self.prepare(frame);
-        self.start_point(frame, y);
         let newton = self.opts.newton;
         let factor = std::mem::take(&mut self.factor);
         let scale = ResidualScale::Initial {
@@ -364,7 +381,7 @@ impl Simulator {
     /// alone, 4·10⁻² N at dt = 5 ms against 7.7 kN for Spot) asks Newton for an accuracy that
     /// rounding forbids, and once the body is at rest every step then fails, is halved down to
     /// 16 sub-steps and takes ~20× longer (the stall of issue 18).
-    fn force_scale(&self) -> f64 {
+    pub(super) fn force_scale(&self) -> f64 {
         let dt = self.opts.dt;
         let inertial = 1e-6 * (1.0 / (dt * dt)).max(1.0);
         let g = Vector3::from(self.opts.gravity).norm();
@@ -378,7 +395,7 @@ impl Simulator {
         inertial.max(weight).max(elastic.sqrt()).max(applied)
     }
 
-    fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
+    pub(super) fn finish_step(&mut self, y: &DVector<f64>, sf: &StepFrame) {
         let dt = self.opts.dt;
         let r = self.r;
         self.a.copy_from(&y.rows(0, r));
@@ -405,12 +422,37 @@ impl Simulator {
     }
 }
 
+/// The report of a step that was retried as two halves: the failed attempt `rep`, then the
+/// halves `first` and `second`.
+pub(super) fn merge_halves(
+    rep: &StepReport,
+    first: &StepReport,
+    second: &StepReport,
+) -> StepReport {
+    StepReport {
+        newton_iterations: rep.newton_iterations
+            + first.newton_iterations
+            + second.newton_iterations,
+        tangent_evaluations: rep.tangent_evaluations
+            + first.tangent_evaluations
+            + second.tangent_evaluations,
+        converged: first.converged && second.converged,
+        relative_residual: first.relative_residual.max(second.relative_residual),
+        regularized: rep.regularized || first.regularized || second.regularized,
+        contacts: second.contacts,
+        substeps: first.substeps + second.substeps,
+        energy_rejections: rep.energy_rejections
+            + first.energy_rejections
+            + second.energy_rejections,
+    }
+}
+
 /// Φ of one time step (module docs) over the step unknowns y, for [`newton::minimise_in`]. The
 /// elastic evaluation (energy and force) made for a value is reused by the gradient at the same
 /// point; the factorised Newton matrix is handed in and back so that it can outlive the step.
-struct StepObjective<'s> {
-    sim: &'s Simulator,
-    frame: &'s StepFrame,
+pub(super) struct StepObjective<'s> {
+    pub(super) sim: &'s Simulator,
+    pub(super) frame: &'s StepFrame,
     factor: DenseFactor,
     buf: &'s mut EvalBuffers,
     /// IPs in contact with the ground at the last gradient's point.
@@ -418,7 +460,7 @@ struct StepObjective<'s> {
 }
 
 impl<'s> StepObjective<'s> {
-    fn new(
+    pub(super) fn new(
         sim: &'s Simulator,
         frame: &'s StepFrame,
         factor: DenseFactor,
@@ -448,8 +490,33 @@ impl<'s> StepObjective<'s> {
         e.valid = true;
     }
 
+    /// Builds the Newton matrix at y (with the exact elastic tangent, which becomes the secant
+    /// update's start) into the evaluation buffers; returns the inertia `1/(β dt²)`, the floor of
+    /// its positive-definite fallback.
+    pub(super) fn newton_matrix(&mut self, y: &DVector<f64>) -> f64 {
+        let r = self.sim.r;
+        let b = &mut *self.buf;
+        self.sim
+            .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
+        let z = &y.as_slice()[..r];
+        self.sim.forces.tangent_in(z, &mut b.forces, &mut b.tangent);
+        b.secant.valid = b.current.valid && b.current.at == *y;
+        if b.secant.valid {
+            b.secant.z.copy_from(&b.current.at.rows(0, r));
+            b.secant.force.copy_from(&b.current.force);
+        }
+        let mut block = b.hess.view_mut((0, 0), (r, r));
+        block += &b.tangent;
+        1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt)
+    }
+
+    /// The Newton matrix last built by [`StepObjective::newton_matrix`] (n × n).
+    pub(super) fn matrix(&self) -> &DMatrix<f64> {
+        &self.buf.hess
+    }
+
     /// The factor, the elastic energy at the final unknowns `y` and the contact count.
-    fn finish(self, y: &DVector<f64>) -> (DenseFactor, f64, usize) {
+    pub(super) fn finish(self, y: &DVector<f64>) -> (DenseFactor, f64, usize) {
         let held = |e: &Elastic| (e.valid && e.at == *y).then_some(e.energy);
         let energy = held(&self.buf.current)
             .or_else(|| held(&self.buf.trial))
@@ -491,21 +558,8 @@ impl Objective for StepObjective<'_> {
     }
 
     fn factorise(&mut self, y: &DVector<f64>) -> Result<f64, String> {
-        let r = self.sim.r;
-        let b = &mut *self.buf;
-        self.sim
-            .objective(y, self.frame, &mut b.scratch, None, Some(&mut b.hess));
-        let z = &y.as_slice()[..r];
-        self.sim.forces.tangent_in(z, &mut b.forces, &mut b.tangent);
-        b.secant.valid = b.current.valid && b.current.at == *y;
-        if b.secant.valid {
-            b.secant.z.copy_from(&b.current.at.rows(0, r));
-            b.secant.force.copy_from(&b.current.force);
-        }
-        let mut block = b.hess.view_mut((0, 0), (r, r));
-        block += &b.tangent;
-        let inertia = 1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt);
-        Ok(self.factor.factorise(&b.hess, inertia))
+        let inertia = self.newton_matrix(y);
+        Ok(self.factor.factorise(&self.buf.hess, inertia))
     }
 
     /// With contact candidates, rebuilds the Newton matrix at y from its fresh non-elastic
