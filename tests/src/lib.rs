@@ -101,6 +101,21 @@ pub struct BoxModel {
     pub model: pienerf_runtime::ReducedModel,
 }
 
+/// A free 0.2 m rubber cube at the origin corner (IP spacing 0.04 m, 16 kernels, 10 modes of
+/// which 6 rigid): the small body of the contact and scene tests.
+pub fn free_rubber_cube() -> pienerf_runtime::ReducedModel {
+    box_model(
+        [0.0, 0.0, 0.0],
+        [0.2, 0.2, 0.2],
+        0.04,
+        cubature_fixtures::RUBBER,
+        |_| false,
+        16,
+        10,
+    )
+    .model
+}
+
 /// Builds a [`BoxModel`] of the box `[min, max]` (metres) with IP `spacing`, `kernels` Q-GMLS
 /// kernels and `modes` modes (6 of them rigid when nothing is pinned).
 pub fn box_model(

@@ -202,16 +202,7 @@ fn two_free_bodies_colliding_conserve_momentum() {
 /// 2% of their size at the deepest, and keep their total momentum within 1%.
 #[test]
 fn fast_bodies_bounce_instead_of_tunnelling() {
-    let b = box_model(
-        [0.0, 0.0, 0.0],
-        [0.2, 0.2, 0.2],
-        0.04,
-        RUBBER,
-        |_| false,
-        16,
-        10,
-    );
-    let model = Arc::new(b.model);
+    let model = Arc::new(pienerf_tests::free_rubber_cube());
     let throw = ([6.0, 0.0, 0.0], [0.6, 0.1, 0.1], [-4.0, 0.0, 0.0]);
     let (world, error, touched, deepest, iterations, substeps) =
         collide(&model, 1.0 / 30.0, 30, throw);

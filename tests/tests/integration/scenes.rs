@@ -6,8 +6,6 @@ use std::path::{Path, PathBuf};
 
 use pienerf_precompute::import::mesh::TriangleMesh;
 use pienerf_runtime::io::{pack, trajectory};
-use pienerf_tests::box_model;
-use pienerf_tests::cubature_fixtures::RUBBER;
 use pienerf_tests::spot_splats::{SplatColour, write_mesh_splats};
 
 use crate::corpus::{binary, run};
@@ -15,17 +13,8 @@ use crate::corpus::{binary, run};
 /// A free 0.2 m rubber cube (scene units = metres) as `dir/cube.pien`, with splats
 /// `dir/cube.ply`.
 fn cube(dir: &Path) -> PathBuf {
-    let b = box_model(
-        [0.0, 0.0, 0.0],
-        [0.2, 0.2, 0.2],
-        0.04,
-        RUBBER,
-        |_| false,
-        16,
-        10,
-    );
     let path = dir.join("cube.pien");
-    pack::write(&path, &b.model).unwrap();
+    pack::write(&path, &pienerf_tests::free_rubber_cube()).unwrap();
     let mesh = TriangleMesh::cuboid([0.0; 3], [0.2; 3]);
     let colour = SplatColour::Checker {
         a: [0.8, 0.2, 0.2],

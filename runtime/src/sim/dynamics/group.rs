@@ -377,16 +377,7 @@ impl GroupStepper {
             b.finish_step(&w.y, &w.frame);
             contacts += c;
         }
-        StepReport {
-            newton_iterations: result.iterations,
-            tangent_evaluations: result.tangent_evaluations,
-            converged: result.converged(),
-            relative_residual: result.relative_residual,
-            regularized: result.regularized,
-            contacts,
-            substeps: 0,
-            energy_rejections: 0,
-        }
+        StepReport::from_newton(&result, contacts)
     }
 }
 

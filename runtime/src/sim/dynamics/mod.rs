@@ -310,6 +310,23 @@ pub struct StepReport {
     pub energy_rejections: usize,
 }
 
+impl StepReport {
+    /// The report of one attempt's Newton solve with `contacts` at its end (no sub-steps and
+    /// no energy rejections yet: the caller's adaptive loop counts those).
+    fn from_newton(result: &crate::sim::newton::NewtonSummary, contacts: usize) -> Self {
+        StepReport {
+            newton_iterations: result.iterations,
+            tangent_evaluations: result.tangent_evaluations,
+            converged: result.converged(),
+            relative_residual: result.relative_residual,
+            regularized: result.regularized,
+            contacts,
+            substeps: 0,
+            energy_rejections: 0,
+        }
+    }
+}
+
 /// The simulator: owns the dynamic state of one model, shared through an [`Arc`] so that a
 /// host can keep the model and the simulator side by side (or several simulators of one model).
 pub struct Simulator {

@@ -342,16 +342,7 @@ impl Simulator {
         }
         self.elastic_energy = elastic;
         self.finish_step(y, frame);
-        StepReport {
-            newton_iterations: result.iterations,
-            tangent_evaluations: result.tangent_evaluations,
-            converged: result.converged(),
-            relative_residual: result.relative_residual,
-            regularized: result.regularized,
-            contacts,
-            substeps: 0,
-            energy_rejections: 0,
-        }
+        StepReport::from_newton(&result, contacts)
     }
 
     /// Writes the Newton iteration's start into `y`: the predictor plus `β dt²` times the last
