@@ -63,6 +63,10 @@ pub struct SimulateArgs {
     /// Regularised Coulomb friction coefficient of every contact.
     #[arg(long, default_value_t = 0.0)]
     pub friction: f64,
+    /// Damping ratio of the normal dashpots of contact with the ground and the colliders
+    /// (0: elastic contact; 1: a body's bounce on its contact stiffness critically damped).
+    #[arg(long, default_value_t = pienerf_runtime::sim::dynamics::DEFAULT_CONTACT_DAMPING)]
+    pub contact_damping: f64,
     /// A force FX FY FZ (N, world) at rest point X Y Z (scene units) for T0 ≤ t < T1 (s); repeatable.
     #[arg(long, num_args = 8, value_names = ["X", "Y", "Z", "FX", "FY", "FZ", "T0", "T1"], allow_negative_numbers = true, action = clap::ArgAction::Append)]
     pub poke: Vec<f64>,
@@ -213,6 +217,7 @@ pub fn run(args: SimulateArgs, model: ReducedModel) -> anyhow::Result<()> {
     all.extend(floor.colliders(scale));
     sim.set_colliders(&all)
         .and_then(|()| sim.set_friction(args.friction))
+        .and_then(|()| sim.set_contact_damping(args.contact_damping))
         .map_err(|e| bad(args.model_path(), e.to_string()))?;
     let mut traj = Trajectory {
         model: args.model_path().display().to_string(),

@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
 use pienerf_runtime::ReducedModel;
-use pienerf_runtime::sim::dynamics::Integrator;
+use pienerf_runtime::sim::dynamics::{DEFAULT_CONTACT_DAMPING, Integrator};
 use toml::Spanned;
 
 pub mod commands;
@@ -60,6 +60,8 @@ pub struct Scene {
     pub ground: Option<f64>,
     /// Coulomb friction coefficient of every contact.
     pub friction: f64,
+    /// Damping ratio of the normal dashpots of contact with the ground and the colliders.
+    pub contact_damping: f64,
     pub objects: Vec<SceneObject>,
     pub colliders: Vec<ColliderSpec>,
     pub pokes: Vec<ScenePoke>,
@@ -339,6 +341,12 @@ impl Checker<'_> {
             }
             f => f.as_ref().map_or(0.0, |f| *f.get_ref()),
         };
+        let contact_damping = match &sim.contact_damping {
+            Some(z) if !(z.get_ref().is_finite() && *z.get_ref() >= 0.0) => {
+                return self.bad(z.span(), "contact_damping must be finite and non-negative");
+            }
+            z => z.as_ref().map_or(DEFAULT_CONTACT_DAMPING, |z| *z.get_ref()),
+        };
         if raw.object.is_empty() {
             return Err(self
                 .src
@@ -378,6 +386,7 @@ impl Checker<'_> {
             frame_every,
             ground,
             friction,
+            contact_damping,
             objects,
             colliders,
             pokes,

@@ -86,6 +86,9 @@ impl<'a> SceneRun<'a> {
         let at = |e: pienerf_runtime::Error| anyhow::anyhow!("{}: {e}", scene.path.display());
         world.set_colliders(&colliders).map_err(at)?;
         world.set_friction(scene.friction).map_err(at)?;
+        world
+            .set_contact_damping(scene.contact_damping)
+            .map_err(at)?;
         Ok(SceneRun {
             scene,
             world,

@@ -45,6 +45,9 @@ pub struct SimulationTable {
     pub damping: Option<Spanned<[f64; 2]>>,
     /// Coulomb friction coefficient of every contact (default 0).
     pub friction: Option<Spanned<f64>>,
+    /// Damping ratio of the normal dashpots of contact with the ground and the colliders
+    /// (default `DEFAULT_CONTACT_DAMPING`).
+    pub contact_damping: Option<Spanned<f64>>,
     /// Height of a ground plane `y = ground` (m, world), if any.
     pub ground: Option<Spanned<f64>>,
     /// Keep every N-th step in the trajectories.

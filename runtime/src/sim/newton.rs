@@ -9,6 +9,15 @@
 //! [`Objective::factorise`]) and searches along d ([`LineSearch`]). At most
 //! [`NewtonOptions::max_iterations`] iterations are taken.
 //!
+//! # Step test
+//! A stiff term (a penalty spring, static friction's regularised spring) makes `‖g‖` large for
+//! a displacement far below anything that shows: the residual test then asks for picometres.
+//! So from the second iterate on, when the last iteration contracted `‖g‖` by at least
+//! [`REUSE_CONTRACTION`] (its Newton matrix is a good model) and the new Newton step `d` moves
+//! no point by more than `tolerance` times the system's size ([`Objective::relative_step`]),
+//! the iterate is accepted as converged without taking `d`. The solve for `d` is then the only
+//! extra work; it is not counted as an iteration.
+//!
 //! # Tangent reuse (modified Newton)
 //! With [`NewtonOptions::reuse_tangent`] the factorised H is kept across iterations, and across
 //! minimisations when the objective holds on to it, and rebuilt at the current iterate only
@@ -182,12 +191,18 @@ pub trait Objective {
     fn refresh_cheap_part(&mut self, _x: &DVector<f64>) -> bool {
         false
     }
+    /// A bound on how far the Newton step `p` from x moves any point of the system, relative to
+    /// the system's size (dimensionless), for the step test of the iteration (module docs);
+    /// `None` (the default) leaves only the residual test.
+    fn relative_step(&self, _x: &DVector<f64>, _p: &DVector<f64>) -> Option<f64> {
+        None
+    }
 }
 
 /// Why [`minimise`] stopped.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Stop {
-    /// `‖∇Φ‖₂ ≤ tolerance · ρ`.
+    /// `‖∇Φ‖₂ ≤ tolerance · ρ`, or the step test (module docs).
     Converged,
     /// The iteration limit was reached first.
     IterationLimit {
@@ -397,7 +412,8 @@ pub fn minimise_in<O: Objective + ?Sized>(
         }
         let rho = *rho.get_or_insert_with(|| scale.at(norm));
         report.relative_residual = norm / rho;
-        if norm > REUSE_CONTRACTION * previous {
+        let contracted = norm <= REUSE_CONTRACTION * previous;
+        if !contracted {
             refresh = true;
         }
         previous = norm;
@@ -435,6 +451,12 @@ pub fn minimise_in<O: Objective + ?Sized>(
         ws.direction.copy_from(&ws.gradient);
         objective.solve(&mut ws.direction);
         ws.direction.neg_mut();
+        let settled = objective
+            .relative_step(x, &ws.direction)
+            .is_some_and(|step| step <= options.tolerance);
+        if iteration > 0 && contracted && settled {
+            break Stop::Converged;
+        }
         let slope = ws.gradient.dot(&ws.direction);
         report.iterations += 1;
         match line_search(objective, x, ws, value, slope, norm, &options.line_search) {
@@ -740,6 +762,69 @@ mod tests {
             } else {
                 assert_eq!(report.tangent_evaluations, report.iterations);
                 assert!(report.history.iter().all(|i| i.regularization.is_some()));
+            }
+        }
+    }
+
+    /// Rosenbrock times `scale`: a stiff objective whose residual test cannot be met in f64
+    /// near the minimum; with `step_test` it bounds a step by its largest component.
+    struct Stiff {
+        inner: Rosenbrock,
+        scale: f64,
+        step_test: bool,
+    }
+
+    impl Objective for Stiff {
+        fn value(&mut self, p: &DVector<f64>) -> Value {
+            let v = self.inner.value(p).value * self.scale;
+            Value {
+                value: v,
+                magnitude: v.abs(),
+            }
+        }
+        fn gradient(&mut self, p: &DVector<f64>, g: &mut DVector<f64>) {
+            self.inner.gradient(p, g);
+            *g *= self.scale;
+        }
+        fn factorise(&mut self, p: &DVector<f64>) -> Result<f64, String> {
+            self.inner.factorise(p)
+        }
+        fn solve(&self, r: &mut DVector<f64>) {
+            self.inner.solve(r);
+            *r /= self.scale;
+        }
+        fn is_factorised(&self) -> bool {
+            self.inner.is_factorised()
+        }
+        fn relative_step(&self, _x: &DVector<f64>, p: &DVector<f64>) -> Option<f64> {
+            self.step_test.then(|| p.amax())
+        }
+    }
+
+    #[test]
+    fn the_step_test_stops_a_stiff_objective_at_its_minimum() {
+        let options = NewtonOptions {
+            tolerance: 1e-10,
+            max_iterations: 60,
+            reuse_tangent: false,
+            ..NewtonOptions::default()
+        };
+        for step_test in [true, false] {
+            let mut f = Stiff {
+                inner: rosenbrock(),
+                scale: 1e14,
+                step_test,
+            };
+            let x0 = DVector::from_vec(vec![-1.2, 1.0]);
+            let (x, report) = minimise(&mut f, x0, ResidualScale::Fixed(1.0), &options);
+            if step_test {
+                assert!(report.converged(), "{report:?}");
+                assert!(
+                    (x[0] - 1.0).abs() < 1e-9 && (x[1] - 1.0).abs() < 1e-9,
+                    "{x}"
+                );
+            } else {
+                assert!(!report.converged(), "{report:?}");
             }
         }
     }

@@ -167,6 +167,15 @@ impl World {
         Ok(())
     }
 
+    /// Sets the damping ratio of every body's normal dashpots against the static colliders
+    /// ([`Simulator::set_contact_damping`]).
+    pub fn set_contact_damping(&mut self, ratio: f64) -> Result<()> {
+        for b in &mut self.bodies {
+            b.set_contact_damping(ratio)?;
+        }
+        Ok(())
+    }
+
     /// Advances every body one time step (all must have the same dt), with contact between
     /// bodies (module docs).
     pub fn step(&mut self) -> Result<WorldStepReport> {

@@ -6,7 +6,9 @@ use std::sync::Arc;
 
 use pienerf_runtime::ReducedModel;
 use pienerf_runtime::sim::collider::Collider;
-use pienerf_runtime::sim::dynamics::{MAX_PROXIES, SimulationOptions, Simulator};
+use pienerf_runtime::sim::dynamics::{
+    DEFAULT_CONTACT_DAMPING, MAX_PROXIES, SimulationOptions, Simulator,
+};
 use pienerf_runtime::sim::world::{BodyId, World};
 use pienerf_tests::box_model;
 use pienerf_tests::cubature_fixtures::RUBBER;
@@ -68,7 +70,7 @@ fn clearance(sim: &Simulator, shape: &Collider) -> f64 {
 
 /// A box dropped 5 cm onto the ground with friction comes to rest within 3 s (kinetic energy
 /// below 1 µJ), presses in by less than 2% of its size, and resting steps (with friction)
-/// take at most three Newton iterations.
+/// take at most two Newton iterations (issue 18's goal: 1–2).
 #[test]
 fn a_dropped_box_comes_to_rest_on_the_ground() {
     let mut sim = Simulator::new(free_box(0.025), options(true, Some(-0.05))).unwrap();
@@ -85,7 +87,7 @@ fn a_dropped_box_comes_to_rest_on_the_ground() {
         "KE {:.3e} J",
         sim.kinetic_energy()
     );
-    assert!(resting <= 3.0, "{resting:.2} iterations per resting step");
+    assert!(resting <= 2.0, "{resting:.2} iterations per resting step");
     let rep = sim.contact_report();
     assert!(rep.contacts > 0 && rep.energy > 0.0, "{rep:?}");
 }
@@ -246,6 +248,32 @@ fn friction_stops_a_sliding_body_and_no_friction_keeps_it_sliding() {
             assert!((v - 1.0).abs() < 0.01, "μ = 0: slowed to {v} m/s");
         }
     }
+}
+
+/// The normal dashpots (docs/CONTACT.md): without them (ζ = 0) a box resting on the ground keeps
+/// bouncing on its contact stiffness (undamped micro-oscillation, steps that need more Newton
+/// iterations); with the default ratio the bouncing dies out. A negative ratio is refused.
+#[test]
+fn contact_damping_stops_a_resting_body_bouncing_on_its_contact_springs() {
+    let mut results = Vec::new();
+    for zeta in [0.0, DEFAULT_CONTACT_DAMPING] {
+        let mut sim = Simulator::new(free_box(0.025), options(true, Some(-0.05))).unwrap();
+        sim.set_friction(0.5).unwrap();
+        sim.set_contact_damping(zeta).unwrap();
+        let (_, iterations) = run(&mut sim, 600, 100);
+        let ke = sim.kinetic_energy();
+        eprintln!("ζ = {zeta}: KE {ke:.2e} J after 3 s, {iterations:.2} iterations/step at rest");
+        results.push((ke, iterations));
+    }
+    let ((ke0, it0), (ke1, it1)) = (results[0], results[1]);
+    assert!(
+        ke1 < 1e-3 * ke0,
+        "KE {ke0:.2e} J undamped, {ke1:.2e} J damped"
+    );
+    assert!(it1 < it0, "{it0:.2} iterations undamped, {it1:.2} damped");
+    let mut sim = Simulator::new(free_box(0.025), options(true, Some(-0.05))).unwrap();
+    assert!(sim.set_contact_damping(-0.1).is_err());
+    assert!(sim.set_contact_damping(f64::NAN).is_err());
 }
 
 /// Steps of the stress run: 10⁴ took over two minutes on the 2-core machine (impacts at

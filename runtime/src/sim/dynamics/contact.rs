@@ -28,6 +28,18 @@
 //! s beyond, ε = [`FRICTION_SLIP`] · dt; its matrix is the exact, positive semi-definite
 //! `μ N_i Jᵀ (h''(|u|) û ûᵀ + h'(|u|)/|u| t tᵀ) J` (û the slip direction, t = n × û).
 //!
+//! # Normal dashpots
+//! A penalty spring alone makes resting contact an undamped oscillator: a body settles on its
+//! contact stiffness and keeps bouncing on it at a few tens of hertz with micrometre amplitudes,
+//! so every step's acceleration differs from the last one and Newton's start (which assumes it
+//! stays) is off by a sizeable fraction of the weight. Every candidate already touching at the
+//! step's start therefore also gets a one-sided dashpot against motion into the shape, the
+//! dissipation potential `½ (c_i/dt) min(w, 0)²` of the normal motion `w = n·(x_p(y) − x_p,n)`
+//! over the step (n lagged; it resists approach and never pulls a separating proxy back), with
+//! `c_i = 2ζ κ_p √(M/K)`: M the body's mass and K the summed stiffness of the candidates
+//! touching at the step's start, so that ζ is the damping ratio of the body's bounce on its
+//! contact springs ([`Simulator::set_contact_damping`]).
+//!
 //! [`World`]: crate::sim::world::World
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
@@ -83,9 +95,10 @@ pub(crate) struct Candidate {
     pub(crate) shape: Collider,
     /// Penalty stiffness, N/m.
     pub(crate) stiffness: f64,
-    /// Filled at the step's start: the lagged normal force (N), the normal and the proxy's
-    /// position (m).
+    /// Filled at the step's start: the lagged normal force (N), the dashpot coefficient
+    /// (N·s/m, 0 when not touching), the normal and the proxy's position (m).
     pub(crate) normal_force: f64,
+    pub(crate) dashpot: f64,
     pub(crate) normal: Vector3<f64>,
     pub(crate) start: Vector3<f64>,
 }
@@ -99,6 +112,7 @@ impl Candidate {
             shape,
             stiffness,
             normal_force: 0.0,
+            dashpot: 0.0,
             normal: Vector3::zeros(),
             start: Vector3::zeros(),
         }
@@ -262,6 +276,20 @@ impl Simulator {
         self.rest_radius + reach
     }
 
+    /// A bound (m) on how far a change `p` of the step unknowns at `y` (elastic coordinates,
+    /// then for a free body the centre of mass, m, and the rotation vector, rad) moves any point
+    /// of the body.
+    pub(super) fn step_reach(&self, y: &[f64], p: &[f64]) -> f64 {
+        let r = self.r;
+        let elastic: f64 = (0..r).map(|m| p[m].abs() * self.mode_reach[m]).sum();
+        if !self.free {
+            return elastic;
+        }
+        let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+        let radius = self.bounding_radius(&y[..r]);
+        elastic + norm(&p[r..r + 3]) + norm(&p[r + 3..r + 6]) * radius
+    }
+
     /// The distance (m) a point of the body can move within a step of `dt`, with the
     /// [`CONTACT_MARGIN`](super::CONTACT_MARGIN) of the body's radius: twice the reach of the
     /// frame, the rotation, the elastic motion and gravity.
@@ -278,7 +306,7 @@ impl Simulator {
 
     /// Writes into `out` the step's contact candidates: proxies within the margin of a static
     /// shape that passes the broad phase, then the pair contacts handed in by a world, with
-    /// their start-of-step normal force, normal and position.
+    /// their start-of-step normal force, dashpot coefficient, normal and position.
     pub(super) fn contact_candidates(&self, dt: f64, out: &mut Vec<Candidate>) {
         out.clear();
         let pose = self.pose_now();
@@ -302,6 +330,17 @@ impl Simulator {
             c.normal_force = c.stiffness * (-d).max(0.0);
             c.normal = n;
             c.start = x;
+        }
+        let touching: f64 = out
+            .iter()
+            .filter(|c| c.normal_force > 0.0)
+            .map(|c| c.stiffness)
+            .sum();
+        if touching > 0.0 {
+            let time = (self.model.rigid.mass / touching).sqrt();
+            for c in out.iter_mut().filter(|c| c.normal_force > 0.0) {
+                c.dashpot = 2.0 * self.contact_damping * c.stiffness * time;
+            }
         }
     }
 
@@ -343,7 +382,9 @@ impl Simulator {
             let x = self.ip_world(ip, z, pose);
             let (d, n) = c.shape.distance(&x);
             let rubbing = mu > 0.0 && c.normal_force > 0.0;
-            if d >= 0.0 && !rubbing {
+            let approach = c.normal.dot(&(x - c.start)).min(0.0);
+            let damped = c.dashpot > 0.0 && approach < 0.0;
+            if d >= 0.0 && !rubbing && !damped {
                 continue;
             }
             if derivatives {
@@ -361,6 +402,19 @@ impl Simulator {
                 }
                 if let Some(h) = hess.as_deref_mut() {
                     h.ger(c.stiffness, &s.jy, &s.jy, 1.0);
+                }
+            }
+            if damped {
+                let k = c.dashpot / self.opts.dt;
+                phi += 0.5 * k * approach * approach;
+                if derivatives {
+                    s.jy.gemv_tr(1.0, &s.contact_jac, &c.normal, 0.0);
+                }
+                if let Some(g) = grad.as_deref_mut() {
+                    g.axpy(k * approach, &s.jy, 1.0);
+                }
+                if let Some(h) = hess.as_deref_mut() {
+                    h.ger(k, &s.jy, &s.jy, 1.0);
                 }
             }
             if rubbing {

@@ -561,4 +561,18 @@ impl Objective for Joint<'_, '_> {
     fn is_factorised(&self) -> bool {
         self.factor.is_factorised()
     }
+
+    /// The largest of the members' relative steps.
+    fn relative_step(&self, x: &DVector<f64>, p: &DVector<f64>) -> Option<f64> {
+        let mut worst = 0.0f64;
+        for (slot, part) in self.parts.iter().enumerate() {
+            let (o, n) = (self.offsets[slot], part.y.len());
+            let range = o..o + n;
+            let step = part
+                .objective
+                .relative_step_of(&x.as_slice()[range.clone()], &p.as_slice()[range]);
+            worst = worst.max(step);
+        }
+        Some(worst)
+    }
 }

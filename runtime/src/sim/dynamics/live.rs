@@ -157,6 +157,26 @@ impl Simulator {
         Ok(())
     }
 
+    /// Sets the damping ratio ζ ≥ 0 of the normal dashpots of static contact (docs of
+    /// `contact.rs`; 0 makes contact with the colliders elastic, 1 critically damps a body
+    /// bouncing on its contact stiffness; default
+    /// [`DEFAULT_CONTACT_DAMPING`](super::DEFAULT_CONTACT_DAMPING)).
+    pub fn set_contact_damping(&mut self, ratio: f64) -> Result<()> {
+        if !(ratio.is_finite() && ratio >= 0.0) {
+            return Err(Error::InvalidOption(format!(
+                "contact damping ratio {ratio} must be finite and non-negative"
+            )));
+        }
+        self.contact_damping = ratio;
+        self.factor.clear();
+        Ok(())
+    }
+
+    /// The damping ratio of the normal dashpots of static contact.
+    pub fn contact_damping(&self) -> f64 {
+        self.contact_damping
+    }
+
     /// The friction coefficient.
     pub fn friction(&self) -> f64 {
         self.friction

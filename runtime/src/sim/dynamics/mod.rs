@@ -137,6 +137,8 @@ mod workspace;
 pub const GROUND_STIFFNESS: f64 = 1.0;
 /// Fraction of the body's radius always kept as the contact candidates' height margin.
 pub const CONTACT_MARGIN: f64 = 0.05;
+/// Default damping ratio ζ of the normal dashpots of static contact (`contact.rs`).
+pub const DEFAULT_CONTACT_DAMPING: f64 = 0.5;
 /// Number of nearest IPs that share a poke's force (by volume).
 pub const POKE_IPS: usize = 8;
 /// Largest relative growth of the mechanical energy (kinetic + elastic + gravity + ground,
@@ -355,6 +357,8 @@ pub struct Simulator {
     colliders: Vec<Collider>,
     /// Regularised Coulomb friction coefficient.
     friction: f64,
+    /// Damping ratio ζ of the normal dashpots of static contact (`contact.rs`).
+    contact_damping: f64,
     /// The contact at the end of the last step.
     contact: ContactReport,
     /// Radius of the rest shape about the centre of mass, m, and the largest IP displacement of
@@ -444,6 +448,7 @@ impl Simulator {
             proxies,
             colliders: Vec::new(),
             friction: 0.0,
+            contact_damping: DEFAULT_CONTACT_DAMPING,
             contact: ContactReport::default(),
             rest_radius,
             mode_reach: Vec::new(),

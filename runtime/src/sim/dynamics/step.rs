@@ -501,6 +501,12 @@ impl<'s> StepObjective<'s> {
         1.0 / (self.frame.beta * self.sim.opts.dt * self.sim.opts.dt)
     }
 
+    /// How far the change `p` of the unknowns at `y` moves any point of the body, relative to
+    /// its rest radius ([`Objective::relative_step`]).
+    pub(super) fn relative_step_of(&self, y: &[f64], p: &[f64]) -> f64 {
+        self.sim.step_reach(y, p) / self.sim.rest_radius.max(f64::MIN_POSITIVE)
+    }
+
     /// The Newton matrix last built by [`StepObjective::newton_matrix`] (n × n).
     pub(super) fn matrix(&self) -> &DMatrix<f64> {
         &self.buf.hess
@@ -583,6 +589,10 @@ impl Objective for StepObjective<'_> {
 
     fn is_factorised(&self) -> bool {
         self.factor.is_factorised()
+    }
+
+    fn relative_step(&self, y: &DVector<f64>, p: &DVector<f64>) -> Option<f64> {
+        Some(self.relative_step_of(y.as_slice(), p.as_slice()))
     }
 }
 
