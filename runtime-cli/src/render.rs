@@ -15,7 +15,7 @@ use pienerf_runtime::render::background::SceneMarch;
 use pienerf_runtime::render::camera::{self, Camera};
 use pienerf_runtime::render::modes;
 use pienerf_runtime::render::splat::SplatCloud;
-use pienerf_runtime::render::{self, Image, RenderOptions, output};
+use pienerf_runtime::render::{self, Image, OccupiedWarp, RenderOptions, output};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 use pienerf_runtime::{Error, ReducedModel};
@@ -290,12 +290,17 @@ fn march(
     };
     let mut timing = Timing::default();
     let scene = SceneMarch::new(model, field.bbox(), !args.no_background)?;
+    let occupancy = field.occupancy();
     let mut samples = 0usize;
     for (f, state) in states.iter().enumerate() {
         let t = Instant::now();
         let ips = deformer.deform(state)?;
         let warp = Warp::new(&ips, spacing, WarpOptions::with_kind(args.warp))?;
         timing.deform += t.elapsed().as_secs_f64();
+        let warp = OccupiedWarp {
+            warp: &warp,
+            occupancy: occupancy.as_ref(),
+        };
         for (v, cam) in cams.iter().enumerate() {
             let t = Instant::now();
             let (img, stats) = match &scene {

@@ -29,7 +29,7 @@ use pienerf_runtime::io::{h5, model_h5};
 use pienerf_runtime::math::sparse::CsrMatrix;
 use pienerf_runtime::render::background::SceneMarch;
 use pienerf_runtime::render::camera;
-use pienerf_runtime::render::{self, Identity, Image, RenderOptions, RestMap};
+use pienerf_runtime::render::{self, Identity, Image, OccupiedWarp, RenderOptions, RestMap};
 use pienerf_runtime::warp::deformer::{DeformedIp, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 use rayon::prelude::*;
@@ -637,6 +637,11 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     let mut images = Vec::new();
     // A captured scene: the body deformed (by the truth, by the warp), the background static.
     let scene = SceneMarch::new(&model, field_box, true)?;
+    let occupancy = field.occupancy();
+    let occupied = OccupiedWarp {
+        warp: &warp,
+        occupancy: occupancy.as_ref(),
+    };
     let draw = |map: &dyn RestMap, cam: &camera::Camera| match &scene {
         Some(s) => render::render(field.as_ref(), &s.map(map), cam, &render_opts).0,
         None => render::render(field.as_ref(), map, cam, &render_opts).0,
@@ -644,7 +649,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport> {
     for (v, cam) in cams.iter().enumerate() {
         let gt = draw(&truth, cam);
         let t = Instant::now();
-        let warped = draw(&warp, cam);
+        let warped = draw(&occupied, cam);
         let render_seconds = t.elapsed().as_secs_f64();
         let mse = gt.mse(&warped);
         let (rest, _) = render::render(field.as_ref(), &Identity(field_box), cam, &render_opts);

@@ -168,7 +168,8 @@ impl RadianceGrid {
                 return (0, 0, 0.0);
             }
             let u = ((p[a] - self.bbox.min[a]) / h[a] - 0.5).clamp(0.0, (n - 1) as f64);
-            let i0 = (u.floor() as usize).min(n - 2);
+            // u ≥ 0 (or NaN, giving 0 either way): truncation is the floor, without libm.
+            let i0 = (u as usize).min(n - 2);
             (i0, i0 + 1, u - i0 as f64)
         };
         let (ax, ay, az) = (axis(0), axis(1), axis(2));
@@ -207,6 +208,99 @@ impl RadianceGrid {
     }
 }
 
+/// Where a grid's trilinear density can be non-zero: a summed-area table of the cell centres
+/// holding σ > 0, so that [`GridOccupancy::is_zero_in`] tells in 8 loads whether the density is
+/// zero at every point of an axis-aligned box. Built once per grid
+/// ([`RadianceField::occupancy`]); the warp asks it to skip samples of zero density.
+#[derive(Clone, Debug)]
+pub struct GridOccupancy {
+    dims: [usize; 3],
+    bbox: Aabb,
+    cell: [f64; 3],
+    inv_cell: [f64; 3],
+    /// `[nz + 1][ny + 1][nx + 1]`: the number of centres with σ > 0 and all three indices
+    /// below the entry's (x fastest).
+    table: Vec<u32>,
+}
+
+impl GridOccupancy {
+    /// Whether σ = 0 at every point of the box `[lo, hi]` (scene units): no centre of the
+    /// trilinear stencils of its points holds density (outside the grid's box σ is 0). `false`
+    /// when a bound is NaN.
+    pub fn is_zero_in(&self, lo: [f64; 3], hi: [f64; 3]) -> bool {
+        let (min, max) = (self.bbox.min, self.bbox.max);
+        if (0..3).any(|a| lo[a].is_nan() || hi[a].is_nan()) {
+            return false;
+        }
+        if (0..3).any(|a| hi[a] < min[a] || lo[a] > max[a]) {
+            return true;
+        }
+        // Per axis the stencil's lower index is monotone in the coordinate, so the centres of
+        // the box's points lie between those of its (clipped) corners.
+        let range = |a: usize| {
+            let n = self.dims[a];
+            if n == 1 {
+                return (0, 1);
+            }
+            // Multiplying by the inverse edge instead of dividing moves u by a few ulps: the
+            // corners are widened by far more (1e-9 edges), so no stencil index is missed.
+            let slack = 1e-9 * self.cell[a];
+            let lower = |p: f64| {
+                let u = ((p - min[a]) * self.inv_cell[a] - 0.5).clamp(0.0, (n - 1) as f64);
+                (u as usize).min(n - 2)
+            };
+            let (l, h) = (lo[a] - slack, hi[a] + slack);
+            (lower(l.max(min[a])), lower(h.min(max[a])) + 2)
+        };
+        let ((x0, x1), (y0, y1), (z0, z1)) = (range(0), range(1), range(2));
+        let [nx, ny, _] = self.dims;
+        let at = |x: usize, y: usize, z: usize| self.table[(z * (ny + 1) + y) * (nx + 1) + x];
+        // Inclusion–exclusion; wrapping arithmetic is exact since the count fits in u32.
+        let count = at(x1, y1, z1)
+            .wrapping_sub(at(x0, y1, z1))
+            .wrapping_sub(at(x1, y0, z1))
+            .wrapping_sub(at(x1, y1, z0))
+            .wrapping_add(at(x0, y0, z1))
+            .wrapping_add(at(x0, y1, z0))
+            .wrapping_add(at(x1, y0, z0))
+            .wrapping_sub(at(x0, y0, z0));
+        count == 0
+    }
+}
+
+impl RadianceGrid {
+    /// The grid's [`GridOccupancy`] (one pass over the densities; ≈ 4 bytes per cell).
+    fn build_occupancy(&self) -> GridOccupancy {
+        let [nx, ny, nz] = self.dims;
+        let (sx, sy) = (nx + 1, (nx + 1) * (ny + 1));
+        let mut table = vec![0u32; sy * (nz + 1)];
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let v = (self.density[self.index(x, y, z)] > 0.0) as u32;
+                    table[(z + 1) * sy + (y + 1) * sx + x + 1] = v;
+                }
+            }
+        }
+        // Prefix sums along x, then y, then z (index 0 of each axis is the zero border).
+        for (stride, n) in [(1, nx + 1), (sx, ny + 1), (sy, nz + 1)] {
+            for i in 0..table.len() {
+                if (i / stride) % n != 0 {
+                    table[i] += table[i - stride];
+                }
+            }
+        }
+        let h = self.cell_size();
+        GridOccupancy {
+            dims: self.dims,
+            bbox: self.bbox,
+            cell: [h.x, h.y, h.z],
+            inv_cell: [1.0 / h.x, 1.0 / h.y, 1.0 / h.z],
+            table,
+        }
+    }
+}
+
 impl RadianceField for RadianceGrid {
     fn surface_density(&self) -> Option<f64> {
         self.surface_density
@@ -232,6 +326,10 @@ impl RadianceField for RadianceGrid {
 
     fn bbox(&self) -> Aabb {
         self.bbox
+    }
+
+    fn occupancy(&self) -> Option<GridOccupancy> {
+        Some(self.build_occupancy())
     }
 
     fn query_batch(&self, xs: &[Point3<f64>], out: &mut [(f64, [f64; 3])]) {
@@ -339,6 +437,54 @@ mod tests {
                 "{msg}"
             );
         }
+    }
+
+    #[test]
+    fn occupancy_reports_zero_only_where_every_point_has_zero_density() {
+        let mut g = affine_grid([7, 6, 5]);
+        // A sparse pattern of occupied centres.
+        for (i, d) in g.density.iter_mut().enumerate() {
+            *d = if (i * 7919) % 13 == 0 { 2.0 } else { 0.0 };
+        }
+        let occupancy = g.occupancy().unwrap();
+        let (lo, e) = (g.bbox.min, g.bbox.extent());
+        let (mut zero, mut nonzero) = (0, 0);
+        for n in 0..3000 {
+            let t = n as f64;
+            let corner = |s: f64| {
+                std::array::from_fn(|a| {
+                    let u = (t * [0.618_034, 0.414_214, 0.732_051][a] + s).fract();
+                    lo[a] + e[a] * (1.4 * u - 0.2)
+                })
+            };
+            let (a, b): ([f64; 3], [f64; 3]) =
+                (corner(0.0), corner(0.05 + 0.1 * (t * 0.3).fract()));
+            let (bl, bh) = (
+                std::array::from_fn(|k| a[k].min(b[k])),
+                std::array::from_fn(|k| a[k].max(b[k])),
+            );
+            // The largest density on a 6³ lattice of the box, corners included.
+            let most = (0..216)
+                .map(|m| {
+                    let f = [m % 6, (m / 6) % 6, m / 36].map(|v| v as f64 / 5.0);
+                    let p: [f64; 3] = std::array::from_fn(|k| bl[k] + f[k] * (bh[k] - bl[k]));
+                    g.density(&Point3::from(p))
+                })
+                .fold(0.0, f64::max);
+            if occupancy.is_zero_in(bl, bh) {
+                assert_eq!(most, 0.0, "box {bl:?}..{bh:?}");
+                zero += 1;
+            } else {
+                nonzero += 1;
+            }
+        }
+        assert!(zero > 100 && nonzero > 100, "{zero} zero, {nonzero} not");
+        // A point box at an occupied centre is not zero; NaN bounds never are.
+        let i = g.density.iter().position(|&d| d > 0.0).unwrap();
+        let [nx, ny, _] = g.dims;
+        let c = g.cell_center(i % nx, (i / nx) % ny, i / (nx * ny));
+        assert!(!occupancy.is_zero_in([c.x, c.y, c.z], [c.x, c.y, c.z]));
+        assert!(!occupancy.is_zero_in([f64::NAN; 3], [0.0; 3]));
     }
 
     #[test]

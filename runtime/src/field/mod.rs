@@ -73,6 +73,14 @@ pub trait RadianceField: Send + Sync {
         None
     }
 
+    /// A structure that tells in O(1) whether the density is zero in a box
+    /// ([`grid::GridOccupancy`]), built by one pass over the field; the renderer's warp uses it
+    /// to drop samples of zero density ([`crate::render::OccupiedWarp`]). `None` (the
+    /// default): the field has none.
+    fn occupancy(&self) -> Option<grid::GridOccupancy> {
+        None
+    }
+
     /// Densities at many points; `out.len() == xs.len()`.
     fn density_batch(&self, xs: &[Point3<f64>], out: &mut [f64]) {
         for (x, o) in xs.iter().zip(out.iter_mut()) {

@@ -33,6 +33,7 @@ pub mod splat;
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
+use crate::field::grid::GridOccupancy;
 use crate::field::{Aabb, RadianceField};
 use crate::render::camera::Camera;
 use crate::warp::Warp;
@@ -87,6 +88,33 @@ impl RestMap for Warp {
     }
     fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
         Warp::empty_run(self, x, d)
+    }
+}
+
+/// A warp that also leaves unexplained the samples whose rest point surely has zero density
+/// ([`Warp::warp_occupied`] with the field's [`GridOccupancy`], from
+/// [`RadianceField::occupancy`]): the same image as the warp alone (no sample it drops has
+/// σ > 0), without the Newton solves and field lookups of the samples in the IPs' empty
+/// margin around the surface. Without an occupancy it is the warp.
+#[derive(Clone, Copy, Debug)]
+pub struct OccupiedWarp<'a> {
+    pub warp: &'a Warp,
+    /// The occupancy of the field that is rendered.
+    pub occupancy: Option<&'a GridOccupancy>,
+}
+
+impl RestMap for OccupiedWarp<'_> {
+    fn to_rest(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
+        match self.occupancy {
+            Some(o) => self.warp.warp_occupied(x, o),
+            None => self.warp.warp(x),
+        }
+    }
+    fn bounds(&self) -> Aabb {
+        self.warp.bounds()
+    }
+    fn empty_run(&self, x: &Point3<f64>, d: &Vector3<f64>) -> f64 {
+        self.warp.empty_run(x, d)
     }
 }
 
@@ -214,6 +242,10 @@ impl RenderStats {
 /// close in space, so their cell lists and field voxels stay in cache).
 pub const TILE: usize = 8;
 
+/// Most unexplained lookups between two empty-run probes of a ray after probes that found no
+/// run (see [`march`]).
+const MAX_PROBE_BACKOFF: u32 = 8;
+
 /// Renders `field` through `map` from `camera` (parallel over [`TILE`]² pixel tiles).
 pub fn render(
     field: &dyn RadianceField,
@@ -280,32 +312,43 @@ fn march(
         let first = (t0 / opts.step - 0.5).ceil().max(0.0) as u64;
         let last = (t1 / opts.step - 0.5).floor();
         let mut i = first;
-        // Only after an unexplained sample can an empty run begin; after a probe that found
-        // none, the next unexplained sample is followed by a lookup, not another probe.
-        let mut probe = true;
+        // Only after an unexplained sample can an empty run begin. A probe that finds none
+        // (the sample is inside an IP's ball, e.g. in the empty margin around the surface)
+        // lets the next `backoff` unexplained samples be looked up without a probe, `backoff`
+        // doubling up to MAX_PROBE_BACKOFF; a run found or an explained sample resets it.
+        let (mut probe, mut wait, mut backoff) = (true, 0u32, 1u32);
         loop {
             let t = (i as f64 + 0.5) * opts.step;
             if t > t1 || t_rem < opts.min_transmittance {
                 break;
             }
             let x = o + t * d;
-            let run = if probe { map.empty_run(&x, &d) } else { 0.0 };
-            let failed = probe && run <= 0.0;
-            if run > 0.0 {
-                // The first lattice sample at or beyond t + run.
-                let next = ((t + run) / opts.step - 0.5)
-                    .ceil()
-                    .min(last + 1.0)
-                    .max(i as f64 + 1.0);
-                stats.skipped += (next as u64 - i) as usize;
-                i = next as u64;
-                continue;
+            if probe && wait > 0 {
+                wait -= 1;
+            } else if probe {
+                let run = map.empty_run(&x, &d);
+                if run > 0.0 {
+                    // The first lattice sample at or beyond t + run.
+                    let next = ((t + run) / opts.step - 0.5)
+                        .ceil()
+                        .min(last + 1.0)
+                        .max(i as f64 + 1.0);
+                    stats.skipped += (next as u64 - i) as usize;
+                    i = next as u64;
+                    backoff = 1;
+                    continue;
+                }
+                wait = backoff;
+                backoff = (2 * backoff).min(MAX_PROBE_BACKOFF);
             }
             i += 1;
             stats.samples += 1;
             let rest = map.to_rest(&x);
             let also = map.background_at(&x);
-            probe = rest.is_none() && also.is_none() && !failed;
+            probe = rest.is_none() && also.is_none();
+            if !probe {
+                (wait, backoff) = (0, 1);
+            }
             let Some((sigma, c)) = sample(field, rest, also) else {
                 continue;
             };

@@ -21,6 +21,11 @@ pub(super) struct WarpIp {
     /// `½(∇F[c][j][l] + ∇F[c][l][j])` at `9c + 3j + l`.
     grad_f: [f32; 27],
     pub(super) invertible: bool,
+    /// `‖F⁻¹‖_F` of the stored `f_inv` (an upper bound on `‖F⁻¹‖₂`), rounded up; 0 when not
+    /// invertible.
+    inv_norm: f32,
+    /// `‖∇F‖_F` of the symmetrised ∇F (bounds `|(∇F·q) q| ≤ ‖∇F‖_F |q|²`), rounded up.
+    curvature: f32,
 }
 
 impl WarpIp {
@@ -38,16 +43,30 @@ impl WarpIp {
                 }
             }
         }
+        let f_inv: [f32; 9] = inv.map_or([0.0; 9], |m| {
+            std::array::from_fn(|i| m[(i / 3, i % 3)] as f32)
+        });
+        let frobenius = |v: &[f32]| v.iter().map(|&a| (a as f64).powi(2)).sum::<f64>().sqrt();
         WarpIp {
             position: ip.position,
             displacement: ip.displacement,
             f: ip.f,
-            f_inv: inv.map_or([0.0; 9], |m| {
-                std::array::from_fn(|i| m[(i / 3, i % 3)] as f32)
-            }),
+            inv_norm: (frobenius(&f_inv) * (1.0 + 1e-6)) as f32,
+            curvature: (frobenius(&grad_f) * (1.0 + 1e-6)) as f32,
+            f_inv,
             grad_f,
             invertible: inv.is_some(),
         }
+    }
+
+    /// A bound on `|q − q_lin|` between the linear solution [`Self::linear`] of `d` and any
+    /// solution q of the quadratic map that the warp accepts (`|q| ≤ trust`, `|g(q)| ≤ tol`,
+    /// or the linear fallback): `q − F⁻¹d = F⁻¹(g − ½(∇F·q)q)`, so
+    /// `|q − F⁻¹d| ≤ ‖F⁻¹‖ (tol + ½‖∇F‖_F trust²)`, plus the f32 rounding of the stored F⁻¹
+    /// (relative 2⁻²⁴, bounded by 1e-7 |d|).
+    pub(super) fn quadratic_deviation(&self, d_len: f64, trust: f64, tol: f64) -> f64 {
+        let curvature = self.curvature as f64;
+        self.inv_norm as f64 * (tol + 0.5 * curvature * trust * trust + 1e-7 * d_len)
     }
 
     pub(super) fn linear(&self, d: [f64; 3]) -> [f64; 3] {
@@ -77,9 +96,16 @@ impl WarpIp {
 
     /// Newton from the linear solution; `None` when it does not converge (see the fallback).
     /// The Jacobian is formed only for the steps taken.
-    pub(super) fn quadratic(&self, d: [f64; 3], tol: f64, iterations: usize) -> Option<[f64; 3]> {
+    /// `q_lin` is the linear solution [`Self::linear`] of `d`.
+    pub(super) fn quadratic(
+        &self,
+        q_lin: [f64; 3],
+        d: [f64; 3],
+        tol: f64,
+        iterations: usize,
+    ) -> Option<[f64; 3]> {
         let e = self.expansion();
-        let mut q = self.linear(d);
+        let mut q = q_lin;
         for _ in 0..=iterations {
             let sq = e.grad_f_times(q);
             let g = e.residual(q, d, &sq);

@@ -55,6 +55,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::field::Aabb;
+use crate::field::grid::GridOccupancy;
 use deformer::DeformedIp;
 use local_map::{WarpIp, max_stretch, norm};
 use search::SpatialHash;
@@ -256,27 +257,58 @@ impl Warp {
     /// The rest point of deformed sample `x`, or `None` if no IP explains it.
     pub fn warp(&self, x: &Point3<f64>) -> Option<Point3<f64>> {
         let p = [x.x, x.y, x.z];
-        let mut near = [(0u32, 0.0f64); 3];
+        let mut near = [(0u32, 0.0f64); MAX_NEIGHBOURS];
         let found = self.hash.nearest(p, self.options.neighbours, &mut near);
-        let mut sum_w = 0.0;
-        let mut sum = [0.0; 3];
-        for &(i, d2) in &near[..found] {
-            let ip = &self.hash.ips[i as usize];
-            let Some(delta) = self.rest_offset(ip, p) else {
-                continue;
-            };
-            let r = self.hash.radius[i as usize];
-            let w = (1.0 - d2 / (r * r)).max(0.0).powi(2);
-            sum_w += w;
-            (0..3).for_each(|a| sum[a] += w * delta[a]);
+        let mut local = [Local::default(); MAX_NEIGHBOURS];
+        for (l, &(i, _)) in local.iter_mut().zip(&near[..found]) {
+            *l = self.linear_solution(&self.hash.ips[i as usize], p);
         }
-        (sum_w > 0.0).then(|| {
-            Point3::new(
-                x.x + sum[0] / sum_w,
-                x.y + sum[1] / sum_w,
-                x.z + sum[2] / sum_w,
-            )
-        })
+        self.blend(p, &near[..found], &local)
+    }
+
+    /// [`Warp::warp`], except that it also answers `None` where the field's density is surely
+    /// zero at the rest point: before any Newton solve, the rest points the selected IPs could
+    /// give are bounded by their linear solutions grown by [`WarpIp::quadratic_deviation`]
+    /// (none for the nearest and linear maps), and when `occupancy` finds σ = 0 in the box
+    /// around them (which holds their blend, a convex combination) the sample is dropped.
+    /// IPs whose linear solution lies beyond the trust radius by more than that bound surely
+    /// reject x and are left out of the box. Rendering with this instead of [`Warp::warp`]
+    /// changes no pixel.
+    pub fn warp_occupied(&self, x: &Point3<f64>, occupancy: &GridOccupancy) -> Option<Point3<f64>> {
+        let p = [x.x, x.y, x.z];
+        let mut near = [(0u32, 0.0f64); MAX_NEIGHBOURS];
+        let found = self.hash.nearest(p, self.options.neighbours, &mut near);
+        let mut local = [Local::default(); MAX_NEIGHBOURS];
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        // Far above the rounding of the blend (scene units).
+        let margin = 1e-6 * self.trust;
+        for (l, &(i, _)) in local.iter_mut().zip(&near[..found]) {
+            let ip = &self.hash.ips[i as usize];
+            *l = self.linear_solution(ip, p);
+            let Some(q) = l.q else { continue };
+            let len = norm(q);
+            let deviation = match self.options.kind {
+                WarpKind::Quadratic => {
+                    ip.quadratic_deviation(norm(l.d), self.trust, self.tolerance)
+                }
+                WarpKind::Nearest | WarpKind::Linear => 0.0,
+            };
+            if len > self.trust + deviation {
+                continue;
+            }
+            if !len.is_finite() {
+                return self.blend(p, &near[..found], &local);
+            }
+            for a in 0..3 {
+                let centre = p[a] + (q[a] - l.d[a]) - ip.displacement[a] as f64;
+                lo[a] = lo[a].min(centre - deviation - margin);
+                hi[a] = hi[a].max(centre + deviation + margin);
+            }
+        }
+        if lo[0] > hi[0] || occupancy.is_zero_in(lo, hi) {
+            return None;
+        }
+        self.blend(p, &near[..found], &local)
     }
 
     /// How many IPs a warp of `x` reads from the candidate list of its cell, which it leaves
@@ -310,16 +342,52 @@ impl Warp {
         }
     }
 
-    /// `X_k + q − x` for IP `ip`, i.e. `q − d − u_k`, or `None` when the IP rejects x.
-    fn rest_offset(&self, ip: &WarpIp, p: [f64; 3]) -> Option<[f64; 3]> {
+    /// IP `ip`'s offset `d = x − x_k` and the start of its local map: `q = d` (nearest), the
+    /// linear solution `F⁻¹d` (linear and quadratic), or none for a non-invertible F.
+    #[inline]
+    fn linear_solution(&self, ip: &WarpIp, p: [f64; 3]) -> Local {
         let d: [f64; 3] = std::array::from_fn(|a| p[a] - ip.position[a] as f64);
         let q = match self.options.kind {
-            WarpKind::Nearest => d,
-            WarpKind::Linear if ip.invertible => ip.linear(d),
-            WarpKind::Quadratic if ip.invertible => ip
-                .quadratic(d, self.tolerance, self.options.max_newton_iterations)
-                .unwrap_or_else(|| ip.linear(d)),
-            _ => return None,
+            WarpKind::Nearest => Some(d),
+            _ if ip.invertible => Some(ip.linear(d)),
+            _ => None,
+        };
+        Local { d, q }
+    }
+
+    /// The blend of the accepted rest points of the selected IPs `near` (index, squared
+    /// distance) from their [`Local`] starts, `None` when none accepts.
+    #[inline]
+    fn blend(&self, p: [f64; 3], near: &[(u32, f64)], local: &[Local]) -> Option<Point3<f64>> {
+        let mut sum_w = 0.0;
+        let mut sum = [0.0; 3];
+        for (&(i, d2), l) in near.iter().zip(local) {
+            let ip = &self.hash.ips[i as usize];
+            let Some(delta) = self.rest_offset(ip, l) else {
+                continue;
+            };
+            let r = self.hash.radius[i as usize];
+            let w = (1.0 - d2 / (r * r)).max(0.0).powi(2);
+            sum_w += w;
+            (0..3).for_each(|a| sum[a] += w * delta[a]);
+        }
+        (sum_w > 0.0).then(|| {
+            Point3::new(
+                p[0] + sum[0] / sum_w,
+                p[1] + sum[1] / sum_w,
+                p[2] + sum[2] / sum_w,
+            )
+        })
+    }
+
+    /// `X_k + q − x` for IP `ip`, i.e. `q − d − u_k`, or `None` when the IP rejects x.
+    fn rest_offset(&self, ip: &WarpIp, l: &Local) -> Option<[f64; 3]> {
+        let (d, q_lin) = (l.d, l.q?);
+        let q = match self.options.kind {
+            WarpKind::Quadratic => ip
+                .quadratic(q_lin, d, self.tolerance, self.options.max_newton_iterations)
+                .unwrap_or(q_lin),
+            WarpKind::Nearest | WarpKind::Linear => q_lin,
         };
         let len = norm(q);
         if len.is_nan() || len > self.trust {
@@ -329,4 +397,12 @@ impl Warp {
             (q[a] - d[a]) - ip.displacement[a] as f64
         }))
     }
+}
+
+/// One selected IP's offset `d = x − x_k` and the start of its local map (`None`: it explains
+/// nothing).
+#[derive(Clone, Copy, Debug, Default)]
+struct Local {
+    d: [f64; 3],
+    q: Option<[f64; 3]>,
 }

@@ -34,7 +34,7 @@ use crate::math::cell_grid::{CellLayout, bounding_box};
 
 /// Cells per search radius along each axis: smaller cells give shorter lists but list each IP
 /// in more cells (≈ (2n + 1)³ at most), which the per-frame build pays.
-const CELLS_PER_RADIUS: f64 = 2.0;
+const CELLS_PER_RADIUS: f64 = 1.5;
 /// Cells per occupancy block along each axis.
 pub(super) const BLOCK_CELLS: usize = 4;
 /// Margin of the distance bounds, in cell edges (see the module documentation).

@@ -379,3 +379,62 @@ fn empty_runs_reach_the_first_ball_entry_and_no_explained_point() {
     }
     assert!(hits > 100, "{hits} rays met the ball");
 }
+
+/// A 30³ grid over [−1.3, 1.3]³ with density in the ball of radius 0.6 and in the slab
+/// 0.75 < x < 0.85 (σ = 50).
+fn ball_and_slab_grid() -> crate::field::RadianceGrid {
+    use crate::field::{Aabb, RadianceGrid};
+    let n = 30;
+    let b = Aabb::new(Point3::new(-1.3, -1.3, -1.3), Point3::new(1.3, 1.3, 1.3));
+    let mut g =
+        RadianceGrid::new([n; 3], b, vec![0.0; n * n * n], vec![0.5; 3 * n * n * n]).unwrap();
+    for z in 0..n {
+        for y in 0..n {
+            for x in 0..n {
+                let p = g.cell_center(x, y, z);
+                let i = g.index(x, y, z);
+                let inside = p.coords.norm() < 0.6 || (0.75..0.85).contains(&p.x);
+                g.density[i] = if inside { 50.0 } else { 0.0 };
+            }
+        }
+    }
+    g
+}
+
+#[test]
+fn occupied_warp_drops_only_samples_of_zero_density_and_changes_no_other() {
+    use crate::field::RadianceField;
+    let h = 0.1;
+    let grid = ball_and_slab_grid();
+    let occupancy = grid.occupancy().unwrap();
+    let ips = deformed_ips(&ball_lattice(h), &twist(1.5));
+    for kind in WarpKind::ALL {
+        let warp = Warp::new(&ips, h, WarpOptions::with_kind(kind)).unwrap();
+        let b = warp.bounds();
+        let (mut dropped, mut kept) = (0, 0);
+        for i in 0..20_000 {
+            let t = i as f64;
+            let x = Point3::new(
+                b.min.x + (b.max.x - b.min.x) * (t * 0.618_034).fract(),
+                b.min.y + (b.max.y - b.min.y) * (t * 0.414_214).fract(),
+                b.min.z + (b.max.z - b.min.z) * (t * 0.732_051).fract(),
+            );
+            let (full, occupied) = (warp.warp(&x), warp.warp_occupied(&x, &occupancy));
+            match (full, occupied) {
+                (Some(a), Some(o)) => {
+                    assert_eq!(a, o, "{kind:?}: sample {i} moved");
+                    kept += 1;
+                }
+                (Some(a), None) => {
+                    assert_eq!(grid.density(&a), 0.0, "{kind:?}: sample {i} dropped");
+                    dropped += 1;
+                }
+                (None, o) => assert_eq!(o, None, "{kind:?}: sample {i} gained a point"),
+            }
+        }
+        assert!(
+            dropped > 100 && kept > 100,
+            "{kind:?}: {dropped} dropped, {kept} kept"
+        );
+    }
+}

@@ -18,7 +18,7 @@ use pienerf_runtime::ReducedModel;
 use pienerf_runtime::field::RadianceField;
 use pienerf_runtime::io::{grid_h5, model_h5, pack, trajectory};
 use pienerf_runtime::model::state::State;
-use pienerf_runtime::render::{self, RenderOptions, camera, modes};
+use pienerf_runtime::render::{self, OccupiedWarp, RenderOptions, camera, modes};
 use pienerf_runtime::warp::deformer::{Deformer, ip_spacing};
 use pienerf_runtime::warp::{Warp, WarpKind, WarpOptions};
 
@@ -124,6 +124,7 @@ pub fn grid_frame_rate() {
     let deformer = Deformer::new(&model);
     let spacing = ip_spacing(&model);
     let opts = RenderOptions::for_bounds(&grid.bbox());
+    let occupancy = grid.occupancy();
     println!(
         "{} IPs, grid {:?}, {} frames, {} threads",
         model.ips.len(),
@@ -149,7 +150,11 @@ pub fn grid_frame_rate() {
                 pass.cpu_warp += cpu_seconds() - c;
                 pass.occupancy += warp.timings().occupancy;
                 let (t, c) = (Instant::now(), cpu_seconds());
-                let (img, stats) = render::render(&grid, &warp, &cam, &opts);
+                let map = OccupiedWarp {
+                    warp: &warp,
+                    occupancy: occupancy.as_ref(),
+                };
+                let (img, stats) = render::render(&grid, &map, &cam, &opts);
                 pass.render += t.elapsed().as_secs_f64();
                 pass.cpu_render += cpu_seconds() - c;
                 pass.samples += stats.samples;

@@ -1,13 +1,15 @@
 //! The fast warped grid renderer (empty-space skipping, tiles, early-exit candidate search)
 //! against what it must reproduce: a rest render through the warp equals the unwarped render, a
 //! poke on one end of a bar changes the image only where that end and its IPs' reach project,
-//! and skipping empty space changes no pixel.
+//! and neither skipping empty space nor dropping samples of zero density changes a pixel.
 
 use nalgebra::{Point3, Vector3};
 use pienerf_precompute::import::mesh::TriangleMesh;
 use pienerf_precompute::import::voxelize::voxelize;
 use pienerf_runtime::field::{Aabb, RadianceField};
-use pienerf_runtime::render::{self, Identity, Image, RenderOptions, RestMap, camera};
+use pienerf_runtime::render::{
+    self, Identity, Image, OccupiedWarp, RenderOptions, RestMap, camera,
+};
 use pienerf_runtime::warp::testing::{Jet, deformed_ips};
 use pienerf_runtime::warp::{Warp, WarpOptions};
 
@@ -117,6 +119,20 @@ fn a_poked_end_changes_the_image_only_where_it_moved_and_skipping_changes_nothin
     assert!(stats.skipped > 0 && full.skipped == 0);
     assert!(stats.samples < full.samples);
     assert_eq!(stats.explained, full.explained);
+
+    // Dropping the samples whose rest point surely has zero density changes no pixel either,
+    // and it drops some (the IPs' balls reach past the bar's surface).
+    let occupancy = grid.occupancy();
+    let occupied = OccupiedWarp {
+        warp: &poked_warp,
+        occupancy: occupancy.as_ref(),
+    };
+    let (dropped, fewer) = render::render(&grid, &occupied, &cam, &opts);
+    assert_eq!(
+        poked, dropped,
+        "dropping zero-density samples changed the image"
+    );
+    assert!(fewer.explained < stats.explained, "{fewer:?} vs {stats:?}");
 
     // Where the moved IPs (rest x beyond POKE_FROM) can explain samples, deformed or not.
     let reach = poked_warp.search_radius();
