@@ -18,10 +18,12 @@
 //! After an unexplained sample the renderer asks the map for an empty run
 //! ([`RestMap::empty_run`]; the warp answers from its deformed-space occupancy blocks, cell
 //! lists and IP balls) and steps over the lattice samples inside it, which the map would have
-//! left unexplained anyway: the image is the same as marching every sample (tested). A probe
-//! that finds no run is not repeated at the next sample. Rays are traced in [`TILE`]²
-//! pixel tiles, one parallel task each, and a grid answers σ and c from one trilinear stencil
-//! ([`RadianceField::density_then_rgb`]).
+//! left unexplained anyway: the image is the same as marching every sample (tested). After a
+//! probe that finds no run the next 1, 2, 4 or 8 unexplained samples are looked up without one
+//! (back-off, reset by a run or an explained sample). [`OccupiedWarp`] also leaves unexplained
+//! the samples whose rest point surely has zero density, before any Newton solve (tested: the
+//! same image). Rays are traced in [`TILE`]² pixel tiles, one parallel task each, and a grid
+//! answers σ and c from one trilinear stencil ([`RadianceField::density_then_rgb`]).
 //!
 //! Images are row-major from the top row, `rgb[(j·W + i)·3 + c]` in [0, 1].
 

@@ -16,6 +16,8 @@
 //!    nearest to `x` **in deformed space**, among those within their radius `r_k`, each give a rest point
 //!    `X_k + q_k` by solving their local map for `q_k`; the accepted ones are blended with
 //!    weights of their **deformed-space** distance. A sample that no IP explains is `None`.
+//!    [`Warp::warp_occupied`] also answers `None`, before any Newton solve, where a grid's
+//!    occupancy shows that the rest point surely has zero density.
 //!
 //! # The ∇F index convention (the only one in the code base)
 //! `F[c][j] = ∂x_c/∂X_j` is stored at `3c + j`, and
@@ -268,8 +270,8 @@ impl Warp {
 
     /// [`Warp::warp`], except that it also answers `None` where the field's density is surely
     /// zero at the rest point: before any Newton solve, the rest points the selected IPs could
-    /// give are bounded by their linear solutions grown by [`WarpIp::quadratic_deviation`]
-    /// (none for the nearest and linear maps), and when `occupancy` finds σ = 0 in the box
+    /// give are bounded by their linear solutions grown by a bound on the quadratic correction
+    /// (`WarpIp::quadratic_deviation`; none for the nearest and linear maps), and when `occupancy` finds σ = 0 in the box
     /// around them (which holds their blend, a convex combination) the sample is dropped.
     /// IPs whose linear solution lies beyond the trust radius by more than that bound surely
     /// reject x and are left out of the box. Rendering with this instead of [`Warp::warp`]

@@ -12,7 +12,7 @@
 //! edges, far above the f32 rounding of the scan). Once k IPs are found the scan stops at the
 //! first `b_j` above the k-th squared distance: every later IP is farther. The result is
 //! exactly that of a scan of the whole list, and a query reads about half of it (13.6 of 30.4
-//! entries in the `warp_throughput` study).
+//! entries in the `warp_throughput` study with cells of R/2).
 //!
 //! # Occupancy and empty runs
 //! Blocks of [`BLOCK_CELLS`]³ cells, aligned with the grid: a block is empty when every cell
