@@ -12,7 +12,7 @@
 //! edges, far above the f32 rounding of the scan). Once k IPs are found the scan stops at the
 //! first `b_j` above the k-th squared distance: every later IP is farther. The result is
 //! exactly that of a scan of the whole list, and a query reads about half of it (13.6 of 30.4
-//! entries in the `warp_throughput` study).
+//! entries in the `warp_throughput` study with cells of R/2).
 //!
 //! # Occupancy and empty runs
 //! Blocks of [`BLOCK_CELLS`]³ cells, aligned with the grid: a block is empty when every cell
@@ -34,7 +34,7 @@ use crate::math::cell_grid::{CellLayout, bounding_box};
 
 /// Cells per search radius along each axis: smaller cells give shorter lists but list each IP
 /// in more cells (≈ (2n + 1)³ at most), which the per-frame build pays.
-const CELLS_PER_RADIUS: f64 = 2.0;
+const CELLS_PER_RADIUS: f64 = 1.5;
 /// Cells per occupancy block along each axis.
 pub(super) const BLOCK_CELLS: usize = 4;
 /// Margin of the distance bounds, in cell edges (see the module documentation).
