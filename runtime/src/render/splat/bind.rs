@@ -50,6 +50,29 @@ pub struct SplatBinding {
     bound: Vec<Bound>,
     rest: Vec<[f32; 3]>,
     deformed_ips: Vec<DeformedIp>,
+    /// The deformed bound IPs in the blend's layout (scratch, per frame).
+    blend_ips: Vec<BlendIp>,
+}
+
+/// One deformed IP in the layout of the per-splat blend (f32, each term a contiguous run that
+/// the compiler vectorises): `u = x_k − X_k`, `a = F_k − I` with `F[c][j]` at `3c + j`, and
+/// `grad[l][3c + j] = ∂F_cj/∂X_l` (∇F split by its last index).
+#[derive(Clone, Copy, Debug, Default)]
+struct BlendIp {
+    u: [f32; 3],
+    a: [f32; 9],
+    grad: [[f32; 9]; 3],
+}
+
+impl BlendIp {
+    fn new(ip: &DeformedIp) -> Self {
+        let eye = |k: usize| if k % 4 == 0 { 1.0 } else { 0.0 };
+        BlendIp {
+            u: ip.displacement,
+            a: std::array::from_fn(|k| ip.f[k] - eye(k)),
+            grad: std::array::from_fn(|l| std::array::from_fn(|k| ip.grad_f[3 * k + l])),
+        }
+    }
 }
 
 impl SplatBinding {
@@ -96,6 +119,7 @@ impl SplatBinding {
             bound,
             rest: splats.to_vec(),
             deformed_ips: Vec::new(),
+            blend_ips: Vec::new(),
         })
     }
 
@@ -130,8 +154,10 @@ impl SplatBinding {
     }
 
     /// Moves the splats given the deformed bound IPs (`ips[slot]`, see [`SplatBinding::ips`]).
-    pub fn apply(&self, ips: &[DeformedIp], out: &mut DeformedSplats) {
+    pub fn apply(&mut self, ips: &[DeformedIp], out: &mut DeformedSplats) {
         assert_eq!(ips.len(), self.ips.len());
+        self.blend_ips.clear();
+        self.blend_ips.extend(ips.iter().map(BlendIp::new));
         let n = self.len();
         out.position.resize(n, [0.0; 3]);
         out.f.resize(n, [0.0; 9]);
@@ -143,46 +169,46 @@ impl SplatBinding {
             .for_each(|(c, (pos, f))| {
                 let first = c * CHUNK;
                 match kernel {
-                    Kernel::Scalar => self.apply_chunk(ips, first, pos, f),
+                    Kernel::Scalar => self.apply_chunk(first, pos, f),
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
-                    Kernel::Avx2 => unsafe { self.apply_chunk_avx2(ips, first, pos, f) },
+                    Kernel::Avx2 => unsafe { self.apply_chunk_avx2(first, pos, f) },
                 }
             });
     }
 
-    /// [`SplatBinding::apply_chunk`] compiled for AVX2+FMA.
+    /// [`SplatBinding::apply_chunk`] with [`blend_avx2`] (AVX2+FMA).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn apply_chunk_avx2(
-        &self,
-        ips: &[DeformedIp],
-        first: usize,
-        pos: &mut [[f32; 3]],
-        f: &mut [[f32; 9]],
-    ) {
-        self.apply_chunk(ips, first, pos, f);
+    fn apply_chunk_avx2(&self, first: usize, pos: &mut [[f32; 3]], f: &mut [[f32; 9]]) {
+        self.apply_chunk_with(first, pos, f, |b, r, ips| blend_avx2(b, r, ips));
     }
 
-    /// Moves splats `first..first + pos.len()` into `pos` and `f`.
+    /// Moves splats `first..first + pos.len()` into `pos` and `f` (from `blend_ips`).
+    fn apply_chunk(&self, first: usize, pos: &mut [[f32; 3]], f: &mut [[f32; 9]]) {
+        self.apply_chunk_with(first, pos, f, blend);
+    }
+
+    /// [`SplatBinding::apply_chunk`] with the given blend.
     #[inline(always)]
-    fn apply_chunk(
+    fn apply_chunk_with(
         &self,
-        ips: &[DeformedIp],
         first: usize,
         pos: &mut [[f32; 3]],
         f: &mut [[f32; 9]],
+        blend: impl Fn(&Bound, [f32; 3], &[BlendIp]) -> ([f32; 3], [f32; 9]),
     ) {
         for (j, (p, fo)) in pos.iter_mut().zip(f).enumerate() {
             let i = first + j;
-            (*p, *fo) = blend(&self.bound[i], self.rest[i], ips);
+            (*p, *fo) = blend(&self.bound[i], self.rest[i], &self.blend_ips);
         }
     }
 }
 
-/// Centre and F of one splat from its bound IPs (see the module documentation).
+/// Centre and F of one splat from its bound IPs (see the module documentation): per IP,
+/// `G = Σ_l d_l grad[l]`, `F' += w (a + G)` and `x' += w (u + (a + ½G) d)`.
 #[inline(always)]
-fn blend(b: &Bound, rest: [f32; 3], ips: &[DeformedIp]) -> ([f32; 3], [f32; 9]) {
+fn blend(b: &Bound, rest: [f32; 3], ips: &[BlendIp]) -> ([f32; 3], [f32; 9]) {
     let mut u = [0.0f32; 3];
     let mut f = [0.0f32; 9];
     for n in 0..NEIGHBOURS {
@@ -192,23 +218,89 @@ fn blend(b: &Bound, rest: [f32; 3], ips: &[DeformedIp]) -> ([f32; 3], [f32; 9]) 
         }
         let ip = &ips[b.slot[n] as usize];
         let d = b.offset[n];
-        for c in 0..3 {
-            let mut du = ip.displacement[c];
-            for j in 0..3 {
-                let g = (0..3)
-                    .map(|l| ip.grad_f[9 * c + 3 * j + l] * d[l])
-                    .sum::<f32>();
-                let eye = if c == j { 1.0 } else { 0.0 };
-                du += (ip.f[3 * c + j] - eye + 0.5 * g) * d[j];
-                f[3 * c + j] += w * (ip.f[3 * c + j] - eye + g);
+        let mut g = [0.0f32; 9];
+        for (dl, grad) in d.iter().zip(&ip.grad) {
+            for (gk, v) in g.iter_mut().zip(grad) {
+                *gk += dl * v;
             }
-            u[c] += w * du;
+        }
+        let mut h = [0.0f32; 9];
+        for k in 0..9 {
+            f[k] += w * (ip.a[k] + g[k]);
+            h[k] = ip.a[k] + 0.5 * g[k];
+        }
+        for c in 0..3 {
+            u[c] += w * (ip.u[c] + h[3 * c] * d[0] + h[3 * c + 1] * d[1] + h[3 * c + 2] * d[2]);
         }
     }
     for c in 0..3 {
         f[4 * c] += 1.0;
     }
     (std::array::from_fn(|c| rest[c] + u[c]), f)
+}
+
+/// [`blend`] with AVX2+FMA: entries 0..8 of `a + G` and of `(a + ½G) ⊙ (d₀, d₁, d₂, d₀, …)`
+/// as 8-lane vectors, entry 8 in scalar; the row sums of the second give `(a + ½G) d` at the
+/// end. The same values as [`blend`] up to f32 rounding, exactly the rest centre and I at rest.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn blend_avx2(b: &Bound, rest: [f32; 3], ips: &[BlendIp]) -> ([f32; 3], [f32; 9]) {
+    use std::arch::x86_64::*;
+    let set = _mm256_set1_ps;
+    let (mut f8, mut hd8) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    let (mut f_last, mut hd_last) = (0.0f32, 0.0f32);
+    let mut u = [0.0f32; 3];
+    for n in 0..NEIGHBOURS {
+        let w = b.weight[n];
+        if w == 0.0 {
+            continue;
+        }
+        let ip = &ips[b.slot[n] as usize];
+        let d = b.offset[n];
+        // SAFETY: each load reads the first 8 of 9 f32s.
+        let (a, g0, g1, g2) = unsafe {
+            (
+                _mm256_loadu_ps(ip.a.as_ptr()),
+                _mm256_loadu_ps(ip.grad[0].as_ptr()),
+                _mm256_loadu_ps(ip.grad[1].as_ptr()),
+                _mm256_loadu_ps(ip.grad[2].as_ptr()),
+            )
+        };
+        let g = _mm256_fmadd_ps(
+            set(d[2]),
+            g2,
+            _mm256_fmadd_ps(set(d[1]), g1, _mm256_mul_ps(set(d[0]), g0)),
+        );
+        let wv = set(w);
+        f8 = _mm256_fmadd_ps(wv, _mm256_add_ps(a, g), f8);
+        let h = _mm256_fmadd_ps(set(0.5), g, a);
+        let dd = _mm256_setr_ps(d[0], d[1], d[2], d[0], d[1], d[2], d[0], d[1]);
+        hd8 = _mm256_fmadd_ps(wv, _mm256_mul_ps(h, dd), hd8);
+        let g_last = d[0] * ip.grad[0][8] + d[1] * ip.grad[1][8] + d[2] * ip.grad[2][8];
+        f_last += w * (ip.a[8] + g_last);
+        hd_last += w * ((ip.a[8] + 0.5 * g_last) * d[2]);
+        for (uc, ipc) in u.iter_mut().zip(ip.u) {
+            *uc += w * ipc;
+        }
+    }
+    let mut f = [0.0f32; 9];
+    let mut hd = [0.0f32; 8];
+    // SAFETY: 8 f32s stored into each array (f has 9).
+    unsafe {
+        _mm256_storeu_ps(f.as_mut_ptr(), f8);
+        _mm256_storeu_ps(hd.as_mut_ptr(), hd8);
+    }
+    f[8] = f_last;
+    for c in 0..3 {
+        f[4 * c] += 1.0;
+    }
+    let hd_row = [
+        hd[0] + hd[1] + hd[2],
+        hd[3] + hd[4] + hd[5],
+        hd[6] + hd[7] + hd_last,
+    ];
+    (std::array::from_fn(|c| rest[c] + (u[c] + hd_row[c])), f)
 }
 
 /// The binding of one splat from its nearest IPs (ascending distance, up to NEIGHBOURS + 1).

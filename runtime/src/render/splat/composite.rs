@@ -115,15 +115,21 @@ pub fn row_avx2(px: &mut TilePixels, ly: usize, lo: usize, hi: usize, s: &RowSpl
             _mm256_cmp_ps::<_CMP_GE_OQ>(lx, lo_f),
             _mm256_cmp_ps::<_CMP_LE_OQ>(lx, hi_f),
         );
+        let trans: &mut [f32; 8] = (&mut px.trans[base..base + 8]).try_into().unwrap();
+        // SAFETY: `trans` is 8 f32s (unaligned loads and stores).
+        let t = unsafe { _mm256_loadu_ps(trans.as_ptr()) };
+        let stopped = _mm256_cmp_ps::<_CMP_LT_OQ>(t, set(MIN_TRANSMITTANCE));
+        // Every pixel of this half's span has stopped: nothing to composite.
+        if _mm256_testc_ps(stopped, in_span) != 0 {
+            done |= (_mm256_movemask_ps(stopped) as u32) << (8 * half);
+            continue;
+        }
         let dx = _mm256_add_ps(lx, set(s.dx0));
         let q = _mm256_fmadd_ps(_mm256_fmadd_ps(set(s.a), dx, set(s.by)), dx, set(s.qy));
         let alpha = _mm256_min_ps(
             _mm256_mul_ps(set(s.opacity), exp_neg_avx2(_mm256_mul_ps(set(-0.5), q))),
             set(MAX_ALPHA),
         );
-        let trans: &mut [f32; 8] = (&mut px.trans[base..base + 8]).try_into().unwrap();
-        // SAFETY: `trans` is 8 f32s (unaligned loads and stores).
-        let t = unsafe { _mm256_loadu_ps(trans.as_ptr()) };
         let mask = _mm256_and_ps(
             _mm256_and_ps(in_span, _mm256_cmp_ps::<_CMP_LE_OQ>(q, set(s.cut))),
             _mm256_and_ps(

@@ -12,11 +12,13 @@
 //!    so highlights follow the object.
 //! 3. **Sort and bin** (`raster`): the visible splats are sorted once by view depth (a stable
 //!    radix sort), then listed in that order in every 16×16 tile their ellipse box overlaps,
-//!    so each tile's list is front to back.
-//! 4. **Shade** (`raster`, `composite`): per tile (in parallel, rayon, whatever pool the
-//!    caller runs in), front-to-back alpha compositing with early termination, one splat's
-//!    row chord at a time: with AVX2+FMA (run-time detection) 8 pixels per instruction,
-//!    else a portable scalar loop (the same pixels up to f32 rounding).
+//!    so each tile's list is front to back; the listing runs in parallel over depth bands
+//!    (counts per band and tile, a prefix sum, fills).
+//! 4. **Shade** (`raster`, `composite`): one tile per task (in parallel, rayon, whatever pool
+//!    the caller runs in; the longest tile lists first), front-to-back alpha compositing with
+//!    early termination, one splat's row chord at a time: with AVX2+FMA (run-time detection)
+//!    8 pixels per instruction, else a portable scalar loop (the same pixels up to f32
+//!    rounding).
 //!
 //! # Conventions (the same in `tests/scripts/splat_reference.py`)
 //! - **Camera**: [`Camera`]'s OpenGL convention. Camera space `v = Rᵀ(p − o)`, view depth

@@ -12,8 +12,10 @@ use crate::render::Image;
 /// Per tile, its splats front to back: the splats of tile `ty·tiles_x + tx` are
 /// `entries[offsets[t]..offsets[t + 1]]`, by view depth, ties by splat index. The visible
 /// splats are sorted once by depth (a stable radix sort of the f32 depth bits: a positive
-/// f32's bits order as the float), then listed in that order in every tile their box
-/// overlaps, so each tile's list comes out sorted.
+/// f32's bits order as the float), then cut into consecutive depth bands; in parallel, each
+/// band counts its splats per tile, a prefix sum over (tile, band) gives each band its slots
+/// in each tile's list, and each band fills them, so each tile's list comes out sorted and
+/// the same whatever the number of bands.
 #[derive(Clone, Debug, Default)]
 pub struct TileLists {
     tiles_x: usize,
@@ -21,19 +23,29 @@ pub struct TileLists {
     /// `[tiles + 1]`.
     offsets: Vec<u32>,
     entries: Vec<u32>,
-    /// Fill cursor per tile (scratch).
-    cursor: Vec<u32>,
-    /// The visible splats as `(depth bits, splat)`, sorted by depth (scratch).
+    /// Per splat, `(depth bits, splat)` when visible, else `(u32::MAX, splat)`; then the
+    /// visible ones alone, sorted by depth (scratch).
     order: Vec<(u32, u32)>,
     /// The radix sort's other buffer (scratch).
     swap: Vec<(u32, u32)>,
     /// Per splat, its inclusive tile ranges `[tx0, tx1, ty0, ty1]` when visible (scratch: the
     /// fill pass reads them in depth order, from a small table rather than the projections).
     ranges: Vec<[u16; 4]>,
+    /// Band b's count in tile t at `b·tiles + t`, then its fill cursor there (scratch).
+    band_cursor: Vec<u32>,
+    /// The tiles by entry count, largest first (the order the shade pass takes them in, so
+    /// that the last tasks are short).
+    by_size: Vec<u32>,
 }
 
 /// Bits per radix-sort pass.
 const RADIX_BITS: u32 = 8;
+/// Splats per parallel task of the key pass.
+const KEY_CHUNK: usize = 4096;
+/// Depth bands per thread of the binning passes.
+const BANDS_PER_THREAD: usize = 4;
+/// Fewest splats per depth band.
+const MIN_BAND: usize = 2048;
 
 /// The tiles a projected splat overlaps, as inclusive tile ranges `[tx0, tx1, ty0, ty1]`.
 fn tile_range(p: &Projected) -> [u16; 4] {
@@ -43,51 +55,150 @@ fn tile_range(p: &Projected) -> [u16; 4] {
 /// The image's tiles at most, so that a tile index fits [`TileLists::ranges`].
 const MAX_TILES_PER_AXIS: usize = u16::MAX as usize;
 
+/// A buffer that parallel tasks write at indices no two tasks share.
+#[derive(Clone, Copy)]
+struct Disjoint<T>(*mut T);
+
+// SAFETY: tasks only write through the pointer at indices no other task touches, while the
+// buffer it points into is borrowed mutably by the function that spawned them.
+unsafe impl<T: Send> Send for Disjoint<T> {}
+// SAFETY: as above.
+unsafe impl<T: Send> Sync for Disjoint<T> {}
+
+impl<T> Disjoint<T> {
+    fn new(buffer: &mut [T]) -> Self {
+        Disjoint(buffer.as_mut_ptr())
+    }
+
+    /// Writes `v` at index k.
+    ///
+    /// # Safety
+    /// k lies inside the buffer, and no other task reads or writes index k meanwhile.
+    #[inline(always)]
+    unsafe fn write(self, k: usize, v: T) {
+        // SAFETY: the caller's contract.
+        unsafe { self.0.add(k).write(v) }
+    }
+}
+
 impl TileLists {
     /// Lists the visible splats of `projected` in the tiles of a `width × height` image,
-    /// front to back (reusing the buffers).
+    /// front to back (reusing the buffers; the passes over splats run in parallel).
     pub fn build(&mut self, projected: &[Projected], width: usize, height: usize) {
         self.tiles_x = width.div_ceil(TILE);
         self.tiles_y = height.div_ceil(TILE);
         assert!(self.tiles_x.max(self.tiles_y) <= MAX_TILES_PER_AXIS);
-        let tiles = self.tiles_x * self.tiles_y;
-        self.order.clear();
+        self.sorted_keys(projected);
+        let bands = (rayon::current_num_threads() * BANDS_PER_THREAD)
+            .min(self.order.len() / MIN_BAND)
+            .max(1);
+        let band_len = self.order.len().div_ceil(bands).max(1);
+        self.count_per_band(band_len);
+        let total = self.band_offsets();
+        self.fill(band_len, total);
+        self.sort_by_size();
+    }
+
+    /// The visible splats as `(depth bits, splat)` in `order`, sorted by depth, and their tile
+    /// ranges in `ranges`.
+    fn sorted_keys(&mut self, projected: &[Projected]) {
+        self.order.resize(projected.len(), (0, 0));
         self.ranges.resize(projected.len(), [0; 4]);
-        self.cursor.clear();
-        self.cursor.resize(tiles, 0);
-        for (i, p) in projected.iter().enumerate() {
-            if !p.is_visible() {
-                continue;
-            }
-            self.order.push((p.depth.to_bits(), i as u32));
-            self.ranges[i] = tile_range(p);
-            let [tx0, tx1, ty0, ty1] = self.ranges[i].map(usize::from);
-            for ty in ty0..=ty1 {
-                for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
-                    *c += 1;
+        self.order
+            .par_chunks_mut(KEY_CHUNK)
+            .zip(self.ranges.par_chunks_mut(KEY_CHUNK))
+            .zip(projected.par_chunks(KEY_CHUNK))
+            .enumerate()
+            .for_each(|(c, ((keys, ranges), ps))| {
+                for (j, ((k, r), p)) in keys.iter_mut().zip(ranges).zip(ps).enumerate() {
+                    let i = (c * KEY_CHUNK + j) as u32;
+                    *k = if p.is_visible() {
+                        *r = tile_range(p);
+                        (p.depth.to_bits(), i)
+                    } else {
+                        (u32::MAX, i)
+                    };
                 }
-            }
-        }
+            });
+        self.order.retain(|k| k.0 != u32::MAX);
         radix_sort(&mut self.order, &mut self.swap);
-        self.offsets.clear();
-        self.offsets.push(0);
-        let mut total = 0u32;
-        for c in self.cursor.iter_mut() {
-            let n = *c;
-            *c = total;
-            total += n;
-            self.offsets.push(total);
-        }
-        self.entries.resize(total as usize, 0);
-        for &(_, i) in &self.order {
-            let [tx0, tx1, ty0, ty1] = self.ranges[i as usize].map(usize::from);
-            for ty in ty0..=ty1 {
-                for c in &mut self.cursor[ty * self.tiles_x + tx0..=ty * self.tiles_x + tx1] {
-                    self.entries[*c as usize] = i;
-                    *c += 1;
+    }
+
+    /// Band b's count per tile, for bands of `band_len` consecutive sorted splats.
+    fn count_per_band(&mut self, band_len: usize) {
+        let tiles = self.tiles_x * self.tiles_y;
+        let bands = self.order.len().div_ceil(band_len).max(1);
+        self.band_cursor.clear();
+        self.band_cursor.resize(bands * tiles, 0);
+        let (tiles_x, ranges) = (self.tiles_x, &self.ranges);
+        self.band_cursor
+            .par_chunks_mut(tiles)
+            .zip(self.order.par_chunks(band_len))
+            .for_each(|(count, band)| {
+                for &(_, i) in band {
+                    let [tx0, tx1, ty0, ty1] = ranges[i as usize].map(usize::from);
+                    for ty in ty0..=ty1 {
+                        for c in &mut count[ty * tiles_x + tx0..=ty * tiles_x + tx1] {
+                            *c += 1;
+                        }
+                    }
                 }
+            });
+    }
+
+    /// The tile offsets, and in place of each band's count per tile its first slot there
+    /// (tile by tile, bands front to back); returns the number of entries.
+    fn band_offsets(&mut self) -> u32 {
+        let tiles = self.tiles_x * self.tiles_y;
+        let bands = self.band_cursor.len() / tiles;
+        self.offsets.clear();
+        let mut total = 0u32;
+        for t in 0..tiles {
+            self.offsets.push(total);
+            for b in 0..bands {
+                let c = &mut self.band_cursor[b * tiles + t];
+                (*c, total) = (total, total + *c);
             }
         }
+        self.offsets.push(total);
+        total
+    }
+
+    /// Every band writes its splats into its slots of each tile it overlaps, in depth order.
+    fn fill(&mut self, band_len: usize, total: u32) {
+        let tiles = self.tiles_x * self.tiles_y;
+        self.entries.resize(total as usize, 0);
+        let out = Disjoint::new(&mut self.entries);
+        let (tiles_x, ranges) = (self.tiles_x, &self.ranges);
+        self.band_cursor
+            .par_chunks_mut(tiles)
+            .zip(self.order.par_chunks(band_len))
+            .for_each(|(cursor, band)| {
+                for &(_, i) in band {
+                    let [tx0, tx1, ty0, ty1] = ranges[i as usize].map(usize::from);
+                    for ty in ty0..=ty1 {
+                        for c in &mut cursor[ty * tiles_x + tx0..=ty * tiles_x + tx1] {
+                            debug_assert!(*c < total);
+                            // SAFETY: band b's slots in tile t are its count there from its
+                            // first slot on (`band_offsets`): inside `entries`, and no other
+                            // band's.
+                            unsafe { out.write(*c as usize, i) };
+                            *c += 1;
+                        }
+                    }
+                }
+            });
+    }
+
+    /// The tiles by entry count, largest first, ties by tile index.
+    fn sort_by_size(&mut self) {
+        let tiles = self.tiles_x * self.tiles_y;
+        self.by_size.clear();
+        self.by_size.extend(0..tiles as u32);
+        let offsets = &self.offsets;
+        let size = |t: u32| offsets[t as usize + 1] - offsets[t as usize];
+        self.by_size
+            .sort_unstable_by_key(|&t| (std::cmp::Reverse(size(t)), t));
     }
 
     /// Number of (tile, splat) entries.
@@ -127,8 +238,8 @@ fn radix_sort(keys: &mut Vec<(u32, u32)>, swap: &mut Vec<(u32, u32)>) {
     }
 }
 
-/// Composites every tile into `image` (resized to `width × height`), one row of tiles per
-/// parallel task, and adds `T·background`.
+/// Composites every tile into `image` (resized to `width × height`), one tile per parallel
+/// task, the tiles with the most entries first, and adds `T·background`.
 pub fn shade(
     projected: &[Projected],
     tiles: &TileLists,
@@ -141,24 +252,20 @@ pub fn shade(
     image.height = height;
     image.rgb.resize(width * height * 3, 0.0);
     let kernel = Kernel::detect();
-    image
-        .rgb
-        .par_chunks_mut(width * TILE * 3)
-        .enumerate()
-        .for_each(|(ty, rows)| {
-            for tx in 0..tiles.tiles_x {
-                let tile = Tile {
-                    px0: tx * TILE,
-                    py0: ty * TILE,
-                    width,
-                    height,
-                };
-                let mut px = TilePixels::default();
-                let splats = tiles.tile(ty * tiles.tiles_x + tx);
-                composite_tile(kernel, projected, splats, &tile, &mut px);
-                tile.write(&px, background, rows);
-            }
-        });
+    let out = Disjoint::new(&mut image.rgb);
+    tiles.by_size.par_iter().for_each(|&t| {
+        let t = t as usize;
+        let (tx, ty) = (t % tiles.tiles_x, t / tiles.tiles_x);
+        let tile = Tile {
+            px0: tx * TILE,
+            py0: ty * TILE,
+            width,
+            height,
+        };
+        let mut px = TilePixels::default();
+        composite_tile(kernel, projected, tiles.tile(t), &tile, &mut px);
+        tile.write(&px, background, out);
+    });
 }
 
 /// One tile of a `width × height` image, its first pixel at (px0, py0).
@@ -178,16 +285,18 @@ impl Tile {
         )
     }
 
-    /// `C + T·background` into `rows`, the image's band of this tile's row
-    /// (`[TILE or fewer][width][3]`).
-    fn write(&self, px: &TilePixels, background: [f32; 3], rows: &mut [f32]) {
+    /// `C + T·background` into the tile's pixels of the row-major `[height][width][3]` image
+    /// behind `image` (this tile's pixels alone).
+    fn write(&self, px: &TilePixels, background: [f32; 3], image: Disjoint<f32>) {
         let (tw, th) = self.size();
         for ly in 0..th {
             for lx in 0..tw {
                 let k = ly * TILE + lx;
-                let o = (ly * self.width + self.px0 + lx) * 3;
+                let o = ((self.py0 + ly) * self.width + self.px0 + lx) * 3;
                 for c in 0..3 {
-                    rows[o + c] = px.rgb[c][k] + px.trans[k] * background[c];
+                    // SAFETY: pixel (px0 + lx, py0 + ly) lies in the image and in no other
+                    // tile.
+                    unsafe { image.write(o + c, px.rgb[c][k] + px.trans[k] * background[c]) };
                 }
             }
         }
@@ -249,8 +358,7 @@ fn composite_with(
         let [a, b, c] = p.conic;
         let box_span = span_bits(xa, xb);
         let cut = p.cut;
-        let (inv_a, b_over_a) = (1.0 / a, b / a);
-        let (disc_y, disc_0) = (b * b - a * c, a * cut);
+        let [inv_a, b_over_a, disc_y, disc_0] = p.chord;
         let centre_0 = p.mean[0] - 0.5 - px0 as f32;
         for (ly, row_done) in done.iter_mut().enumerate().take(yb + 1).skip(ya) {
             if *row_done & box_span == box_span {

@@ -212,7 +212,7 @@ fn binding_is_exact_at_rest_and_follows_a_twist() {
         .iter()
         .map(|s| s.position.map(|v| v as f32))
         .collect();
-    let b = SplatBinding::new(&lattice, &splats).unwrap();
+    let mut b = SplatBinding::new(&lattice, &splats).unwrap();
     let rest: Vec<_> = lattice
         .iter()
         .map(|&p| {
