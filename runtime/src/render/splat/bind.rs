@@ -66,7 +66,7 @@ struct BlendIp {
 
 impl BlendIp {
     fn new(ip: &DeformedIp) -> Self {
-        let eye = |k: usize| if k % 4 == 0 { 1.0 } else { 0.0 };
+        let eye = |k: usize| if k.is_multiple_of(4) { 1.0 } else { 0.0 };
         BlendIp {
             u: ip.displacement,
             a: std::array::from_fn(|k| ip.f[k] - eye(k)),

@@ -293,10 +293,10 @@ impl Tile {
             for lx in 0..tw {
                 let k = ly * TILE + lx;
                 let o = ((self.py0 + ly) * self.width + self.px0 + lx) * 3;
-                for c in 0..3 {
+                for (c, (rgb, bg)) in px.rgb.iter().zip(background).enumerate() {
                     // SAFETY: pixel (px0 + lx, py0 + ly) lies in the image and in no other
                     // tile.
-                    unsafe { image.write(o + c, px.rgb[c][k] + px.trans[k] * background[c]) };
+                    unsafe { image.write(o + c, rgb[k] + px.trans[k] * bg) };
                 }
             }
         }
