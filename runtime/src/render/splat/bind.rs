@@ -367,3 +367,44 @@ fn nearest_ips(grid: &CellGrid, ips: &[[f64; 3]], x: [f64; 3], count: usize) -> 
     found.sort_unstable_by(by_distance);
     found
 }
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::math::rng::SplitMix64;
+
+    /// The AVX2 blend gives the portable blend's centre and F (where the CPU has it): random
+    /// IPs, offsets and weights, some weights zero.
+    #[test]
+    fn the_avx2_blend_matches_the_portable_one() {
+        if Kernel::detect() != Kernel::Avx2 {
+            return;
+        }
+        let mut rng = SplitMix64::new(5);
+        let mut u = |s: f64| (s * (2.0 * rng.uniform() - 1.0)) as f32;
+        let ips: Vec<BlendIp> = (0..16)
+            .map(|_| BlendIp {
+                u: std::array::from_fn(|_| u(0.1)),
+                a: std::array::from_fn(|_| u(0.3)),
+                grad: std::array::from_fn(|_| std::array::from_fn(|_| u(2.0))),
+            })
+            .collect();
+        let mut worst = 0.0f32;
+        for case in 0..500 {
+            let mut b = Bound::default();
+            for n in 0..NEIGHBOURS {
+                b.slot[n] = ((u(1.0) + 1.0) * 7.99) as u32;
+                b.weight[n] = if n == case % 5 { 0.0 } else { u(0.5) + 0.5 };
+                b.offset[n] = std::array::from_fn(|_| u(0.2));
+            }
+            let rest = std::array::from_fn(|_| u(1.0));
+            let (x, f) = blend(&b, rest, &ips);
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            let (xv, fv) = unsafe { blend_avx2(&b, rest, &ips) };
+            for (p, q) in x.iter().chain(&f).zip(xv.iter().chain(&fv)) {
+                worst = worst.max((p - q).abs());
+            }
+        }
+        assert!(worst < 1e-5, "{worst}");
+    }
+}
