@@ -11,6 +11,9 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
+mod pattern;
+use pattern::CellPattern;
+
 /// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
 /// type from sampling to the exported model), holding rest positions in **metres** here; the
 /// export divides them by the scene scale. All arrays have length N.
@@ -82,8 +85,8 @@ impl PinBox {
 // Sampling a radiance field.
 //
 // The field's bounding box is covered by a lattice of cubic cells of edge h (scene units),
-// centred on the box. A cell is sampled at s³ stratified points (the centres of its s³
-// sub-cells); a point is occupied when α = 1 − exp(−σδ) exceeds the threshold, i.e. when
+// centred on the box. A cell is sampled at s³ stratified points (a rank-1 lattice,
+// [`CellPattern`], whose axis projections resolve 1/s³ of the cell); a point is occupied when α = 1 − exp(−σδ) exceeds the threshold, i.e. when
 // σ > −ln(1 − α)/δ. A cell with some but not all of its s³ points occupied is a boundary cell and
 // is resampled at b³ points. Each cell with occupied points gives one IP at the centroid of its
 // occupied points, with volume h³ × (occupied fraction). Its cuboid is the cell shrunk
@@ -277,7 +280,6 @@ impl Lattice {
         [cell % nx, (cell / nx) % ny, cell / (nx * ny)]
     }
 
-    /// The `n³` stratified points of `cell`, x fastest.
     /// Lower and upper corners of `cell`.
     fn bounds(&self, cell: usize) -> ([f64; 3], [f64; 3]) {
         let ijk = self.coords(cell);
@@ -285,19 +287,18 @@ impl Lattice {
         (lo, lo.map(|v| v + self.h))
     }
 
-    fn points(&self, cell: usize, n: usize, out: &mut Vec<Point3<f64>>) {
-        let ijk = self.coords(cell);
-        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
-        let step = self.h / n as f64;
+    /// The points of `pattern` in `cell`.
+    fn points(&self, cell: usize, pattern: &CellPattern, out: &mut Vec<Point3<f64>>) {
+        let (lo, _) = self.bounds(cell);
         out.clear();
-        for k in 0..n {
-            for j in 0..n {
-                for i in 0..n {
-                    let off = [i, j, k].map(|m| (m as f64 + 0.5) * step);
-                    out.push(Point3::new(lo[0] + off[0], lo[1] + off[1], lo[2] + off[2]));
-                }
-            }
-        }
+        out.extend((0..pattern.len()).map(|i| {
+            let f = pattern.point(i);
+            Point3::new(
+                lo[0] + f[0] * self.h,
+                lo[1] + f[1] * self.h,
+                lo[2] + f[2] * self.h,
+            )
+        }));
     }
 }
 
@@ -327,16 +328,23 @@ struct CellOutcome {
     max_density: f64,
 }
 
-/// Occupied count, centroid and largest σ of the `n³` samples of `cell`.
+/// The sample patterns of a sampling: `coarse` in every cell crossed by the surface, `fine`
+/// where `coarse` finds the cell partly occupied.
+struct Patterns {
+    coarse: CellPattern,
+    fine: CellPattern,
+}
+
+/// Occupied count, centroid and largest σ of the samples of `pattern` in `cell`.
 fn probe(
     field: &dyn RadianceField,
     lat: &Lattice,
     cell: usize,
-    n: usize,
+    pattern: &CellPattern,
     sigma_min: f64,
     s: &mut Scratch,
 ) -> (usize, [f64; 3], f64) {
-    lat.points(cell, n, &mut s.points);
+    lat.points(cell, pattern, &mut s.points);
     s.sigma.resize(s.points.len(), 0.0);
     field.density_batch(&s.points, &mut s.sigma);
     let mut count = 0;
@@ -356,7 +364,7 @@ fn sample_cell(
     field: &dyn RadianceField,
     lat: &Lattice,
     cell: usize,
-    opts: &SamplingOptions,
+    patterns: &Patterns,
     sigma_min: f64,
     s: &mut Scratch,
 ) -> CellOutcome {
@@ -374,14 +382,13 @@ fn sample_cell(
             max_density: sigma,
         };
     }
-    let n = opts.subsamples;
-    let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, n, sigma_min, s);
-    let mut total = n.pow(3);
+    let coarse = &patterns.coarse;
+    let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, coarse, sigma_min, s);
+    let mut total = coarse.len();
     let boundary = count > 0 && count < total;
-    if boundary && opts.boundary_subsamples > n {
-        let b = opts.boundary_subsamples;
-        let fine = probe(field, lat, cell, b, sigma_min, s);
-        (count, centroid, total) = (fine.0, fine.1, b.pow(3));
+    if boundary && patterns.fine.per_axis > coarse.per_axis {
+        let fine = probe(field, lat, cell, &patterns.fine, sigma_min, s);
+        (count, centroid, total) = (fine.0, fine.1, patterns.fine.len());
         max_density = max_density.max(fine.2);
     }
     let sample = (count > 0).then(|| CellSample {
@@ -404,12 +411,16 @@ fn sample_cells(
     sigma_min: f64,
 ) -> (Vec<CellSample>, usize, f64) {
     let nx = lat.dims[0];
+    let patterns = Patterns {
+        coarse: CellPattern::new(opts.subsamples),
+        fine: CellPattern::new(opts.boundary_subsamples),
+    };
     let rows: Vec<(Vec<CellSample>, usize, f64)> = (0..lat.count() / nx)
         .into_par_iter()
         .map_init(Scratch::default, |scratch, row| {
             let mut out = (Vec::new(), 0, 0.0f64);
             for cell in row * nx..(row + 1) * nx {
-                let o = sample_cell(field, lat, cell, opts, sigma_min, scratch);
+                let o = sample_cell(field, lat, cell, &patterns, sigma_min, scratch);
                 out.0.extend(o.sample);
                 out.1 += o.boundary as usize;
                 out.2 = out.2.max(o.max_density);

@@ -144,8 +144,28 @@ fn sphere_volume_converges_with_spacing() {
     println!(
         "sphere rel. volume error, h = 0.2 0.1 0.05 0.025: refined {errors:?}, unrefined {plain:?}"
     );
-    assert!(errors[3] < errors[0] && errors[2] < errors[0] && errors[3] < errors[1]);
+    // At h = 0.2 (three cells across) the error is luck; from h = 0.1 on it falls.
+    assert!(errors[2] < errors[1] && errors[3] < errors[1], "{errors:?}");
     assert!(errors[3] < 1e-3, "{errors:?}");
+}
+
+#[test]
+fn thin_plate_on_the_lattice_keeps_its_volume() {
+    // The validation plate: 1 × 0.6 × 0.04 m at a spacing of 3.1 cells through the thickness,
+    // so both faces cut their cells at the same offset (0.57 of a cell) everywhere. A grid of
+    // 8 × 8 × 8 sub-cell centres rounds that to 0.5 on both faces (4% of the volume lost).
+    let hi = [1.0, 0.6, 0.04];
+    let field = FnField {
+        f: move |p: &Point3<f64>| if in_box(p, [0.0; 3], hi) { 1000.0 } else { 0.0 },
+        bbox: Aabb::new(Point3::origin(), hi.into()),
+    };
+    let opts = SamplingOptions {
+        spacing: Some(0.0128),
+        ..Default::default()
+    };
+    let (_, rep) = sample_field(&field, &opts).unwrap();
+    let err = (rep.total_volume - 0.024).abs() / 0.024;
+    assert!(err < 0.002, "volume {} ({err:.2e})", rep.total_volume);
 }
 
 #[test]
