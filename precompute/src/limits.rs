@@ -38,6 +38,12 @@ pub const FACTOR_FILL: usize = 8;
 /// Factor on the summed arrays for the allocator and the arrays not modelled.
 pub const OVERHEAD: f64 = 1.25;
 
+/// Peak memory per non-zero of K once the kernels are placed, bytes: K and M, the
+/// factorisation (whose fill-in varies with the kernel layout) and the eigensolver's work.
+/// The largest of ten measured 800-kernel builds (peak RSS minus the shape functions: 65–88
+/// bytes per non-zero at 37–99 M non-zeros; BENCHMARKS §25), so it bounds rather than fits.
+pub const BYTES_PER_STIFFNESS_NONZERO: f64 = 88.0;
+
 /// What a build of a given size is predicted to need.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Estimate {
@@ -77,6 +83,34 @@ pub fn estimate(ips: usize, kernels: usize, basis: Basis, modes: usize) -> Estim
         dofs,
         stiffness_nnz,
         peak_bytes: OVERHEAD * (shape + mode_data + matrices),
+    }
+}
+
+/// The estimate once the kernels are placed: `entries` (IP, kernel) pairs with the IP in the
+/// kernel's support and `kernel_pairs` ordered pairs of kernels whose supports overlap (each
+/// kernel with itself included), so that K has `kernel_pairs` × (DOFs per kernel)² non-zeros.
+/// Peak = shape functions + mode data (as in [`estimate`]) + [`BYTES_PER_STIFFNESS_NONZERO`]
+/// per non-zero of K.
+pub fn placed_estimate(
+    ips: usize,
+    entries: usize,
+    kernel_pairs: usize,
+    kernels: usize,
+    basis: Basis,
+    modes: usize,
+) -> Estimate {
+    let dpk = basis.dofs_per_kernel();
+    let stiffness_nnz = kernel_pairs.saturating_mul(dpk * dpk);
+    let shape = entries as f64 * (13 * basis.slots() * 8 + 4) as f64;
+    let mode_data = ips as f64 * modes as f64 * 39.0 * 8.0;
+    Estimate {
+        ips,
+        kernels,
+        coverage: entries / ips.max(1),
+        entries,
+        dofs: kernels.saturating_mul(dpk),
+        stiffness_nnz,
+        peak_bytes: shape + mode_data + BYTES_PER_STIFFNESS_NONZERO * stiffness_nnz as f64,
     }
 }
 
@@ -161,7 +195,11 @@ impl Budget {
     /// Refuses `ips` IPs when their estimate passes the limit; `what` says where the count
     /// comes from (e.g. "about 60000 integration points (estimated before sampling)").
     pub fn check(&self, ips: usize, what: &str) -> Result<Estimate> {
-        let e = self.estimate(ips);
+        self.check_estimate(self.estimate(ips), what)
+    }
+
+    /// Refuses the build when `e` passes the limit (`what` as in [`Budget::check`]).
+    pub fn check_estimate(&self, e: Estimate, what: &str) -> Result<Estimate> {
         if e.peak_bytes > self.max_memory as f64 {
             return Err(Error::Invalid(format!(
                 "{what} with {} kernels ({} shape-function entries, {} DOFs) need an estimated \
@@ -235,6 +273,26 @@ mod tests {
             "{msg}"
         );
         assert!(!msg.contains('\n'));
+    }
+
+    #[test]
+    fn the_placed_estimate_covers_the_measured_builds() {
+        // (IPs, shape entries, non-zeros of K, peak RSS) of 800-kernel, 12-mode builds.
+        let measured = [
+            (30_128, 30_128 * 34, 97_248_600, 7.72e9),
+            (13_683, 13_683 * 17, 58_156_200, 4.43e9),
+            (22_654, 22_654 * 15, 39_677_400, 3.26e9),
+            (15_655, 15_655 * 16, 58_422_600, 5.41e9),
+        ];
+        for (ips, entries, nnz, peak) in measured {
+            let e = placed_estimate(ips, entries, nnz / 900, 800, Basis::Quadratic, 12);
+            assert_eq!(e.stiffness_nnz, nnz);
+            assert!(
+                (1.0..1.35).contains(&(e.peak_bytes / peak)),
+                "{ips} IPs: {} for {peak}",
+                e.peak_bytes
+            );
+        }
     }
 
     #[test]

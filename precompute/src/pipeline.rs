@@ -6,6 +6,7 @@ use std::time::Instant;
 use faer::Mat;
 use pienerf_runtime::io::model_h5::FullSpace;
 use pienerf_runtime::model::{Cubature, Provenance};
+use rayon::prelude::*;
 use serde_json::json;
 
 use crate::accuracy;
@@ -80,7 +81,8 @@ pub struct BuildOptions {
     /// Fit a cubature (`--cubature N`, `--cubature-error E`) and store it in the model.
     pub cubature: Option<CubatureSettings>,
     /// Largest estimated peak memory accepted, bytes (`--max-memory`; `None`:
-    /// [`limits::machine_memory`]). Checked before sampling and before the kernels.
+    /// [`limits::machine_memory`]). Checked before sampling, before the kernels and once they
+    /// are placed ([`limits::placed_estimate`]).
     pub max_memory: Option<u64>,
     /// How the body is picked out of a captured scene (3DGS, or a radiance grid when an
     /// option is given; see [`crate::capture`]).
@@ -208,7 +210,8 @@ pub struct BuildReport {
     pub capture: Option<CaptureReport>,
     /// 3DGS splats dropped as absurd relative to the scene ([`crate::import::splats`]).
     pub rejected_splats: usize,
-    /// The memory limit the build was held to and its estimate for the final IP count, bytes.
+    /// The memory limit the build was held to and its estimate once the kernels were placed
+    /// ([`limits::placed_estimate`]), bytes.
     pub max_memory: u64,
     pub estimated_peak_memory: f64,
     pub pinned_ips: usize,
@@ -320,6 +323,7 @@ fn prepare(opts: &BuildOptions, budget: Budget, times: &mut StageTimes) -> Resul
         material: opts.material,
         pins: opts.pins.clone(),
         budget: Some(budget),
+        refine_thin: Some(opts.kernels.kernels_across_thickness),
     };
     let requested = opts.capture.requested();
     let input = times.time("import", &opts.progress, || {
@@ -395,6 +399,46 @@ fn place(
     times.time("kernels", &opts.progress, || {
         kernels::place_kernels(&ips.position, &ips.volume, &kernel_opts)
     })
+}
+
+/// The memory estimate from the placed kernels' supports ([`limits::placed_estimate`]),
+/// refused when over the budget: before the shape functions, the most memory-hungry stages.
+fn check_placed(
+    budget: &Budget,
+    ips: &IntegrationPoints,
+    kernels: &kernels::Kernels,
+    opts: &BuildOptions,
+) -> Result<limits::Estimate> {
+    let index = kernels.index()?;
+    let entries: usize = ips.position.par_iter().map(|&x| index.coverage(x)).sum();
+    let (p, r) = (&kernels.position, &kernels.radius);
+    let pairs: usize = (0..p.len())
+        .into_par_iter()
+        .map(|i| {
+            (0..p.len())
+                .filter(|&j| {
+                    let d2: f64 = (0..3).map(|a| (p[i][a] - p[j][a]).powi(2)).sum();
+                    d2 < (r[i] + r[j]).powi(2)
+                })
+                .count()
+        })
+        .sum();
+    let e = limits::placed_estimate(
+        ips.len(),
+        entries,
+        pairs,
+        kernels.len(),
+        opts.basis,
+        opts.modes,
+    );
+    budget.check_estimate(
+        e,
+        &format!(
+            "{} integration points, whose placed kernel supports give K {} non-zeros,",
+            ips.len(),
+            e.stiffness_nnz
+        ),
+    )
 }
 
 /// Draws the preview of `prepared` with `kernels` to `path`.
@@ -481,6 +525,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     let mut times = StageTimes::default();
     let prepared = prepare(opts, budget, &mut times)?;
     let kernels = place(opts, &prepared.ips, &mut times)?;
+    let placed = check_placed(&budget, &prepared.ips, &kernels, opts)?;
     if let Some(path) = &opts.preview {
         times.time("preview", &opts.progress, || {
             draw_preview(path, opts, &prepared, &kernels)
@@ -582,7 +627,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         capture: prepared.selection.map(|s| s.report),
         rejected_splats,
         max_memory: budget.max_memory,
-        estimated_peak_memory: budget.estimate(ips.len()).peak_bytes,
+        estimated_peak_memory: placed.peak_bytes,
         pinned_ips: ips.pinned.iter().filter(|&&p| p).count(),
         total_volume: ips.volume.iter().sum(),
         kernels: kernels.len(),

@@ -53,6 +53,7 @@ fn settings(spacing: f64) -> SampleSettings {
         material: crate::sampling::Material::default(),
         pins: Vec::new(),
         budget: None::<Budget>,
+        refine_thin: None,
     }
 }
 

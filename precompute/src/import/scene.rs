@@ -47,6 +47,9 @@ pub struct SampleSettings {
     /// The resource limit the IP count is checked against, before sampling (from the cheap
     /// occupancy pass) and after it (`None`: unchecked).
     pub budget: Option<Budget>,
+    /// κ for the thin-part cuts of the sampling ([`SamplingOptions::refine_thin`]; `None`:
+    /// none).
+    pub refine_thin: Option<f64>,
 }
 
 fn extension(path: &Path) -> String {
@@ -164,6 +167,7 @@ pub fn integration_points(
         scale: settings.scale,
         material: settings.material,
         pins: settings.pins.clone(),
+        refine_thin: settings.refine_thin,
         ..SamplingOptions::default()
     };
     let sample = |field: &dyn RadianceField, options: &mut SamplingOptions| {

@@ -13,7 +13,7 @@
 //!    [`THICKNESS_PROBE`]·κ·H₀ (H₀ = (V/n)^⅓ the uniform kernel spacing); longer is "thick".
 //!    Unlike an inscribed-ball measure, block edges and corners (diagonal chords) are not thin,
 //!    and a thin part attached to a thick one stays thin up to the junction.
-//! 4. **Spacing field** h(x) = min(H, max(T/κ, h_ip)) (thick IPs: H), κ =
+//! 4. **Spacing field** h(x) = min(H, max(T/κ, [`MIN_SPACING_IPS`]·h_ip)) (thick IPs: H), κ =
 //!    [`KernelOptions::kernels_across_thickness`], so that thin parts get κ kernels across.
 //!    Farthest-point sampling in the metric |x − y|/h(y) picks exactly `target_count` kernels
 //!    among the IPs; the thick-part spacing H is iterated (H ← H·δ, δ the final normalised
@@ -127,8 +127,10 @@ pub const RAY_STEP: f64 = 0.5;
 /// A ray sample is inside the shape when an IP lies within this × the local IP spacing (a
 /// point inside a regular grid is at most √3/2 ≈ 0.87 spacings from an IP).
 pub const OCCUPANCY_RADIUS: f64 = 0.9;
-/// Smallest spacing, in units of the local IP spacing h_k (kernels sit on IPs anyway).
-pub const MIN_SPACING_IPS: f64 = 1.0;
+/// Smallest kernel spacing, in units of the local IP spacing h_k: with about one IP per kernel
+/// across a thin part its stiffness is under-integrated (BENCHMARKS §21); sampling cuts the
+/// cells of parts too thin for κ kernels at this floor ([`crate::sampling`]'s `refine_thin`).
+pub const MIN_SPACING_IPS: f64 = 2.0;
 /// Smallest kernel radius, in units of the IP spacing at the kernel's centre (so a support
 /// always reaches the neighbouring IPs).
 pub const MIN_RADIUS_SPACINGS: f64 = 1.5;
@@ -245,6 +247,19 @@ fn validate(points: &[[f64; 3]], volumes: &[f64], opts: &KernelOptions) -> Resul
         )));
     }
     Ok(())
+}
+
+/// Local thickness T of every IP (module doc, steps 1–3; units of `points`), `f64::INFINITY`
+/// from `cap` on and where no IP is on the boundary. Volumes give the mean IP spacing only.
+pub fn ip_thickness(points: &[[f64; 3]], volumes: &[f64], cap: f64) -> Vec<f64> {
+    if points.is_empty() {
+        return Vec::new();
+    }
+    let mean_spacing = (volumes.iter().sum::<f64>() / points.len() as f64).cbrt();
+    let grid = PointGrid::new(points, GRID_CELL_SPACINGS * mean_spacing);
+    let spacing = ip_spacing(&grid, points, mean_spacing);
+    let normals = boundary_normals(&grid, points, &spacing);
+    local_thickness(&grid, points, &normals, &spacing, mean_spacing, cap)
 }
 
 /// Local IP spacing: median distance to the [`SPACING_NEIGHBOURS`] nearest other IPs

@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 
 mod pattern;
+mod refine;
 use pattern::CellPattern;
 
 /// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
@@ -136,6 +137,9 @@ pub struct SamplingOptions {
     /// Drop 6-connected components of occupied cells holding less than this fraction of the
     /// total volume (floaters); `None` keeps everything.
     pub min_speck_fraction: Option<f64>,
+    /// κ of the kernel placement: cut the cells of parts too thin for κ kernels across at
+    /// the kernels' IP-spacing floor into 2³ sub-cells ([`refine`]); `None`: no cuts.
+    pub refine_thin: Option<f64>,
 }
 
 impl Default for SamplingOptions {
@@ -150,6 +154,7 @@ impl Default for SamplingOptions {
             material: Material::default(),
             pins: Vec::new(),
             min_speck_fraction: None,
+            refine_thin: None,
         }
     }
 }
@@ -190,6 +195,11 @@ impl SamplingOptions {
         {
             return bad(format!("speck fraction {f} must lie in [0, 1)"));
         }
+        if let Some(k) = self.refine_thin
+            && !(k.is_finite() && k > 0.0)
+        {
+            return bad(format!("kernels across thickness {k} must be positive"));
+        }
         for p in &self.pins {
             if !(0..3).all(|i| p.min[i].is_finite() && p.max[i].is_finite() && p.min[i] <= p.max[i])
             {
@@ -218,6 +228,8 @@ pub struct SamplingReport {
     pub occupied_cells: usize,
     /// Cells resampled as partly occupied.
     pub boundary_cells: usize,
+    /// Cells of thin parts cut into 2³ sub-cells (`refine_thin`).
+    pub cut_cells: usize,
     /// Sum of IP volumes, m³.
     pub total_volume: f64,
     /// Connected components dropped as specks.
@@ -407,20 +419,16 @@ fn sample_cell(
 fn sample_cells(
     field: &dyn RadianceField,
     lat: &Lattice,
-    opts: &SamplingOptions,
+    patterns: &Patterns,
     sigma_min: f64,
 ) -> (Vec<CellSample>, usize, f64) {
     let nx = lat.dims[0];
-    let patterns = Patterns {
-        coarse: CellPattern::new(opts.subsamples),
-        fine: CellPattern::new(opts.boundary_subsamples),
-    };
     let rows: Vec<(Vec<CellSample>, usize, f64)> = (0..lat.count() / nx)
         .into_par_iter()
         .map_init(Scratch::default, |scratch, row| {
             let mut out = (Vec::new(), 0, 0.0f64);
             for cell in row * nx..(row + 1) * nx {
-                let o = sample_cell(field, lat, cell, &patterns, sigma_min, scratch);
+                let o = sample_cell(field, lat, cell, patterns, sigma_min, scratch);
                 out.0.extend(o.sample);
                 out.1 += o.boundary as usize;
                 out.2 = out.2.max(o.max_density);
@@ -500,6 +508,7 @@ pub fn occupied_volume(field: &dyn RadianceField, opts: &SamplingOptions) -> Res
         scale: 1.0,
         pins: Vec::new(),
         min_speck_fraction: None,
+        refine_thin: None,
         ..opts.clone()
     };
     let (_, report) = sample_field(field, &coarse)?;
@@ -519,7 +528,12 @@ pub fn sample_field(
     let sigma_min = field
         .surface_density()
         .unwrap_or_else(|| opts.density_threshold());
-    let (mut samples, boundary_cells, max_density) = sample_cells(field, &lat, opts, sigma_min);
+    let patterns = Patterns {
+        coarse: CellPattern::new(opts.subsamples),
+        fine: CellPattern::new(opts.boundary_subsamples),
+    };
+    let (mut samples, boundary_cells, max_density) =
+        sample_cells(field, &lat, &patterns, sigma_min);
     let mut report = SamplingReport {
         spacing: lat.h,
         dims: lat.dims,
@@ -544,7 +558,20 @@ pub fn sample_field(
             )));
         }
     }
-    let ips = to_integration_points(&samples, lat.h, opts);
+    let ips = match opts.refine_thin {
+        Some(kappa) => {
+            let refined = refine::refine_thin(field, &lat, samples, &patterns, sigma_min, kappa);
+            report.cut_cells = refined.cut_cells;
+            let mut ips = to_integration_points(&refined.kept, lat.h, opts);
+            let sub_edge = lat.h / refine::CUTS as f64;
+            append(
+                &mut ips,
+                to_integration_points(&refined.sub_cells, sub_edge, opts),
+            );
+            ips
+        }
+        None => to_integration_points(&samples, lat.h, opts),
+    };
     report.occupied_cells = ips.len();
     report.total_volume = ips.volume.iter().sum();
     report.seconds = start.elapsed().as_secs_f64();
@@ -575,6 +602,17 @@ pub(crate) fn to_integration_points(
             .push(opts.pins.iter().any(|b| b.contains(c.centroid)));
     }
     ips
+}
+
+/// Appends the IPs `more` to `ips`.
+fn append(ips: &mut IntegrationPoints, more: IntegrationPoints) {
+    ips.position.extend(more.position);
+    ips.volume.extend(more.volume);
+    ips.extent.extend(more.extent);
+    ips.mu.extend(more.mu);
+    ips.lambda.extend(more.lambda);
+    ips.density.extend(more.density);
+    ips.pinned.extend(more.pinned);
 }
 
 #[cfg(test)]

@@ -317,3 +317,45 @@ fn default_spacing_and_bad_settings() {
     };
     assert!(sample_field(&flat, &SamplingOptions::default()).is_err());
 }
+
+#[test]
+fn thin_fin_cells_are_cut_and_the_block_is_not() {
+    // A 0.4 m block with a fin 0.04 m (two cells) thick: under 2·κ·h = 0.08 m for κ = 2.
+    let block = ([0.0; 3], [0.4, 0.4, 0.4]);
+    let fin = ([0.4, 0.0, 0.18], [0.8, 0.4, 0.22]);
+    let field = FnField {
+        f: move |p: &Point3<f64>| {
+            let inside = in_box(p, block.0, block.1) || in_box(p, fin.0, fin.1);
+            if inside { 1000.0 } else { 0.0 }
+        },
+        bbox: Aabb::new(Point3::origin(), Point3::new(0.8, 0.4, 0.4)),
+    };
+    let plain = SamplingOptions {
+        spacing: Some(0.02),
+        ..Default::default()
+    };
+    let cut = SamplingOptions {
+        refine_thin: Some(2.0),
+        ..plain.clone()
+    };
+    let (before, rep_before) = sample_field(&field, &plain).unwrap();
+    let (after, rep) = sample_field(&field, &cut).unwrap();
+    let exact = box_volume(block.0, block.1) + box_volume(fin.0, fin.1);
+    assert_eq!(rep_before.cut_cells, 0);
+    assert!((rep.total_volume - exact).abs() < 0.005 * exact, "{rep:?}");
+    assert!((rep.total_volume - rep_before.total_volume).abs() < 1e-3 * exact);
+    let fin_cells = 20 * 20 * 2;
+    assert!(
+        (fin_cells * 9 / 10..fin_cells + fin_cells / 4).contains(&rep.cut_cells),
+        "{} cut",
+        rep.cut_cells
+    );
+    assert_eq!(after.len(), before.len() + 7 * rep.cut_cells);
+    // The block is never cut (a few fin corner cells, whose chords run diagonally, are not).
+    let small = (0.01f64).powi(3) * (1.0 + 1e-9);
+    for (p, &v) in after.position.iter().zip(&after.volume) {
+        if p[0] < 0.36 {
+            assert!(v > small, "block IP at {p:?} has volume {v}");
+        }
+    }
+}

@@ -134,6 +134,7 @@ fn sample_scene_ply(path: &Path) -> Result<(), String> {
             basis: Basis::Quadratic,
             modes: 8,
         }),
+        refine_thin: None,
     };
     scene::integration_points(loaded, path, &settings)
         .map(drop)
