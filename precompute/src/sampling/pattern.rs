@@ -89,14 +89,14 @@ mod tests {
             let p = CellPattern::new(per_axis);
             let n = p.len();
             let mut centroid = [0.0; 3];
-            for a in 0..3 {
+            for (a, c) in centroid.iter_mut().enumerate() {
                 let mut seen = vec![false; n];
                 for i in 0..n {
                     let x = p.point(i)[a];
                     let m = (x * n as f64 - 0.5).round() as usize;
                     assert!(!seen[m], "n = {per_axis}, axis {a}: {m} twice");
                     seen[m] = true;
-                    centroid[a] += x / n as f64;
+                    *c += x / n as f64;
                 }
             }
             assert!(
