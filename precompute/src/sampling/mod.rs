@@ -11,6 +11,10 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
+mod pattern;
+mod refine;
+use pattern::CellPattern;
+
 /// Integration points, the output of sampling: the runtime's [`IntegrationPointData`] (one
 /// type from sampling to the exported model), holding rest positions in **metres** here; the
 /// export divides them by the scene scale. All arrays have length N.
@@ -82,8 +86,8 @@ impl PinBox {
 // Sampling a radiance field.
 //
 // The field's bounding box is covered by a lattice of cubic cells of edge h (scene units),
-// centred on the box. A cell is sampled at s³ stratified points (the centres of its s³
-// sub-cells); a point is occupied when α = 1 − exp(−σδ) exceeds the threshold, i.e. when
+// centred on the box. A cell is sampled at s³ stratified points (a rank-1 lattice,
+// [`CellPattern`], whose axis projections resolve 1/s³ of the cell); a point is occupied when α = 1 − exp(−σδ) exceeds the threshold, i.e. when
 // σ > −ln(1 − α)/δ. A cell with some but not all of its s³ points occupied is a boundary cell and
 // is resampled at b³ points. Each cell with occupied points gives one IP at the centroid of its
 // occupied points, with volume h³ × (occupied fraction). Its cuboid is the cell shrunk
@@ -133,6 +137,9 @@ pub struct SamplingOptions {
     /// Drop 6-connected components of occupied cells holding less than this fraction of the
     /// total volume (floaters); `None` keeps everything.
     pub min_speck_fraction: Option<f64>,
+    /// κ of the kernel placement: cut the cells of parts too thin for κ kernels across at
+    /// the kernels' IP-spacing floor into 2³ sub-cells ([`refine`]); `None`: no cuts.
+    pub refine_thin: Option<f64>,
 }
 
 impl Default for SamplingOptions {
@@ -147,6 +154,7 @@ impl Default for SamplingOptions {
             material: Material::default(),
             pins: Vec::new(),
             min_speck_fraction: None,
+            refine_thin: None,
         }
     }
 }
@@ -187,6 +195,11 @@ impl SamplingOptions {
         {
             return bad(format!("speck fraction {f} must lie in [0, 1)"));
         }
+        if let Some(k) = self.refine_thin
+            && !(k.is_finite() && k > 0.0)
+        {
+            return bad(format!("kernels across thickness {k} must be positive"));
+        }
         for p in &self.pins {
             if !(0..3).all(|i| p.min[i].is_finite() && p.max[i].is_finite() && p.min[i] <= p.max[i])
             {
@@ -215,6 +228,8 @@ pub struct SamplingReport {
     pub occupied_cells: usize,
     /// Cells resampled as partly occupied.
     pub boundary_cells: usize,
+    /// Cells of thin parts cut into 2³ sub-cells (`refine_thin`).
+    pub cut_cells: usize,
     /// Sum of IP volumes, m³.
     pub total_volume: f64,
     /// Connected components dropped as specks.
@@ -277,7 +292,6 @@ impl Lattice {
         [cell % nx, (cell / nx) % ny, cell / (nx * ny)]
     }
 
-    /// The `n³` stratified points of `cell`, x fastest.
     /// Lower and upper corners of `cell`.
     fn bounds(&self, cell: usize) -> ([f64; 3], [f64; 3]) {
         let ijk = self.coords(cell);
@@ -285,19 +299,18 @@ impl Lattice {
         (lo, lo.map(|v| v + self.h))
     }
 
-    fn points(&self, cell: usize, n: usize, out: &mut Vec<Point3<f64>>) {
-        let ijk = self.coords(cell);
-        let lo = [0, 1, 2].map(|a| self.origin[a] + ijk[a] as f64 * self.h);
-        let step = self.h / n as f64;
+    /// The points of `pattern` in `cell`.
+    fn points(&self, cell: usize, pattern: &CellPattern, out: &mut Vec<Point3<f64>>) {
+        let (lo, _) = self.bounds(cell);
         out.clear();
-        for k in 0..n {
-            for j in 0..n {
-                for i in 0..n {
-                    let off = [i, j, k].map(|m| (m as f64 + 0.5) * step);
-                    out.push(Point3::new(lo[0] + off[0], lo[1] + off[1], lo[2] + off[2]));
-                }
-            }
-        }
+        out.extend((0..pattern.len()).map(|i| {
+            let f = pattern.point(i);
+            Point3::new(
+                lo[0] + f[0] * self.h,
+                lo[1] + f[1] * self.h,
+                lo[2] + f[2] * self.h,
+            )
+        }));
     }
 }
 
@@ -327,16 +340,23 @@ struct CellOutcome {
     max_density: f64,
 }
 
-/// Occupied count, centroid and largest σ of the `n³` samples of `cell`.
+/// The sample patterns of a sampling: `coarse` in every cell crossed by the surface, `fine`
+/// where `coarse` finds the cell partly occupied.
+struct Patterns {
+    coarse: CellPattern,
+    fine: CellPattern,
+}
+
+/// Occupied count, centroid and largest σ of the samples of `pattern` in `cell`.
 fn probe(
     field: &dyn RadianceField,
     lat: &Lattice,
     cell: usize,
-    n: usize,
+    pattern: &CellPattern,
     sigma_min: f64,
     s: &mut Scratch,
 ) -> (usize, [f64; 3], f64) {
-    lat.points(cell, n, &mut s.points);
+    lat.points(cell, pattern, &mut s.points);
     s.sigma.resize(s.points.len(), 0.0);
     field.density_batch(&s.points, &mut s.sigma);
     let mut count = 0;
@@ -356,7 +376,7 @@ fn sample_cell(
     field: &dyn RadianceField,
     lat: &Lattice,
     cell: usize,
-    opts: &SamplingOptions,
+    patterns: &Patterns,
     sigma_min: f64,
     s: &mut Scratch,
 ) -> CellOutcome {
@@ -374,14 +394,13 @@ fn sample_cell(
             max_density: sigma,
         };
     }
-    let n = opts.subsamples;
-    let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, n, sigma_min, s);
-    let mut total = n.pow(3);
+    let coarse = &patterns.coarse;
+    let (mut count, mut centroid, mut max_density) = probe(field, lat, cell, coarse, sigma_min, s);
+    let mut total = coarse.len();
     let boundary = count > 0 && count < total;
-    if boundary && opts.boundary_subsamples > n {
-        let b = opts.boundary_subsamples;
-        let fine = probe(field, lat, cell, b, sigma_min, s);
-        (count, centroid, total) = (fine.0, fine.1, b.pow(3));
+    if boundary && patterns.fine.per_axis > coarse.per_axis {
+        let fine = probe(field, lat, cell, &patterns.fine, sigma_min, s);
+        (count, centroid, total) = (fine.0, fine.1, patterns.fine.len());
         max_density = max_density.max(fine.2);
     }
     let sample = (count > 0).then(|| CellSample {
@@ -400,7 +419,7 @@ fn sample_cell(
 fn sample_cells(
     field: &dyn RadianceField,
     lat: &Lattice,
-    opts: &SamplingOptions,
+    patterns: &Patterns,
     sigma_min: f64,
 ) -> (Vec<CellSample>, usize, f64) {
     let nx = lat.dims[0];
@@ -409,7 +428,7 @@ fn sample_cells(
         .map_init(Scratch::default, |scratch, row| {
             let mut out = (Vec::new(), 0, 0.0f64);
             for cell in row * nx..(row + 1) * nx {
-                let o = sample_cell(field, lat, cell, opts, sigma_min, scratch);
+                let o = sample_cell(field, lat, cell, patterns, sigma_min, scratch);
                 out.0.extend(o.sample);
                 out.1 += o.boundary as usize;
                 out.2 = out.2.max(o.max_density);
@@ -489,6 +508,7 @@ pub fn occupied_volume(field: &dyn RadianceField, opts: &SamplingOptions) -> Res
         scale: 1.0,
         pins: Vec::new(),
         min_speck_fraction: None,
+        refine_thin: None,
         ..opts.clone()
     };
     let (_, report) = sample_field(field, &coarse)?;
@@ -508,7 +528,12 @@ pub fn sample_field(
     let sigma_min = field
         .surface_density()
         .unwrap_or_else(|| opts.density_threshold());
-    let (mut samples, boundary_cells, max_density) = sample_cells(field, &lat, opts, sigma_min);
+    let patterns = Patterns {
+        coarse: CellPattern::new(opts.subsamples),
+        fine: CellPattern::new(opts.boundary_subsamples),
+    };
+    let (mut samples, boundary_cells, max_density) =
+        sample_cells(field, &lat, &patterns, sigma_min);
     let mut report = SamplingReport {
         spacing: lat.h,
         dims: lat.dims,
@@ -533,7 +558,20 @@ pub fn sample_field(
             )));
         }
     }
-    let ips = to_integration_points(&samples, lat.h, opts);
+    let ips = match opts.refine_thin {
+        Some(kappa) => {
+            let refined = refine::refine_thin(field, &lat, samples, &patterns, sigma_min, kappa);
+            report.cut_cells = refined.cut_cells;
+            let mut ips = to_integration_points(&refined.kept, lat.h, opts);
+            let sub_edge = lat.h / refine::CUTS as f64;
+            append(
+                &mut ips,
+                to_integration_points(&refined.sub_cells, sub_edge, opts),
+            );
+            ips
+        }
+        None => to_integration_points(&samples, lat.h, opts),
+    };
     report.occupied_cells = ips.len();
     report.total_volume = ips.volume.iter().sum();
     report.seconds = start.elapsed().as_secs_f64();
@@ -564,6 +602,17 @@ pub(crate) fn to_integration_points(
             .push(opts.pins.iter().any(|b| b.contains(c.centroid)));
     }
     ips
+}
+
+/// Appends the IPs `more` to `ips`.
+fn append(ips: &mut IntegrationPoints, more: IntegrationPoints) {
+    ips.position.extend(more.position);
+    ips.volume.extend(more.volume);
+    ips.extent.extend(more.extent);
+    ips.mu.extend(more.mu);
+    ips.lambda.extend(more.lambda);
+    ips.density.extend(more.density);
+    ips.pinned.extend(more.pinned);
 }
 
 #[cfg(test)]

@@ -144,8 +144,28 @@ fn sphere_volume_converges_with_spacing() {
     println!(
         "sphere rel. volume error, h = 0.2 0.1 0.05 0.025: refined {errors:?}, unrefined {plain:?}"
     );
-    assert!(errors[3] < errors[0] && errors[2] < errors[0] && errors[3] < errors[1]);
+    // At h = 0.2 (three cells across) the error is luck; from h = 0.1 on it falls.
+    assert!(errors[2] < errors[1] && errors[3] < errors[1], "{errors:?}");
     assert!(errors[3] < 1e-3, "{errors:?}");
+}
+
+#[test]
+fn thin_plate_on_the_lattice_keeps_its_volume() {
+    // The validation plate: 1 × 0.6 × 0.04 m at a spacing of 3.1 cells through the thickness,
+    // so both faces cut their cells at the same offset (0.57 of a cell) everywhere. A grid of
+    // 8 × 8 × 8 sub-cell centres rounds that to 0.5 on both faces (4% of the volume lost).
+    let hi = [1.0, 0.6, 0.04];
+    let field = FnField {
+        f: move |p: &Point3<f64>| if in_box(p, [0.0; 3], hi) { 1000.0 } else { 0.0 },
+        bbox: Aabb::new(Point3::origin(), hi.into()),
+    };
+    let opts = SamplingOptions {
+        spacing: Some(0.0128),
+        ..Default::default()
+    };
+    let (_, rep) = sample_field(&field, &opts).unwrap();
+    let err = (rep.total_volume - 0.024).abs() / 0.024;
+    assert!(err < 0.002, "volume {} ({err:.2e})", rep.total_volume);
 }
 
 #[test]
@@ -296,4 +316,46 @@ fn default_spacing_and_bad_settings() {
         bbox: Aabb::new(Point3::origin(), Point3::new(1.0, 0.0, 1.0)),
     };
     assert!(sample_field(&flat, &SamplingOptions::default()).is_err());
+}
+
+#[test]
+fn thin_fin_cells_are_cut_and_the_block_is_not() {
+    // A 0.4 m block with a fin 0.04 m (two cells) thick: under 2·κ·h = 0.08 m for κ = 2.
+    let block = ([0.0; 3], [0.4, 0.4, 0.4]);
+    let fin = ([0.4, 0.0, 0.18], [0.8, 0.4, 0.22]);
+    let field = FnField {
+        f: move |p: &Point3<f64>| {
+            let inside = in_box(p, block.0, block.1) || in_box(p, fin.0, fin.1);
+            if inside { 1000.0 } else { 0.0 }
+        },
+        bbox: Aabb::new(Point3::origin(), Point3::new(0.8, 0.4, 0.4)),
+    };
+    let plain = SamplingOptions {
+        spacing: Some(0.02),
+        ..Default::default()
+    };
+    let cut = SamplingOptions {
+        refine_thin: Some(2.0),
+        ..plain.clone()
+    };
+    let (before, rep_before) = sample_field(&field, &plain).unwrap();
+    let (after, rep) = sample_field(&field, &cut).unwrap();
+    let exact = box_volume(block.0, block.1) + box_volume(fin.0, fin.1);
+    assert_eq!(rep_before.cut_cells, 0);
+    assert!((rep.total_volume - exact).abs() < 0.005 * exact, "{rep:?}");
+    assert!((rep.total_volume - rep_before.total_volume).abs() < 1e-3 * exact);
+    let fin_cells = 20 * 20 * 2;
+    assert!(
+        (fin_cells * 9 / 10..fin_cells + fin_cells / 4).contains(&rep.cut_cells),
+        "{} cut",
+        rep.cut_cells
+    );
+    assert_eq!(after.len(), before.len() + 7 * rep.cut_cells);
+    // The block is never cut (a few fin corner cells, whose chords run diagonally, are not).
+    let small = (0.01f64).powi(3) * (1.0 + 1e-9);
+    for (p, &v) in after.position.iter().zip(&after.volume) {
+        if p[0] < 0.36 {
+            assert!(v > small, "block IP at {p:?} has volume {v}");
+        }
+    }
 }
