@@ -33,12 +33,12 @@
 //! contact stiffness and keeps bouncing on it at a few tens of hertz with micrometre amplitudes,
 //! so every step's acceleration differs from the last one and Newton's start (which assumes it
 //! stays) is off by a sizeable fraction of the weight. Every candidate already touching at the
-//! step's start therefore also gets a one-sided dashpot against motion into the shape, the
-//! dissipation potential `½ (c_i/dt) min(w, 0)²` of the normal motion `w = n·(x_p(y) − x_p,n)`
-//! over the step (n lagged; it resists approach and never pulls a separating proxy back), with
-//! `c_i = 2ζ κ_p √(M/K)`: M the body's mass and K the summed stiffness of the candidates
-//! touching at the step's start, so that ζ is the damping ratio of the body's bounce on its
-//! contact springs ([`Simulator::set_contact_damping`]).
+//! step's start therefore also gets a dashpot on its normal motion `w = n·(x_p(y) − x_p,n)` over
+//! the step (n lagged), the dissipation potential `½ (c_i/dt) w²`, with `c_i = 2ζ κ_p √(M/K)`:
+//! M the body's mass and K the summed stiffness of the candidates touching at the step's start,
+//! so that ζ is the damping ratio of the body's bounce on its contact springs
+//! ([`Simulator::set_contact_damping`]). The potential is quadratic in y (no kink for Newton);
+//! a proxy that leaves the shape within the step is held back by it for that step only.
 //!
 //! [`World`]: crate::sim::world::World
 
@@ -382,8 +382,7 @@ impl Simulator {
             let x = self.ip_world(ip, z, pose);
             let (d, n) = c.shape.distance(&x);
             let rubbing = mu > 0.0 && c.normal_force > 0.0;
-            let approach = c.normal.dot(&(x - c.start)).min(0.0);
-            let damped = c.dashpot > 0.0 && approach < 0.0;
+            let damped = c.dashpot > 0.0;
             if d >= 0.0 && !rubbing && !damped {
                 continue;
             }
@@ -406,12 +405,13 @@ impl Simulator {
             }
             if damped {
                 let k = c.dashpot / self.opts.dt;
-                phi += 0.5 * k * approach * approach;
+                let w = c.normal.dot(&(x - c.start));
+                phi += 0.5 * k * w * w;
                 if derivatives {
                     s.jy.gemv_tr(1.0, &s.contact_jac, &c.normal, 0.0);
                 }
                 if let Some(g) = grad.as_deref_mut() {
-                    g.axpy(k * approach, &s.jy, 1.0);
+                    g.axpy(k * w, &s.jy, 1.0);
                 }
                 if let Some(h) = hess.as_deref_mut() {
                     h.ger(k, &s.jy, &s.jy, 1.0);
