@@ -766,28 +766,35 @@ mod tests {
         }
     }
 
-    /// Rosenbrock times `scale`: a stiff objective whose residual test cannot be met in f64
-    /// near the minimum; with `step_test` it bounds a step by its largest component.
+    /// Rosenbrock times `scale`, shifted by `SHIFT`: a stiff objective whose residual test is
+    /// met only where rounding happens to zero the gradient; with `step_test` it bounds a step
+    /// by its largest component.
     struct Stiff {
         inner: Rosenbrock,
         scale: f64,
         step_test: bool,
     }
 
+    const SHIFT: [f64; 2] = [1.0 / 3.0, 1.0 / 7.0];
+
+    fn shifted(p: &DVector<f64>) -> DVector<f64> {
+        DVector::from_vec(vec![p[0] + SHIFT[0], p[1] + SHIFT[1]])
+    }
+
     impl Objective for Stiff {
         fn value(&mut self, p: &DVector<f64>) -> Value {
-            let v = self.inner.value(p).value * self.scale;
+            let v = self.inner.value(&shifted(p)).value * self.scale;
             Value {
                 value: v,
                 magnitude: v.abs(),
             }
         }
         fn gradient(&mut self, p: &DVector<f64>, g: &mut DVector<f64>) {
-            self.inner.gradient(p, g);
+            self.inner.gradient(&shifted(p), g);
             *g *= self.scale;
         }
         fn factorise(&mut self, p: &DVector<f64>) -> Result<f64, String> {
-            self.inner.factorise(p)
+            self.inner.factorise(&shifted(p))
         }
         fn solve(&self, r: &mut DVector<f64>) {
             self.inner.solve(r);
@@ -809,7 +816,7 @@ mod tests {
             reuse_tangent: false,
             ..NewtonOptions::default()
         };
-        for step_test in [true, false] {
+        let solve = |step_test| {
             let mut f = Stiff {
                 inner: rosenbrock(),
                 scale: 1e14,
@@ -817,16 +824,16 @@ mod tests {
             };
             let x0 = DVector::from_vec(vec![-1.2, 1.0]);
             let (x, report) = minimise(&mut f, x0, ResidualScale::Fixed(1.0), &options);
-            if step_test {
-                assert!(report.converged(), "{report:?}");
-                assert!(
-                    (x[0] - 1.0).abs() < 1e-9 && (x[1] - 1.0).abs() < 1e-9,
-                    "{x}"
-                );
-            } else {
-                assert!(!report.converged(), "{report:?}");
-            }
-        }
+            assert!(report.converged(), "step test {step_test}: {report:?}");
+            let (x0, x1) = (1.0 - SHIFT[0], 1.0 - SHIFT[1]);
+            assert!((x[0] - x0).abs() < 1e-9 && (x[1] - x1).abs() < 1e-9, "{x}");
+            report.iterations
+        };
+        let (with, without) = (solve(true), solve(false));
+        assert!(
+            with < without,
+            "{with} iterations with the step test, {without} without"
+        );
     }
 
     #[test]
