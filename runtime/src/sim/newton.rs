@@ -451,10 +451,12 @@ pub fn minimise_in<O: Objective + ?Sized>(
         ws.direction.copy_from(&ws.gradient);
         objective.solve(&mut ws.direction);
         ws.direction.neg_mut();
-        let settled = objective
-            .relative_step(x, &ws.direction)
-            .is_some_and(|step| step <= options.tolerance);
-        if iteration > 0 && contracted && settled {
+        let settled = || {
+            objective
+                .relative_step(x, &ws.direction)
+                .is_some_and(|step| step <= options.tolerance)
+        };
+        if iteration > 0 && contracted && settled() {
             break Stop::Converged;
         }
         let slope = ws.gradient.dot(&ws.direction);
