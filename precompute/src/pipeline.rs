@@ -3,8 +3,9 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use faer::Mat;
+use faer::{Mat, MatRef};
 use pienerf_runtime::io::model_h5::FullSpace;
+use pienerf_runtime::math::sparse::CsrMatrix;
 use pienerf_runtime::model::{Cubature, Provenance};
 use rayon::prelude::*;
 use serde_json::json;
@@ -16,7 +17,7 @@ use crate::export;
 use crate::import::scene::{self, SampleSettings};
 use crate::limits::{self, Budget};
 use crate::mechanics::assembly::{self, Operator};
-use crate::mechanics::fullspace::NonlinearModel;
+use crate::mechanics::fullspace::{NonlinearModel, StaticOptions};
 use crate::meshless::kernels::{self, KernelOptions};
 use crate::meshless::qgmls::{self, Basis};
 use crate::meshless::supports;
@@ -78,6 +79,11 @@ pub struct BuildOptions {
     /// derivatives (`--modal-derivatives`): the derivatives of all elastic modes computed, PCA
     /// to the same number of elastic vectors (see [`crate::reduction::modal_derivatives`]).
     pub modal_derivatives: bool,
+    /// With `modal_derivatives` on a pinned body: also give the mass-PCA the nonlinear static
+    /// responses to this gravity (m/s², model frame) along its load path
+    /// (`--gravity-snapshots`; [`GRAVITY_SNAPSHOT_STEPS`] increments), so that the basis holds
+    /// the body's large sag or swing under its own weight.
+    pub gravity_snapshots: Option<[f64; 3]>,
     /// Fit a cubature (`--cubature N`, `--cubature-error E`) and store it in the model.
     pub cubature: Option<CubatureSettings>,
     /// Largest estimated peak memory accepted, bytes (`--max-memory`; `None`:
@@ -235,6 +241,8 @@ pub struct BuildReport {
     pub basis_kind: &'static str,
     /// With `--modal-derivatives`: (linear modes used, derivatives, worst solve residual).
     pub modal_derivatives: Option<(usize, usize, f64)>,
+    /// With `--gravity-snapshots`: the static solve and how well the basis holds its result.
+    pub gravity_snapshots: Option<SnapshotReport>,
     /// With `--cubature`: the fit.
     pub cubature: Option<CubatureReport>,
     /// With `--error-estimate`: the two-level estimate ([`crate::accuracy`]).
@@ -289,6 +297,7 @@ impl BuildReport {
             "basis_kind": self.basis_kind,
             "modal_derivatives": self.modal_derivatives.map(|(linear, count, residual)| json!({
                 "linear_modes": linear, "derivatives": count, "worst_solve_residual": residual })),
+            "gravity_snapshots": self.gravity_snapshots.as_ref().map(SnapshotReport::to_json),
             "cubature": self.cubature.as_ref().map(|c| json!({
                 "points": c.points, "training_error": c.training_error,
                 "validation_error": c.validation_error, "validation_max": c.validation_max,
@@ -559,15 +568,33 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
     check_null_modes(&modal, free)?;
     let mut modal = modal;
     let mut derivatives = None;
+    let mut snapshot_report = None;
     if opts.modal_derivatives {
+        let nl = NonlinearModel::new(ips, &kernels, &sf, MaterialModel::NeoHookean)?;
+        let snapshots = match opts.gravity_snapshots {
+            Some(g) => Some(times.time("gravity_snapshots", &opts.progress, || {
+                gravity_snapshots(&nl, g)
+            })?),
+            None => None,
+        };
+        let empty = Mat::<f64>::zeros(k.nrows, 0);
+        let snapshot_vectors = snapshots.as_ref().map_or(empty.as_ref(), |s| s.1.as_ref());
         let basis = times.time("modal_derivatives", &opts.progress, || {
-            derivative_basis(ips, &kernels, &sf, &k, &m, &modal, &opts.progress)
+            derivative_basis(&nl, &k, &m, &modal, snapshot_vectors, &opts.progress)
         })?;
         derivatives = Some((
             basis.linear_modes,
             basis.derivatives,
             basis.worst_solve_residual,
         ));
+        if let Some((mut report, vectors)) = snapshots {
+            if let Some(last) = vectors.ncols().checked_sub(1) {
+                let full_load = vectors.subcols(last, 1);
+                report.basis_error =
+                    modal_derivatives::m_projection_error(&m, basis.vectors.as_ref(), full_load);
+            }
+            snapshot_report = Some(report);
+        }
         replace_basis(&mut modal, basis, &k, &m);
     }
     let basis_kind = if derivatives.is_some() {
@@ -645,6 +672,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         shift: modal.shift,
         basis_kind,
         modal_derivatives: derivatives,
+        gravity_snapshots: snapshot_report,
         cubature: cubature_report,
         error_estimate,
         seconds: times,
@@ -726,6 +754,25 @@ fn validate(opts: &BuildOptions) -> Result<()> {
     if opts.modes == 0 {
         return Err(Error::Invalid("--modes must be at least 1".into()));
     }
+    if let Some(g) = opts.gravity_snapshots {
+        if !opts.modal_derivatives {
+            return Err(Error::Invalid(
+                "--gravity-snapshots needs --modal-derivatives (it enriches that basis)".into(),
+            ));
+        }
+        if opts.pins.is_empty() {
+            return Err(Error::Invalid(
+                "--gravity-snapshots needs a pinned body (--pin-box): a free body has no static \
+                 response to gravity"
+                    .into(),
+            ));
+        }
+        if !g.iter().all(|x| x.is_finite()) || g == [0.0; 3] {
+            return Err(Error::Invalid(format!(
+                "--gravity-snapshots {g:?} must be finite and not zero"
+            )));
+        }
+    }
     if let Some(h) = opts.ip_spacing
         && !(h.is_finite() && h > 0.0)
     {
@@ -794,21 +841,81 @@ fn solve_modes(
     )
 }
 
-/// The modal-derivative basis of `modal`: derivatives of all its elastic modes, mass-PCA to as
-/// many elastic vectors (the Neo-Hookean energy whose tangent at rest is K).
+/// The modal-derivative basis of `modal`: derivatives of all its elastic modes, mass-PCA with
+/// the static `snapshots` (n × s) to as many elastic vectors (`nl`: the Neo-Hookean energy
+/// whose tangent at rest is K).
 fn derivative_basis(
-    ips: &IntegrationPoints,
-    kernels: &kernels::Kernels,
-    sf: &qgmls::ShapeFunctions,
-    k: &pienerf_runtime::math::sparse::CsrMatrix,
-    m: &pienerf_runtime::math::sparse::CsrMatrix,
+    nl: &NonlinearModel<'_>,
+    k: &CsrMatrix,
+    m: &CsrMatrix,
     modal: &modal::ModalResult,
+    snapshots: MatRef<'_, f64>,
     progress: &Reporter,
 ) -> Result<DerivativeBasis> {
-    let nl = NonlinearModel::new(ips, kernels, sf, MaterialModel::NeoHookean)?;
     let elastic = modal.eigenvalues.len() - modal.rigid_modes;
     let callback = progress.steps("modal_derivatives");
-    modal_derivatives::derivative_basis(&nl, k, m, modal, elastic, elastic, Some(&callback))
+    modal_derivatives::derivative_basis(
+        nl,
+        k,
+        m,
+        modal,
+        elastic,
+        elastic,
+        snapshots,
+        Some(&callback),
+    )
+}
+
+/// Load increments of the `--gravity-snapshots` static solve: one snapshot each.
+pub const GRAVITY_SNAPSHOT_STEPS: usize = 8;
+
+/// The `--gravity-snapshots` static solve and the basis's hold on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SnapshotReport {
+    /// Gravity, m/s².
+    pub gravity: [f64; 3],
+    /// Load factor of each snapshot, ascending (ends at 1).
+    pub load_factors: Vec<f64>,
+    /// Newton iterations over all increments.
+    pub iterations: usize,
+    /// Final `‖∇Π‖₂ / ‖f‖₂`.
+    pub relative_residual: f64,
+    /// Largest DOF displacement of the full load's solution, m (a kernel coefficient, not a
+    /// surface point: a scale of the sag).
+    pub max_coefficient: f64,
+    /// `‖u − P u‖_M / ‖u‖_M` of the full load's solution u against the exported basis (P the
+    /// M-orthogonal projection): 0 when the basis holds it exactly.
+    pub basis_error: f64,
+}
+
+impl SnapshotReport {
+    fn to_json(&self) -> serde_json::Value {
+        json!({ "gravity": self.gravity, "load_factors": self.load_factors,
+                "iterations": self.iterations, "relative_residual": self.relative_residual,
+                "max_coefficient_m": self.max_coefficient, "basis_error": self.basis_error })
+    }
+}
+
+/// The nonlinear static responses of the pinned body to gravity `g` after each of
+/// [`GRAVITY_SNAPSHOT_STEPS`] load increments: the report (its `basis_error` still 0) and the
+/// n × s snapshot matrix.
+fn gravity_snapshots(nl: &NonlinearModel<'_>, g: [f64; 3]) -> Result<(SnapshotReport, Mat<f64>)> {
+    let opts = StaticOptions {
+        load_steps: GRAVITY_SNAPSHOT_STEPS,
+        ..StaticOptions::default()
+    };
+    let solution = nl.solve_static(&nl.gravity_load(g), &opts)?;
+    let path = &solution.path;
+    let vectors = Mat::<f64>::from_fn(nl.dofs(), path.len(), |i, j| path[j].1[i]);
+    let report = SnapshotReport {
+        gravity: g,
+        load_factors: path.iter().map(|p| p.0).collect(),
+        iterations: solution.iterations(),
+        relative_residual: solution.relative_residual,
+        max_coefficient: solution.q.iter().fold(0.0, |a, v| a.max(v.abs())),
+        basis_error: 0.0,
+    };
+    Ok((report, vectors))
 }
 
 /// Fits the cubature on all elastic modes of `model` (Neo-Hookean, the runtime's default).

@@ -240,6 +240,7 @@ pub fn build_spot_model_with_pins(
         command_line: "pienerf-tests".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: None,
         max_memory: None,
         error_estimate: false,

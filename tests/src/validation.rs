@@ -75,6 +75,7 @@ pub fn build(shape: &str, kernels: Option<usize>, ip_spacing: Option<f64>) -> Bu
         command_line: "validation".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: None,
         max_memory: None,
         error_estimate: true,

@@ -226,24 +226,31 @@ fn validate(
 }
 
 /// Mass-PCA (module docs): the `r` dominant M-orthonormal directions of the scaled linear modes
-/// `phi` (n × m, eigenvalues `lambda`) and their derivatives, M-orthogonal to `rigid`
-/// (n × q, M-orthonormal) when given, Ritz-rotated; returns (n × r vectors, their Rayleigh
-/// quotients ascending). Fails when r exceeds the numerical rank of the set.
+/// `phi` (n × m, eigenvalues `lambda`), their derivatives and the static `snapshots` (n × s,
+/// possibly no columns; each weighted as the first mode), M-orthogonal to `rigid` (n × q,
+/// M-orthonormal) when given, Ritz-rotated; returns (n × r vectors, their Rayleigh quotients
+/// ascending). The last snapshot (the full load's static solution) is kept exactly: it is one
+/// of the r directions and the PCA picks the other r − 1 M-orthogonal to it. Fails when r
+/// exceeds the numerical rank of the set.
+#[allow(clippy::too_many_arguments)]
 pub fn mass_pca(
     k: &CsrMatrix,
     m: &CsrMatrix,
     phi: MatRef<'_, f64>,
     lambda: &[f64],
     derivatives: &ModalDerivatives,
+    snapshots: MatRef<'_, f64>,
     rigid: Option<MatRef<'_, f64>>,
     r: usize,
 ) -> Result<(Mat<f64>, Vec<f64>)> {
     let n = phi.nrows();
     let count = phi.ncols();
-    let total = count + derivatives.pairs.len();
+    let with_derivatives = count + derivatives.pairs.len();
+    let total = with_derivatives + snapshots.ncols();
     if r == 0 || r > total {
         return Err(Error::Invalid(format!(
-            "modal derivatives: basis size {r} must be in 1..={total} (modes + derivatives)"
+            "modal derivatives: basis size {r} must be in 1..={total} (modes + derivatives + \
+             snapshots)"
         )));
     }
     let omega: Vec<f64> = lambda.iter().map(|l| l.sqrt()).collect();
@@ -251,6 +258,8 @@ pub fn mass_pca(
     s.subcols_mut(0, count).copy_from(phi);
     s.subcols_mut(count, derivatives.pairs.len())
         .copy_from(&derivatives.vectors);
+    s.subcols_mut(with_derivatives, snapshots.ncols())
+        .copy_from(snapshots);
     let ms = csr_mul_mat(m, s.as_ref());
     let weights: Vec<f64> = (0..total)
         .into_par_iter()
@@ -258,9 +267,11 @@ pub fn mass_pca(
             let m_norm = s.col(c).transpose() * ms.col(c);
             let w = if c < count {
                 omega[0] / omega[c]
-            } else {
+            } else if c < with_derivatives {
                 let (i, j) = derivatives.pairs[c - count];
                 omega[0] * omega[0] / (omega[i] * omega[j])
+            } else {
+                1.0
             };
             if m_norm > 0.0 { w / m_norm.sqrt() } else { 0.0 }
         })
@@ -268,11 +279,59 @@ pub fn mass_pca(
     for (c, w) in weights.iter().enumerate() {
         s.col_mut(c).iter_mut().for_each(|v| *v *= w);
     }
-    let mut basis = dominant_directions(m, &project_out(m, s, rigid), r)?;
-    basis = project_out(m, basis, rigid);
-    // Second pass: M-orthonormal to rounding after the projection.
-    basis = dominant_directions(m, &basis, r)?;
+    let kept = kept_snapshot(m, snapshots, rigid);
+    let fixed = match (&kept, rigid) {
+        (Some(u), Some(rigid)) => {
+            let mut f = Mat::<f64>::zeros(n, rigid.ncols() + 1);
+            f.subcols_mut(0, rigid.ncols()).copy_from(rigid);
+            f.col_mut(rigid.ncols()).copy_from(u.col(0));
+            Some(f)
+        }
+        (Some(u), None) => Some(u.clone()),
+        (None, rigid) => rigid.map(|r| r.to_owned()),
+    };
+    let fixed = fixed.as_ref().map(|f| f.as_ref());
+    let free = r - usize::from(kept.is_some());
+    let mut basis = Mat::<f64>::zeros(n, 0);
+    if free > 0 {
+        basis = dominant_directions(m, &project_out(m, s, fixed), free)?;
+        basis = project_out(m, basis, fixed);
+        // Second pass: M-orthonormal to rounding after the projection.
+        basis = dominant_directions(m, &basis, free)?;
+    }
+    if let Some(u) = kept {
+        let mut with = Mat::<f64>::zeros(n, r);
+        with.col_mut(0).copy_from(u.col(0));
+        with.subcols_mut(1, free).copy_from(&basis);
+        basis = with;
+    }
     ritz_rotate(k, basis)
+}
+
+/// The direction the basis keeps exactly: the last snapshot (the full load's solution),
+/// M-orthogonal to `rigid` and of unit M-norm, n × 1; `None` without snapshots or when it is
+/// zero after the projection.
+fn kept_snapshot(
+    m: &CsrMatrix,
+    snapshots: MatRef<'_, f64>,
+    rigid: Option<MatRef<'_, f64>>,
+) -> Option<Mat<f64>> {
+    let last = snapshots.ncols().checked_sub(1)?;
+    let u = project_out(m, snapshots.subcols(last, 1).to_owned(), rigid);
+    let m_norm = (u.transpose() * csr_mul_mat(m, u.as_ref()))[(0, 0)];
+    (m_norm > 0.0).then(|| u * faer::Scale(1.0 / m_norm.sqrt()))
+}
+
+/// `‖u − B Bᵀ M u‖_M / ‖u‖_M`: how far `u` (n × 1) is from the span of the M-orthonormal
+/// `basis` (n × r); 0 for u = 0.
+pub fn m_projection_error(m: &CsrMatrix, basis: MatRef<'_, f64>, u: MatRef<'_, f64>) -> f64 {
+    let m_norm = |v: MatRef<'_, f64>| (v.transpose() * csr_mul_mat(m, v))[(0, 0)].max(0.0).sqrt();
+    let total = m_norm(u);
+    if total == 0.0 {
+        return 0.0;
+    }
+    let residual = u - basis * (basis.transpose() * csr_mul_mat(m, u));
+    m_norm(residual.as_ref()) / total
 }
 
 /// `S ← S − R Rᵀ M S` (no-op without rigid modes).
@@ -335,7 +394,8 @@ fn ritz_rotate(k: &CsrMatrix, b: Mat<f64>) -> Result<(Mat<f64>, Vec<f64>)> {
 }
 
 /// The derivative basis of a linear modal result: derivatives of its first `linear` elastic
-/// modes, mass-PCA to `r` elastic vectors, the rigid modes of `modal` first.
+/// modes, mass-PCA with the static `snapshots` (n × s, possibly none) to `r` elastic vectors,
+/// the rigid modes of `modal` first.
 #[allow(clippy::too_many_arguments)]
 pub fn derivative_basis(
     nl: &NonlinearModel<'_>,
@@ -344,6 +404,7 @@ pub fn derivative_basis(
     modal: &ModalResult,
     linear: usize,
     r: usize,
+    snapshots: MatRef<'_, f64>,
     progress: Option<&dyn Fn(usize, usize)>,
 ) -> Result<DerivativeBasis> {
     let q = modal.rigid_modes;
@@ -357,7 +418,7 @@ pub fn derivative_basis(
     let lambda = &modal.eigenvalues[q..q + linear];
     let rigid = (q > 0).then(|| modal.vectors.subcols(0, q));
     let derivatives = modal_derivatives(nl, k, m, phi, lambda, rigid, progress)?;
-    let (elastic_basis, values) = mass_pca(k, m, phi, lambda, &derivatives, rigid, r)?;
+    let (elastic_basis, values) = mass_pca(k, m, phi, lambda, &derivatives, snapshots, rigid, r)?;
     let n = k.nrows;
     let mut vectors = Mat::<f64>::zeros(n, q + r);
     if let Some(rigid) = rigid {
@@ -384,6 +445,11 @@ mod tests {
     use crate::reduction::modal::{self, ModalOptions, m_orthonormality_error};
     use pienerf_runtime::math::fd::{approximate_jacobian, relative_error};
     use pienerf_runtime::sim::material::MaterialModel;
+
+    /// No snapshots: an n × 0 matrix for `k`'s n DOFs.
+    fn none(k: &CsrMatrix) -> Mat<f64> {
+        Mat::zeros(k.nrows, 0)
+    }
 
     /// Linear modes of the bar: `elastic` elastic ones (plus 6 rigid when free).
     fn setup(
@@ -483,7 +549,8 @@ mod tests {
             let (ips, kernels, sf, k, m, modal) = setup(pin, 4);
             let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
             let q = modal.rigid_modes;
-            let full = derivative_basis(&nl, &k, &m, &modal, 4, 14, None).unwrap();
+            let full =
+                derivative_basis(&nl, &k, &m, &modal, 4, 14, none(&k).as_ref(), None).unwrap();
             let err = m_orthonormality_error(&m, full.vectors.as_ref());
             let rayleigh: Vec<f64> = (q..q + 14)
                 .map(|c| {
@@ -509,13 +576,47 @@ mod tests {
             // The lowest Ritz value cannot be below the lowest eigenvalue.
             assert!(full.eigenvalues[q] >= modal.eigenvalues[q] * (1.0 - 1e-8));
             // A truncated basis is M-orthonormal too.
-            let small = derivative_basis(&nl, &k, &m, &modal, 4, 6, None).unwrap();
+            let small =
+                derivative_basis(&nl, &k, &m, &modal, 4, 6, none(&k).as_ref(), None).unwrap();
             assert_eq!(small.vectors.ncols(), q + 6);
             assert!(m_orthonormality_error(&m, small.vectors.as_ref()) <= 1e-10);
             assert!(matches!(
-                derivative_basis(&nl, &k, &m, &modal, 4, 15, None),
+                derivative_basis(&nl, &k, &m, &modal, 4, 15, none(&k).as_ref(), None),
                 Err(Error::Invalid(_))
             ));
         }
+    }
+
+    /// A cantilever sagging a fifth of its length under a strong gravity: the nonlinear static
+    /// solution is far from the span of 4 modes and their derivatives, and held by the basis
+    /// once the load path's snapshots join the PCA candidates.
+    #[test]
+    fn gravity_snapshots_put_the_large_sag_in_the_basis() {
+        use crate::mechanics::fullspace::StaticOptions;
+        let (ips, kernels, sf, k, m, modal) = setup(0.02, 4);
+        let nl = NonlinearModel::new(&ips, &kernels, &sf, MaterialModel::NeoHookean).unwrap();
+        let opts = StaticOptions {
+            load_steps: 8,
+            ..StaticOptions::default()
+        };
+        let sol = nl
+            .solve_static(&nl.gravity_load([0.0, -7e5, 0.0]), &opts)
+            .unwrap();
+        assert_eq!(sol.path.len(), sol.solved_increments());
+        assert_eq!(sol.path.last().map(|p| p.0), Some(1.0));
+        let n = k.nrows;
+        let snaps = Mat::<f64>::from_fn(n, sol.path.len(), |i, j| sol.path[j].1[i]);
+        let u = Mat::<f64>::from_fn(n, 1, |i, _| sol.q[i]);
+        let plain = derivative_basis(&nl, &k, &m, &modal, 4, 6, none(&k).as_ref(), None).unwrap();
+        let rich = derivative_basis(&nl, &k, &m, &modal, 4, 6, snaps.as_ref(), None).unwrap();
+        let without = m_projection_error(&m, plain.vectors.as_ref(), u.as_ref());
+        let with = m_projection_error(&m, rich.vectors.as_ref(), u.as_ref());
+        let sag = sol.q.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        eprintln!(
+            "sag coefficient {sag:.3e} m: basis error without {without:.2e}, with {with:.2e}"
+        );
+        assert!(m_orthonormality_error(&m, rich.vectors.as_ref()) <= 1e-10);
+        assert!(with <= 1e-8, "with snapshots {with:e}");
+        assert!(with <= 0.1 * without, "without {without:e}, with {with:e}");
     }
 }

@@ -56,6 +56,7 @@ fn fixture() -> &'static Fixture {
             command_line: "test".into(),
             progress: pienerf_precompute::progress::Reporter::none(),
             modal_derivatives: false,
+            gravity_snapshots: None,
             cubature: None,
             max_memory: None,
             error_estimate: false,

@@ -39,8 +39,17 @@ pub fn modal_derivatives_large_load() {
     let modes = modal::solve(&b.stiffness, &b.mass, None, &modal_opts, None).unwrap();
     let nl = NonlinearModel::new(&b.ips, &b.kernels, &b.shapes, MaterialModel::NeoHookean).unwrap();
     let t = Instant::now();
-    let basis = modal_derivatives::derivative_basis(&nl, &b.stiffness, &b.mass, &modes, R, R, None)
-        .unwrap();
+    let basis = modal_derivatives::derivative_basis(
+        &nl,
+        &b.stiffness,
+        &b.mass,
+        &modes,
+        R,
+        R,
+        faer::Mat::<f64>::zeros(b.stiffness.nrows, 0).as_ref(),
+        None,
+    )
+    .unwrap();
     let t_md = t.elapsed().as_secs_f64();
     let md_model = model_of_basis(
         &b.ips,
@@ -155,6 +164,7 @@ fn build_spot(dir: &std::path::Path) -> std::path::PathBuf {
         command_line: "bench".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: None,
         max_memory: None,
         error_estimate: false,

@@ -52,6 +52,7 @@ fn spot_model(dir: &Path) -> PathBuf {
         command_line: "capi test".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: Some(CubatureSettings {
             max_points: 60,
             error_target: 0.05,

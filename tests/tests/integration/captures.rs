@@ -56,6 +56,7 @@ fn options(scene: &Path, output: &Path, spacing: f64, capture: CaptureOptions) -
         command_line: "captures test".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: None,
         max_memory: Some(4_000_000_000),
         capture,

@@ -286,6 +286,7 @@ fn build_with_cubature_stores_the_fit_and_reports_it() {
         command_line: "test".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: Some(CubatureSettings {
             max_points: 80,
             error_target: 0.02,

@@ -23,6 +23,7 @@ fn build(scene: &std::path::Path, modes: usize, pins: Vec<PinBox>) -> BuildRepor
         command_line: "test".into(),
         progress: pienerf_precompute::progress::Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: None,
         max_memory: None,
         error_estimate: false,

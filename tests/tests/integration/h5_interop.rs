@@ -158,6 +158,7 @@ fn build_model(dir: &Path) -> PathBuf {
         command_line: "h5_interop".into(),
         progress: Reporter::none(),
         modal_derivatives: false,
+        gravity_snapshots: None,
         cubature: Some(CubatureSettings {
             max_points: 12,
             error_target: 1e-3,

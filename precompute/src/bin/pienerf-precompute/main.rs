@@ -102,6 +102,11 @@ struct BuildArgs {
     /// James 2005) instead of the linear modes; same number of modes.
     #[arg(long)]
     modal_derivatives: bool,
+    /// With --modal-derivatives on a pinned body: add the nonlinear static responses to this
+    /// gravity (m/s², model frame; e.g. 0 -9.81 0) along its load path to the basis, so that
+    /// large sag or swing under the body's own weight is in it (one full-space static solve).
+    #[arg(long, num_args = 3, value_names = ["GX", "GY", "GZ"], allow_negative_numbers = true, requires = "modal_derivatives")]
+    gravity_snapshots: Option<Vec<f64>>,
     /// Fit a cubature of at most N integration points (An et al. 2008) and store it in the
     /// model; the runtime then evaluates the nonlinear forces at those points only.
     #[arg(long, value_name = "N")]
@@ -247,6 +252,7 @@ impl BuildArgs {
             command_line: std::env::args().collect::<Vec<_>>().join(" "),
             progress: progress::reporter(self.json),
             modal_derivatives: self.modal_derivatives,
+            gravity_snapshots: self.gravity_snapshots.as_ref().map(|g| [g[0], g[1], g[2]]),
             cubature: self.cubature.map(|max_points| pipeline::CubatureSettings {
                 max_points,
                 error_target: self.cubature_error,

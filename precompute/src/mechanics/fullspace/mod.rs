@@ -191,6 +191,9 @@ pub struct StaticSolution {
     pub increments: Vec<LoadIncrement>,
     /// Final `‖∇Π‖₂ / ‖f‖₂`.
     pub relative_residual: f64,
+    /// The load path: `(λ, q)` after every accepted increment, λ ascending, ending at
+    /// `(1, q)` (empty for a zero load).
+    pub path: Vec<(f64, Vec<f64>)>,
 }
 
 impl StaticSolution {

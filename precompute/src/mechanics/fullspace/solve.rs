@@ -93,6 +93,7 @@ impl NonlinearModel<'_> {
             q: Vec::new(),
             increments: Vec::new(),
             relative_residual: 0.0,
+            path: Vec::new(),
         };
         if reference == 0.0 {
             solution.q = q;
@@ -111,6 +112,7 @@ impl NonlinearModel<'_> {
             let (next, report) =
                 self.minimise(&potential, &q, reference, &opts.newton, &mut factor);
             if report.converged() {
+                solution.path.push((target, next.clone()));
                 q = next;
                 lambda = target;
                 solution.relative_residual = report.relative_residual;
