@@ -573,7 +573,7 @@ pub fn build(opts: &BuildOptions) -> Result<BuildReport> {
         let nl = NonlinearModel::new(ips, &kernels, &sf, MaterialModel::NeoHookean)?;
         let snapshots = match opts.gravity_snapshots {
             Some(g) => Some(times.time("gravity_snapshots", &opts.progress, || {
-                gravity_snapshots(&nl, g)
+                gravity_snapshots(&nl, &sf, g)
             })?),
             None => None,
         };
@@ -880,9 +880,8 @@ pub struct SnapshotReport {
     pub iterations: usize,
     /// Final `‖∇Π‖₂ / ‖f‖₂`.
     pub relative_residual: f64,
-    /// Largest DOF displacement of the full load's solution, m (a kernel coefficient, not a
-    /// surface point: a scale of the sag).
-    pub max_coefficient: f64,
+    /// Largest IP displacement of the full load's solution, m.
+    pub max_displacement: f64,
     /// `‖u − P u‖_M / ‖u‖_M` of the full load's solution u against the exported basis (P the
     /// M-orthogonal projection): 0 when the basis holds it exactly.
     pub basis_error: f64,
@@ -892,14 +891,18 @@ impl SnapshotReport {
     fn to_json(&self) -> serde_json::Value {
         json!({ "gravity": self.gravity, "load_factors": self.load_factors,
                 "iterations": self.iterations, "relative_residual": self.relative_residual,
-                "max_coefficient_m": self.max_coefficient, "basis_error": self.basis_error })
+                "max_displacement_m": self.max_displacement, "basis_error": self.basis_error })
     }
 }
 
 /// The nonlinear static responses of the pinned body to gravity `g` after each of
 /// [`GRAVITY_SNAPSHOT_STEPS`] load increments: the report (its `basis_error` still 0) and the
 /// n × s snapshot matrix.
-fn gravity_snapshots(nl: &NonlinearModel<'_>, g: [f64; 3]) -> Result<(SnapshotReport, Mat<f64>)> {
+fn gravity_snapshots(
+    nl: &NonlinearModel<'_>,
+    sf: &qgmls::ShapeFunctions,
+    g: [f64; 3],
+) -> Result<(SnapshotReport, Mat<f64>)> {
     let opts = StaticOptions {
         load_steps: GRAVITY_SNAPSHOT_STEPS,
         ..StaticOptions::default()
@@ -912,7 +915,12 @@ fn gravity_snapshots(nl: &NonlinearModel<'_>, g: [f64; 3]) -> Result<(SnapshotRe
         load_factors: path.iter().map(|p| p.0).collect(),
         iterations: solution.iterations(),
         relative_residual: solution.relative_residual,
-        max_coefficient: solution.q.iter().fold(0.0, |a, v| a.max(v.abs())),
+        max_displacement: (0..sf.ip_count())
+            .map(|k| {
+                let u = qgmls::interpolate(sf, k, &solution.q).0;
+                (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt()
+            })
+            .fold(0.0, f64::max),
         basis_error: 0.0,
     };
     Ok((report, vectors))

@@ -300,6 +300,28 @@ fn bad_build_parameters_and_limits_are_refused() {
         vec!["--poisson", "0.5"],
         vec!["--scale", "inf"],
         vec!["--pin-box", "0", "0", "0", "1", "1"],
+        vec!["--gravity-snapshots", "0", "-9.81", "0"],
+        vec![
+            "--modal-derivatives",
+            "--gravity-snapshots",
+            "0",
+            "-9.81",
+            "0",
+        ],
+        vec![
+            "--modal-derivatives",
+            "--pin-box",
+            "0",
+            "0",
+            "0",
+            "0.1",
+            "0.3",
+            "0.2",
+            "--gravity-snapshots",
+            "0",
+            "nan",
+            "0",
+        ],
     ];
     for extra in cases {
         let mut args = vec!["build", s, "-o", o];
