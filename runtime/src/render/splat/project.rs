@@ -3,6 +3,9 @@
 
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 use super::composite::Kernel;
 use super::sh;
 use super::{CUTOFF_SIGMAS, DILATION, DeformedSplats, MIN_ALPHA, NEAR, SplatCloud};
@@ -73,42 +76,42 @@ impl View {
     }
 }
 
-/// Projects every splat into `out` (resized to the cloud's length), in parallel; on a CPU with
-/// AVX2+FMA the same code is compiled for it (rounding and the like inline, no library calls).
+/// Projects every splat into `out` (resized to the cloud's length), in parallel, with the
+/// fastest [`Kernel`] this CPU runs.
 pub fn project_all(
     cloud: &SplatCloud,
     deformed: &DeformedSplats,
     cam: &Camera,
     out: &mut Vec<Projected>,
 ) {
+    project_with(Kernel::detect(), cloud, deformed, cam, out);
+}
+
+/// [`project_all`] with the given kernel: [`Kernel::Avx2`] eight splats at a time (module
+/// `avx2`), [`Kernel::Scalar`] one at a time by the portable code. The caller makes sure the
+/// CPU runs the kernel (as [`Kernel::detect`] does).
+pub(super) fn project_with(
+    kernel: Kernel,
+    cloud: &SplatCloud,
+    deformed: &DeformedSplats,
+    cam: &Camera,
+    out: &mut Vec<Projected>,
+) {
     let view = View::new(cam);
-    let kernel = Kernel::detect();
     out.resize(cloud.len(), Projected::default());
     out.par_chunks_mut(CHUNK)
         .enumerate()
         .for_each(|(c, chunk)| match kernel {
             Kernel::Scalar => project_chunk(cloud, deformed, c * CHUNK, &view, chunk),
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
-            Kernel::Avx2 => unsafe { project_chunk_avx2(cloud, deformed, c * CHUNK, &view, chunk) },
+            // SAFETY: the caller only passes `Kernel::Avx2` on a CPU with AVX2 and FMA.
+            Kernel::Avx2 => unsafe {
+                avx2::project_chunk(cloud, deformed, c * CHUNK, &view, chunk)
+            },
         });
 }
 
-/// [`project_chunk`] compiled for AVX2+FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn project_chunk_avx2(
-    cloud: &SplatCloud,
-    deformed: &DeformedSplats,
-    first: usize,
-    view: &View,
-    out: &mut [Projected],
-) {
-    project_chunk(cloud, deformed, first, view, out);
-}
-
 /// Splats `first..first + out.len()` into `out`.
-#[inline(always)]
 fn project_chunk(
     cloud: &SplatCloud,
     deformed: &DeformedSplats,

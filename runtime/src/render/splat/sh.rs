@@ -3,16 +3,16 @@
 
 use super::SH_COEFFS;
 
-const C0: f32 = 0.282_094_8;
-const C1: f32 = 0.488_602_5;
-const C2: [f32; 5] = [
+pub(super) const C0: f32 = 0.282_094_8;
+pub(super) const C1: f32 = 0.488_602_5;
+pub(super) const C2: [f32; 5] = [
     1.092_548_4,
     -1.092_548_4,
     0.315_391_57,
     -1.092_548_4,
     0.546_274_2,
 ];
-const C3: [f32; 7] = [
+pub(super) const C3: [f32; 7] = [
     -0.590_043_6,
     2.890_611_4,
     -0.457_045_8,
@@ -23,8 +23,8 @@ const C3: [f32; 7] = [
 ];
 
 /// Polar-decomposition iterations at most, and the change (Frobenius) below which they stop.
-const POLAR_ITERATIONS: usize = 8;
-const POLAR_TOLERANCE: f32 = 1e-5;
+pub(super) const POLAR_ITERATIONS: usize = 8;
+pub(super) const POLAR_TOLERANCE: f32 = 1e-5;
 
 /// The SH basis `Y_k(d)` for k < (degree + 1)² at the unit direction d; higher entries 0.
 #[inline(always)]

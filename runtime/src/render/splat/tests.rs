@@ -310,3 +310,63 @@ fn the_avx2_row_kernel_matches_the_scalar_one() {
     assert!(worst < 1e-5, "{worst}");
     assert!(blended > 0);
 }
+
+/// The 8-lane AVX2 projection gives the portable one's splats (where the CPU has it): a
+/// deformed cloud with SH degree 3 (F stretched and sheared, some splats behind the camera
+/// or off screen), the same splats culled, boxes equal, the rest to f32 rounding.
+#[test]
+fn the_avx2_projection_matches_the_portable_one() {
+    if composite::Kernel::detect() == composite::Kernel::Scalar {
+        return;
+    }
+    let cloud = SplatCloud::new(&sh_cloud(3001, 9)).unwrap();
+    let mut rng = SplitMix64::new(4);
+    let mut deformed = cloud.at_rest();
+    for (p, f) in deformed.position.iter_mut().zip(&mut deformed.f) {
+        *p = p.map(|x| 6.0 * x);
+        *f = std::array::from_fn(|k| IDENTITY[k] + 0.4 * rng.symmetric() as f32);
+    }
+    let cam = front_camera(96, 80);
+    let (mut scalar, mut avx2) = (Vec::new(), Vec::new());
+    project::project_with(
+        composite::Kernel::Scalar,
+        &cloud,
+        &deformed,
+        &cam,
+        &mut scalar,
+    );
+    project::project_with(
+        composite::Kernel::detect(),
+        &cloud,
+        &deformed,
+        &cam,
+        &mut avx2,
+    );
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs()));
+    let (mut visible, mut boxes) = (0, 0);
+    for (s, v) in scalar.iter().zip(&avx2) {
+        assert_eq!(s.is_visible(), v.is_visible(), "{s:?} {v:?}");
+        if !s.is_visible() {
+            continue;
+        }
+        visible += 1;
+        boxes += usize::from([s.x0, s.x1, s.y0, s.y1] != [v.x0, v.x1, v.y0, v.y1]);
+        let fields = |p: &Projected| {
+            let mut f = vec![p.opacity, p.cut, p.depth];
+            f.extend(
+                p.mean
+                    .iter()
+                    .chain(&p.conic)
+                    .chain(&p.chord)
+                    .chain(&p.colour),
+            );
+            f
+        };
+        for (a, b) in fields(s).into_iter().zip(fields(v)) {
+            assert!(close(a, b), "{s:?} {v:?}");
+        }
+    }
+    assert!(visible > 500, "{visible}");
+    // A box edge may move by a pixel where the ellipse ends at a pixel centre to rounding.
+    assert!(boxes * 100 <= visible, "{boxes} of {visible}");
+}
