@@ -126,17 +126,20 @@ pub fn row_avx2(px: &mut TilePixels, ly: usize, lo: usize, hi: usize, s: &RowSpl
         }
         let dx = _mm256_add_ps(lx, set(s.dx0));
         let q = _mm256_fmadd_ps(_mm256_fmadd_ps(set(s.a), dx, set(s.by)), dx, set(s.qy));
+        // The span's pixels inside the ellipse that have not stopped; none: nothing to do.
+        let live = _mm256_andnot_ps(
+            stopped,
+            _mm256_and_ps(in_span, _mm256_cmp_ps::<_CMP_LE_OQ>(q, set(s.cut))),
+        );
+        if _mm256_testz_ps(live, live) != 0 {
+            done |= (_mm256_movemask_ps(stopped) as u32) << (8 * half);
+            continue;
+        }
         let alpha = _mm256_min_ps(
             _mm256_mul_ps(set(s.opacity), exp_neg_avx2(_mm256_mul_ps(set(-0.5), q))),
             set(MAX_ALPHA),
         );
-        let mask = _mm256_and_ps(
-            _mm256_and_ps(in_span, _mm256_cmp_ps::<_CMP_LE_OQ>(q, set(s.cut))),
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, set(MIN_ALPHA)),
-                _mm256_cmp_ps::<_CMP_GE_OQ>(t, set(MIN_TRANSMITTANCE)),
-            ),
-        );
+        let mask = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, set(MIN_ALPHA)));
         let w = _mm256_and_ps(mask, _mm256_mul_ps(t, alpha));
         for (acc, col) in px.rgb.iter_mut().zip(s.colour) {
             let acc: &mut [f32; 8] = (&mut acc[base..base + 8]).try_into().unwrap();

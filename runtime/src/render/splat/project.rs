@@ -14,17 +14,15 @@ use crate::render::camera::Camera;
 /// Splats per parallel task.
 const CHUNK: usize = 1024;
 
-/// One splat on screen. A culled splat has an empty pixel box (`x0 > x1`).
+/// One splat on screen. A culled splat has an empty pixel box (`x0 > x1`). 60 bytes, aligned
+/// to a 64-byte cache line: the shade pass reads them at random and fetches one line each.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(64))]
 pub struct Projected {
     /// Projected centre, continuous pixel coordinates (u right, w down).
     pub mean: [f32; 2],
     /// Σ₂⁻¹ as (a, b, c): `q = a du² + 2b du dw + c dw²`.
     pub conic: [f32; 3],
-    /// The row chords' constants, from the conic (a, b, c) and the cut: `1/a`, `b/a`,
-    /// `b² − a c` and `a·cut` (the chord of row offset dw is centred at `−(b/a) dw` with half
-    /// width `√((b² − ac) dw² + a·cut) / a`; computed once here rather than per tile).
-    pub chord: [f32; 4],
     pub opacity: f32,
     /// The footprint's cut on q: the 3σ ellipse (9), or the smaller one outside which α falls
     /// below [`MIN_ALPHA`], `2 ln(o / MIN_ALPHA)`.
@@ -198,12 +196,9 @@ fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) ->
         let r = sh::polar_rotation(f)?;
         dir = sh::rotate_back(&r, dir);
     }
-    let conic = [c / det, -b / det, a / det];
-    let [ca, cb, cc] = conic;
     Some(Projected {
         mean,
-        conic,
-        chord: [1.0 / ca, cb / ca, cb * cb - ca * cc, ca * cut],
+        conic: [c / det, -b / det, a / det],
         opacity,
         cut,
         colour: sh::colour(&cloud.sh[i], dir, cloud.sh_degree),

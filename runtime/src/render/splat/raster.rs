@@ -328,8 +328,9 @@ fn composite_avx2(projected: &[Projected], splats: &[u32], tile: &Tile, px: &mut
     });
 }
 
-/// The tile loop: per splat, per row of its box in the tile, the row's chord of the ellipse
-/// (skipped when empty or when all its pixels have stopped), composited by `row`.
+/// The tile loop: per splat, per row of its box in the tile (skipped when all the box's pixels
+/// of the row have stopped), the box's span of the row composited by `row` (which tests each
+/// pixel against the ellipse).
 #[inline(always)]
 fn composite_with(
     projected: &[Projected],
@@ -356,45 +357,29 @@ fn composite_with(
         let ya = (p.y0 as usize).max(py0) - py0;
         let yb = (p.y1 as usize).min(py0 + th - 1) - py0;
         let [a, b, c] = p.conic;
-        let box_span = span_bits(xa, xb);
-        let cut = p.cut;
-        let [inv_a, b_over_a, disc_y, disc_0] = p.chord;
-        let centre_0 = p.mean[0] - 0.5 - px0 as f32;
+        let span = span_bits(xa, xb);
+        let s = RowSplat {
+            dx0: (px0 as f32) + 0.5 - p.mean[0],
+            a,
+            by: 0.0,
+            qy: 0.0,
+            cut: p.cut,
+            opacity: p.opacity,
+            colour: p.colour,
+        };
+        let dy0 = py0 as f32 + 0.5 - p.mean[1];
         for (ly, row_done) in done.iter_mut().enumerate().take(yb + 1).skip(ya) {
-            if *row_done & box_span == box_span {
-                continue;
-            }
-            let dy = (py0 + ly) as f32 + 0.5 - p.mean[1];
-            // The row's chord of the ellipse q ≤ cut, widened by a pixel against rounding;
-            // the exact test in `row` decides.
-            let disc = disc_y * dy * dy + disc_0;
-            if disc < 0.0 {
-                continue;
-            }
-            let half = disc.sqrt() * inv_a;
-            let centre = centre_0 - b_over_a * dy;
-            // Truncation toward zero, widened by one pixel each side.
-            let lo = (((centre - half) as isize) - 1).max(xa as isize) as usize;
-            let hi = (((centre + half) as isize) + 1).min(xb as isize);
-            if hi < lo as isize {
-                continue;
-            }
-            let hi = hi as usize;
-            let span = span_bits(lo, hi);
             if *row_done & span == span {
                 continue;
             }
+            let dy = dy0 + ly as f32;
             let s = RowSplat {
-                dx0: (px0 as f32) + 0.5 - p.mean[0],
-                a,
                 by: 2.0 * b * dy,
                 qy: c * dy * dy,
-                cut,
-                opacity: p.opacity,
-                colour: p.colour,
+                ..s
             };
             let was_full = *row_done == full_row;
-            *row_done |= row(px, ly, lo, hi, &s) & full_row;
+            *row_done |= row(px, ly, xa, xb, &s) & full_row;
             if !was_full && *row_done == full_row {
                 rows_left -= 1;
             }
@@ -414,12 +399,8 @@ fn prefetch(p: &Projected) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let first = (p as *const Projected).cast::<i8>();
-        // SAFETY: a prefetch is a hint that never faults; both addresses lie inside `*p`.
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(first);
-            _mm_prefetch::<_MM_HINT_T0>(first.add(size_of::<Projected>() - 1));
-        }
+        // SAFETY: a prefetch is a hint that never faults; `*p` is one cache line.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((p as *const Projected).cast::<i8>()) };
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;

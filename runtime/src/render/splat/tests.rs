@@ -353,13 +353,7 @@ fn the_avx2_projection_matches_the_portable_one() {
         boxes += usize::from([s.x0, s.x1, s.y0, s.y1] != [v.x0, v.x1, v.y0, v.y1]);
         let fields = |p: &Projected| {
             let mut f = vec![p.opacity, p.cut, p.depth];
-            f.extend(
-                p.mean
-                    .iter()
-                    .chain(&p.conic)
-                    .chain(&p.chord)
-                    .chain(&p.colour),
-            );
+            f.extend(p.mean.iter().chain(&p.conic).chain(&p.colour));
             f
         };
         for (a, b) in fields(s).into_iter().zip(fields(v)) {

@@ -222,13 +222,6 @@ fn project8(
     let ca = _mm256_mul_ps(c, inv_det);
     let cb = _mm256_sub_ps(_mm256_setzero_ps(), _mm256_mul_ps(b, inv_det));
     let cc = _mm256_mul_ps(a, inv_det);
-    let chord = [
-        _mm256_div_ps(set(1.0), ca),
-        _mm256_div_ps(cb, ca),
-        _mm256_fmsub_ps(cb, cb, _mm256_mul_ps(ca, cc)),
-        _mm256_mul_ps(ca, cut),
-    ]
-    .map(|v| store(v));
     let basis = basis(dir).map(|v| store(v));
     let (mean, conic) = (mean.map(|v| store(v)), [ca, cb, cc].map(|v| store(v)));
     let (opacity, cut, depth) = (store(opacity), store(cut), store(t));
@@ -243,7 +236,6 @@ fn project8(
         *o = Projected {
             mean: [mean[0][l], mean[1][l]],
             conic: [conic[0][l], conic[1][l], conic[2][l]],
-            chord: [chord[0][l], chord[1][l], chord[2][l], chord[3][l]],
             opacity: opacity[l],
             cut: cut[l],
             colour: colour(&cloud.sh[first + l], &b, n),
