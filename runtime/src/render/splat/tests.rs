@@ -313,7 +313,8 @@ fn the_avx2_row_kernel_matches_the_scalar_one() {
 
 /// The 8-lane AVX2 projection gives the portable one's splats (where the CPU has it): a
 /// deformed cloud with SH degree 3 (F stretched and sheared, some splats behind the camera
-/// or off screen), the same splats culled, boxes equal, the rest to f32 rounding.
+/// or off screen), the same splats culled, the same depths, the same boxes but for a few
+/// edges, the rest to f32 rounding.
 #[test]
 fn the_avx2_projection_matches_the_portable_one() {
     if composite::Kernel::detect() == composite::Kernel::Scalar {
@@ -350,6 +351,8 @@ fn the_avx2_projection_matches_the_portable_one() {
             continue;
         }
         visible += 1;
+        // The sort key is bit for bit the same (near-equal depths keep their order).
+        assert_eq!(s.depth, v.depth);
         boxes += usize::from([s.x0, s.x1, s.y0, s.y1] != [v.x0, v.x1, v.y0, v.y1]);
         let fields = |p: &Projected| {
             let mut f = vec![p.opacity, p.cut, p.depth];

@@ -2,7 +2,8 @@
 //! into registers one quantity per vector (lane l = splat `first + l`), every formula of
 //! [`super::project`] runs on the 8 lanes with masks in place of its early returns, and the
 //! results are scattered back into [`Projected`]s. The same quantities in f32 as the portable
-//! code; they differ from it by FMA contractions (a few units in the last place), and the
+//! code; the view depth (the sort key) is bit for bit the same, the rest differs from it by
+//! FMA contractions (a few units in the last place), and the
 //! logarithm of the opacity cut is a series (relative error below 1e-7) instead of the
 //! library's. The colour's dot product with the SH coefficients is done per splat (the
 //! coefficients are 48 contiguous floats per splat), after the basis is evaluated on 8 lanes.
@@ -124,16 +125,11 @@ fn project8(
     // Lanes still drawn (all bits set) as the tests of `project` cull them.
     let mut live = _mm256_cmp_ps::<_CMP_NLT_UQ>(opacity, set(MIN_ALPHA));
     let rel: [V; 3] = std::array::from_fn(|a| _mm256_sub_ps(p[a], set(v.origin[a])));
+    // Without contractions, in the portable code's order: the view depth, the sort key, comes
+    // out bit for bit the same (near-equal depths of overlapping splats keep their order).
     let cs: [V; 3] = std::array::from_fn(|a| {
-        fma(
-            set(v.w[a][0]),
-            rel[0],
-            fma(
-                set(v.w[a][1]),
-                rel[1],
-                _mm256_mul_ps(set(v.w[a][2]), rel[2]),
-            ),
-        )
+        let m = |b: usize| _mm256_mul_ps(set(v.w[a][b]), rel[b]);
+        _mm256_add_ps(_mm256_add_ps(m(0), m(1)), m(2))
     });
     let t = _mm256_sub_ps(_mm256_setzero_ps(), cs[2]);
     live = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_GE_OQ>(t, set(NEAR)));
