@@ -81,23 +81,28 @@ unsafe fn gather<const N: usize>(rows: &[[f32; N]], first: usize, k: usize) -> V
     unsafe { _mm256_i32gather_ps::<4>(rows.as_ptr().add(first).cast::<f32>().add(k), idx) }
 }
 
-/// The lanes as an array.
+/// Each vector's lanes as an array (a loop, not a closure per vector: closures are not
+/// compiled for AVX2 and would not be inlined).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn store(v: V) -> [f32; LANES] {
-    let mut a = [0.0; LANES];
-    // SAFETY: `a` holds 8 f32s (unaligned store).
-    unsafe { _mm256_storeu_ps(a.as_mut_ptr(), v) };
+fn store<const N: usize>(v: &[V; N]) -> [[f32; LANES]; N] {
+    let mut a = [[0.0; LANES]; N];
+    for (a, v) in a.iter_mut().zip(v) {
+        // SAFETY: `a` holds 8 f32s (unaligned store).
+        unsafe { _mm256_storeu_ps(a.as_mut_ptr(), *v) };
+    }
     a
 }
 
-/// The lanes, integral already, as i32s.
+/// [`store`] for vectors of integral values, as i32s.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn store_i32(v: V) -> [i32; LANES] {
-    let mut a = [0; LANES];
-    // SAFETY: `a` holds 8 i32s (unaligned store).
-    unsafe { _mm256_storeu_si256(a.as_mut_ptr().cast(), _mm256_cvttps_epi32(v)) };
+fn store_i32<const N: usize>(v: &[V; N]) -> [[i32; LANES]; N] {
+    let mut a = [[0; LANES]; N];
+    for (a, v) in a.iter_mut().zip(v) {
+        // SAFETY: `a` holds 8 i32s (unaligned store).
+        unsafe { _mm256_storeu_si256(a.as_mut_ptr().cast(), _mm256_cvttps_epi32(*v)) };
+    }
     a
 }
 
@@ -218,10 +223,10 @@ fn project8(
     let ca = _mm256_mul_ps(c, inv_det);
     let cb = _mm256_sub_ps(_mm256_setzero_ps(), _mm256_mul_ps(b, inv_det));
     let cc = _mm256_mul_ps(a, inv_det);
-    let basis = basis(dir).map(|v| store(v));
-    let (mean, conic) = (mean.map(|v| store(v)), [ca, cb, cc].map(|v| store(v)));
-    let (opacity, cut, depth) = (store(opacity), store(cut), store(t));
-    let (lo, hi) = (lo.map(|v| store_i32(v)), hi.map(|v| store_i32(v)));
+    let basis = store(&basis(dir));
+    let (mean, conic) = (store(&mean), store(&[ca, cb, cc]));
+    let [opacity, cut, depth] = store(&[opacity, cut, t]);
+    let (lo, hi) = (store_i32(&lo), store_i32(&hi));
     let n = (cloud.sh_degree + 1) * (cloud.sh_degree + 1);
     for (l, o) in out.iter_mut().enumerate() {
         if live & (1 << l) == 0 {
