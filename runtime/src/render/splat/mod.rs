@@ -9,14 +9,14 @@
 //! 2. **Project** (`project`): `Σ' = F Σ Fᵀ`, EWA projection to a 2D covariance, its conic,
 //!    the 3σ ellipse's pixel box, and the view-dependent colour (SH up to degree 3) evaluated
 //!    at the view direction rotated back by the rotation of F (polar decomposition `F = R U`),
-//!    so highlights follow the object.
+//!    so highlights follow the object; with AVX2+FMA 8 splats at a time.
 //! 3. **Sort and bin** (`raster`): the visible splats are sorted once by view depth (a stable
 //!    radix sort), then listed in that order in every 16×16 tile their ellipse box overlaps,
 //!    so each tile's list is front to back; the listing runs in parallel over depth bands
 //!    (counts per band and tile, a prefix sum, fills).
 //! 4. **Shade** (`raster`, `composite`): one tile per task (in parallel, rayon, whatever pool
 //!    the caller runs in; the longest tile lists first), front-to-back alpha compositing with
-//!    early termination, one splat's row chord at a time: with AVX2+FMA (run-time detection)
+//!    early termination, one splat's box row at a time: with AVX2+FMA (run-time detection)
 //!    8 pixels per instruction, else a portable scalar loop (the same pixels up to f32
 //!    rounding).
 //!
@@ -50,7 +50,7 @@
 //!
 //! Files: `bind` (binding and per-frame deformation), `scene` (a captured scene: the selected
 //! body bound and moved, the static background passed through in the same cloud), `sh` (spherical harmonics, polar
-//! rotation), `project` (EWA projection), `raster` (sorting, binning, the tile loop),
+//! rotation), `project` (EWA projection; `project/avx2` its 8-lane path), `raster` (sorting, binning, the tile loop),
 //! `composite` (the row kernels), `tests`.
 
 pub mod bind;
