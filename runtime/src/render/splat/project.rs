@@ -3,6 +3,9 @@
 
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 use super::composite::Kernel;
 use super::sh;
 use super::{CUTOFF_SIGMAS, DILATION, DeformedSplats, MIN_ALPHA, NEAR, SplatCloud};
@@ -11,17 +14,15 @@ use crate::render::camera::Camera;
 /// Splats per parallel task.
 const CHUNK: usize = 1024;
 
-/// One splat on screen. A culled splat has an empty pixel box (`x0 > x1`).
+/// One splat on screen. A culled splat has an empty pixel box (`x0 > x1`). 60 bytes, aligned
+/// to a 64-byte cache line: the shade pass reads them at random and fetches one line each.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(64))]
 pub struct Projected {
     /// Projected centre, continuous pixel coordinates (u right, w down).
     pub mean: [f32; 2],
     /// Σ₂⁻¹ as (a, b, c): `q = a du² + 2b du dw + c dw²`.
     pub conic: [f32; 3],
-    /// The row chords' constants, from the conic (a, b, c) and the cut: `1/a`, `b/a`,
-    /// `b² − a c` and `a·cut` (the chord of row offset dw is centred at `−(b/a) dw` with half
-    /// width `√((b² − ac) dw² + a·cut) / a`; computed once here rather than per tile).
-    pub chord: [f32; 4],
     pub opacity: f32,
     /// The footprint's cut on q: the 3σ ellipse (9), or the smaller one outside which α falls
     /// below [`MIN_ALPHA`], `2 ln(o / MIN_ALPHA)`.
@@ -73,42 +74,42 @@ impl View {
     }
 }
 
-/// Projects every splat into `out` (resized to the cloud's length), in parallel; on a CPU with
-/// AVX2+FMA the same code is compiled for it (rounding and the like inline, no library calls).
+/// Projects every splat into `out` (resized to the cloud's length), in parallel, with the
+/// fastest [`Kernel`] this CPU runs.
 pub fn project_all(
     cloud: &SplatCloud,
     deformed: &DeformedSplats,
     cam: &Camera,
     out: &mut Vec<Projected>,
 ) {
+    project_with(Kernel::detect(), cloud, deformed, cam, out);
+}
+
+/// [`project_all`] with the given kernel: [`Kernel::Avx2`] eight splats at a time (module
+/// `avx2`), [`Kernel::Scalar`] one at a time by the portable code. The caller makes sure the
+/// CPU runs the kernel (as [`Kernel::detect`] does).
+pub(super) fn project_with(
+    kernel: Kernel,
+    cloud: &SplatCloud,
+    deformed: &DeformedSplats,
+    cam: &Camera,
+    out: &mut Vec<Projected>,
+) {
     let view = View::new(cam);
-    let kernel = Kernel::detect();
     out.resize(cloud.len(), Projected::default());
     out.par_chunks_mut(CHUNK)
         .enumerate()
         .for_each(|(c, chunk)| match kernel {
             Kernel::Scalar => project_chunk(cloud, deformed, c * CHUNK, &view, chunk),
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Kernel::Avx2` is only detected on a CPU with AVX2 and FMA.
-            Kernel::Avx2 => unsafe { project_chunk_avx2(cloud, deformed, c * CHUNK, &view, chunk) },
+            // SAFETY: the caller only passes `Kernel::Avx2` on a CPU with AVX2 and FMA.
+            Kernel::Avx2 => unsafe {
+                avx2::project_chunk(cloud, deformed, c * CHUNK, &view, chunk)
+            },
         });
 }
 
-/// [`project_chunk`] compiled for AVX2+FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn project_chunk_avx2(
-    cloud: &SplatCloud,
-    deformed: &DeformedSplats,
-    first: usize,
-    view: &View,
-    out: &mut [Projected],
-) {
-    project_chunk(cloud, deformed, first, view, out);
-}
-
 /// Splats `first..first + out.len()` into `out`.
-#[inline(always)]
 fn project_chunk(
     cloud: &SplatCloud,
     deformed: &DeformedSplats,
@@ -195,12 +196,9 @@ fn project(cloud: &SplatCloud, deformed: &DeformedSplats, i: usize, v: &View) ->
         let r = sh::polar_rotation(f)?;
         dir = sh::rotate_back(&r, dir);
     }
-    let conic = [c / det, -b / det, a / det];
-    let [ca, cb, cc] = conic;
     Some(Projected {
         mean,
-        conic,
-        chord: [1.0 / ca, cb / ca, cb * cb - ca * cc, ca * cut],
+        conic: [c / det, -b / det, a / det],
         opacity,
         cut,
         colour: sh::colour(&cloud.sh[i], dir, cloud.sh_degree),
