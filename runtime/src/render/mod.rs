@@ -226,6 +226,8 @@ pub struct RenderStats {
     pub samples: usize,
     /// Samples the map explained.
     pub explained: usize,
+    /// Explained samples of non-zero density (those that are composited).
+    pub dense: usize,
     /// Lattice samples inside the bounds skipped as empty ([`RestMap::empty_run`]).
     pub skipped: usize,
     /// Wall-clock seconds of the render (the march: every ray, sampled and shaded).
@@ -236,6 +238,7 @@ impl RenderStats {
     fn add(&mut self, other: &RenderStats) {
         self.samples += other.samples;
         self.explained += other.explained;
+        self.dense += other.dense;
         self.skipped += other.skipped;
     }
 }
@@ -359,6 +362,7 @@ fn march(
             if sigma <= 0.0 {
                 continue;
             }
+            stats.dense += 1;
             let alpha = 1.0 - (-sigma * opts.step).exp();
             let c = c.unwrap_or_else(|| field.rgb(&rest.or(also).expect("a point")));
             let weight = t_rem * alpha;

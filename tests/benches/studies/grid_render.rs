@@ -64,6 +64,7 @@ struct Pass {
     cpu_render: f64,
     samples: usize,
     explained: usize,
+    dense: usize,
 }
 
 /// User plus system CPU seconds of this process so far, all threads (`/proc/self/stat`,
@@ -159,6 +160,7 @@ pub fn grid_frame_rate() {
                 pass.cpu_render += cpu_seconds() - c;
                 pass.samples += stats.samples;
                 pass.explained += stats.explained;
+                pass.dense += stats.dense;
                 std::hint::black_box(img);
             }
         }
@@ -166,7 +168,8 @@ pub fn grid_frame_rate() {
         let total = pass.deform + pass.warp + pass.render;
         println!(
             "{size}x{size}: {:.2} frames/s ({:.1} ms/frame): deform {:.2} ms, warp build {:.2} ms \
-             (occupancy {:.2} ms), render {:.2} ms; {:.2} M samples/frame, {:.3} M explained",
+             (occupancy {:.2} ms), render {:.2} ms; {:.2} M samples/frame, {:.3} M explained, \
+             {:.3} M of σ > 0",
             n / total,
             1e3 * total / n,
             1e3 * pass.deform / n,
@@ -174,7 +177,8 @@ pub fn grid_frame_rate() {
             1e3 * pass.occupancy / n,
             1e3 * pass.render / n,
             pass.samples as f64 / n / 1e6,
-            pass.explained as f64 / n / 1e6
+            pass.explained as f64 / n / 1e6,
+            pass.dense as f64 / n / 1e6
         );
         let cpu = pass.cpu_deform + pass.cpu_warp + pass.cpu_render;
         println!(
