@@ -225,10 +225,15 @@ impl SpatialHash {
         let cell = self.layout.cell();
         let margin = 1e-6 * cell;
         let block_edge = BLOCK_CELLS as f64 * cell;
+        // Reciprocals once per walk, not divisions per step (an axis with d = 0 is never
+        // used). They move a cell coordinate or an exit distance by an ulp or so, far below
+        // the steps' margin past each face.
+        let inv_cell = 1.0 / cell;
+        let inv_d = d.map(|v| 1.0 / v);
         let (mut s, mut safe) = (0.0, 0.0);
         for _ in 0..MAX_RUN_STEPS {
             let y: [f64; 3] = std::array::from_fn(|a| p[a] + s * d[a]);
-            let Some(c) = self.cell_of(y) else {
+            let Some(c) = self.cell_of(y, inv_cell) else {
                 // Outside the (convex) grid: beyond the start nothing is explained.
                 return if s == 0.0 { 0.0 } else { f64::INFINITY };
             };
@@ -243,7 +248,7 @@ impl SpatialHash {
             if entry <= 0.0 {
                 return safe;
             }
-            let exit = self.exit_distance(y, d, lo, edge);
+            let exit = self.exit_distance(y, d, inv_d, lo, edge);
             if entry < exit {
                 // The ray enters a ball inside this cell: every point before is outside all.
                 return (s + entry).max(safe);
@@ -254,29 +259,38 @@ impl SpatialHash {
         safe
     }
 
-    /// Distance from `y` along `d` to the far faces of the box of edge `edge` whose lowest
-    /// cell is `lo` (cell coordinates), ≥ 0.
+    /// Distance from `y` along `d` (`inv_d` its reciprocals) to the far faces of the box of
+    /// edge `edge` whose lowest cell is `lo` (cell coordinates), ≥ 0.
     #[inline]
-    fn exit_distance(&self, y: [f64; 3], d: [f64; 3], lo: [usize; 3], edge: f64) -> f64 {
+    fn exit_distance(
+        &self,
+        y: [f64; 3],
+        d: [f64; 3],
+        inv_d: [f64; 3],
+        lo: [usize; 3],
+        edge: f64,
+    ) -> f64 {
         let (origin, cell) = (self.layout.origin(), self.layout.cell());
         (0..3)
             .filter(|&a| d[a] != 0.0)
             .map(|a| {
                 let low = origin[a] + lo[a] as f64 * cell;
                 let face = if d[a] > 0.0 { low + edge } else { low };
-                (face - y[a]) / d[a]
+                (face - y[a]) * inv_d[a]
             })
             .fold(f64::INFINITY, f64::min)
             .max(0.0)
     }
 
-    /// Cell coordinates of p (as [`CellLayout::flat_of`] finds its cell), `None` outside.
+    /// Cell coordinates of p (as [`CellLayout::flat_of`] finds its cell, but multiplying by
+    /// `inv_cell`, the reciprocal cell edge: a point within an ulp or so of a face may get the
+    /// cell across it), `None` outside.
     #[inline]
-    fn cell_of(&self, p: [f64; 3]) -> Option<[usize; 3]> {
-        let (origin, cell, dims) = (self.layout.origin(), self.layout.cell(), self.layout.dims());
+    fn cell_of(&self, p: [f64; 3], inv_cell: f64) -> Option<[usize; 3]> {
+        let (origin, dims) = (self.layout.origin(), self.layout.dims());
         let mut c = [0; 3];
         for a in 0..3 {
-            let u = (p[a] - origin[a]) / cell;
+            let u = (p[a] - origin[a]) * inv_cell;
             if !(u >= 0.0 && u < dims[a] as f64) {
                 return None;
             }
