@@ -71,8 +71,6 @@ pub(super) struct SpatialHash {
     occupied: Vec<bool>,
     /// Wall-clock seconds of the occupancy pass.
     pub(super) occupancy_seconds: f64,
-    /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
-    pub(super) position: Vec<[f32; 3]>,
     /// Per-IP deformed-space radii `r_k`, scene units.
     pub(super) radius: Vec<f64>,
     pub(super) ips: Vec<WarpIp>,
@@ -150,7 +148,6 @@ impl SpatialHash {
             block_dims,
             occupied,
             occupancy_seconds,
-            position: ips.iter().map(|ip| ip.position).collect(),
             radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),
         })
@@ -190,6 +187,9 @@ impl SpatialHash {
         // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
         let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
+        // The selected IPs' deformed positions, from their list entries (already in cache;
+        // the IPs' own f32 values).
+        let mut at = [[0.0f32; 3]; MAX_NEIGHBOURS];
         let (mut worst, mut worst_index) = (f32::INFINITY, u32::MAX);
         let pf = p.map(|v| v as f32);
         let mut read = list.len();
@@ -203,14 +203,13 @@ impl SpatialHash {
             let d2 = dx * dx + dy * dy + dz * dz;
             let better = d2 < worst || (d2 == worst && cand.index < worst_index);
             if better && d2 < cand.radius2 {
-                insert_sorted(&mut best, &mut found, k, (cand.index, d2));
+                insert_sorted(&mut best, &mut at, &mut found, k, (cand.index, d2), q);
                 if found == k {
                     (worst_index, worst) = best[k - 1];
                 }
             }
         }
-        for (o, &(i, _)) in out.iter_mut().zip(&best[..found]) {
-            let q = self.position[i as usize];
+        for ((o, &(i, _)), q) in out.iter_mut().zip(&best[..found]).zip(at) {
             *o = (i, (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum());
         }
         (found, read)
@@ -438,12 +437,14 @@ fn ray_entry(y: [f64; 3], d: [f64; 3], list: &[Candidate], margin: f64) -> f64 {
 }
 
 /// Inserts `item` into the first `found` entries of `out`, sorted by (distance, index),
-/// keeping at most `k`.
-fn insert_sorted<T: PartialOrd + Copy>(
+/// keeping at most `k`, and its payload `extra` at the same place of `extras`.
+fn insert_sorted<T: PartialOrd + Copy, E: Copy>(
     out: &mut [(u32, T); MAX_NEIGHBOURS],
+    extras: &mut [E; MAX_NEIGHBOURS],
     found: &mut usize,
     k: usize,
     item: (u32, T),
+    extra: E,
 ) {
     let mut i = (*found).min(k - 1);
     if *found < k {
@@ -451,7 +452,9 @@ fn insert_sorted<T: PartialOrd + Copy>(
     }
     while i > 0 && (out[i - 1].1 > item.1 || (out[i - 1].1 == item.1 && out[i - 1].0 > item.0)) {
         out[i] = out[i - 1];
+        extras[i] = extras[i - 1];
         i -= 1;
     }
     out[i] = item;
+    extras[i] = extra;
 }

@@ -165,8 +165,9 @@ fn nearest_search_agrees_with_brute_force() {
         let mut near = [(0u32, 0.0); 3];
         let n = hash.nearest(p, 3, &mut near);
         let mut brute: Vec<f64> = hash
-            .position
+            .ips
             .iter()
+            .map(|ip| ip.position)
             .zip(&hash.radius)
             .map(|(q, &r)| ((0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum::<f64>(), r))
             .filter(|&(d2, r)| d2 < r * r)
@@ -250,8 +251,9 @@ fn brute_force_selection(warp: &Warp, p: [f64; 3], k: usize) -> Vec<u32> {
     let pf = p.map(|v| v as f32);
     let mut all: Vec<(f32, u32)> = warp
         .hash
-        .position
+        .ips
         .iter()
+        .map(|ip| ip.position)
         .zip(&warp.hash.radius)
         .enumerate()
         .filter_map(|(i, (q, &r))| {
@@ -353,7 +355,7 @@ fn empty_runs_reach_the_first_ball_entry_and_no_explained_point() {
         // The first entry of the ray into any IP's ball, by brute force.
         let entry = (0..ips.len())
             .filter_map(|k| {
-                let e = o.coords - Vector3::from(warp.hash.position[k].map(f64::from));
+                let e = o.coords - Vector3::from(warp.hash.ips[k].position.map(f64::from));
                 let r = warp.hash.radius[k];
                 let (bb, c) = (e.dot(&d), e.norm_squared() - r * r);
                 let disc = bb * bb - c;
