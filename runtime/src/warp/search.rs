@@ -71,8 +71,6 @@ pub(super) struct SpatialHash {
     occupied: Vec<bool>,
     /// Wall-clock seconds of the occupancy pass.
     pub(super) occupancy_seconds: f64,
-    /// Deformed positions, the same order as `ips` (compact, for the candidate scan).
-    pub(super) position: Vec<[f32; 3]>,
     /// Per-IP deformed-space radii `r_k`, scene units.
     pub(super) radius: Vec<f64>,
     pub(super) ips: Vec<WarpIp>,
@@ -150,7 +148,6 @@ impl SpatialHash {
             block_dims,
             occupied,
             occupancy_seconds,
-            position: ips.iter().map(|ip| ip.position).collect(),
             radius: radii,
             ips: ips.par_iter().map(WarpIp::new).collect(),
         })
@@ -190,6 +187,9 @@ impl SpatialHash {
         // Select in f32 (the candidates' precision), then report exact f64 distances.
         let mut found = 0;
         let mut best = [(0u32, 0.0f32); MAX_NEIGHBOURS];
+        // The selected IPs' deformed positions, from their list entries (already in cache;
+        // the IPs' own f32 values).
+        let mut at = [[0.0f32; 3]; MAX_NEIGHBOURS];
         let (mut worst, mut worst_index) = (f32::INFINITY, u32::MAX);
         let pf = p.map(|v| v as f32);
         let mut read = list.len();
@@ -203,14 +203,13 @@ impl SpatialHash {
             let d2 = dx * dx + dy * dy + dz * dz;
             let better = d2 < worst || (d2 == worst && cand.index < worst_index);
             if better && d2 < cand.radius2 {
-                insert_sorted(&mut best, &mut found, k, (cand.index, d2));
+                insert_sorted(&mut best, &mut at, &mut found, k, (cand.index, d2), q);
                 if found == k {
                     (worst_index, worst) = best[k - 1];
                 }
             }
         }
-        for (o, &(i, _)) in out.iter_mut().zip(&best[..found]) {
-            let q = self.position[i as usize];
+        for ((o, &(i, _)), q) in out.iter_mut().zip(&best[..found]).zip(at) {
             *o = (i, (0..3).map(|a| (p[a] - q[a] as f64).powi(2)).sum());
         }
         (found, read)
@@ -225,10 +224,15 @@ impl SpatialHash {
         let cell = self.layout.cell();
         let margin = 1e-6 * cell;
         let block_edge = BLOCK_CELLS as f64 * cell;
+        // Reciprocals once per walk, not divisions per step (an axis with d = 0 is never
+        // used). They move a cell coordinate or an exit distance by an ulp or so, far below
+        // the steps' margin past each face.
+        let inv_cell = 1.0 / cell;
+        let inv_d = d.map(|v| 1.0 / v);
         let (mut s, mut safe) = (0.0, 0.0);
         for _ in 0..MAX_RUN_STEPS {
             let y: [f64; 3] = std::array::from_fn(|a| p[a] + s * d[a]);
-            let Some(c) = self.cell_of(y) else {
+            let Some(c) = self.cell_of(y, inv_cell) else {
                 // Outside the (convex) grid: beyond the start nothing is explained.
                 return if s == 0.0 { 0.0 } else { f64::INFINITY };
             };
@@ -243,7 +247,7 @@ impl SpatialHash {
             if entry <= 0.0 {
                 return safe;
             }
-            let exit = self.exit_distance(y, d, lo, edge);
+            let exit = self.exit_distance(y, d, inv_d, lo, edge);
             if entry < exit {
                 // The ray enters a ball inside this cell: every point before is outside all.
                 return (s + entry).max(safe);
@@ -254,29 +258,38 @@ impl SpatialHash {
         safe
     }
 
-    /// Distance from `y` along `d` to the far faces of the box of edge `edge` whose lowest
-    /// cell is `lo` (cell coordinates), ≥ 0.
+    /// Distance from `y` along `d` (`inv_d` its reciprocals) to the far faces of the box of
+    /// edge `edge` whose lowest cell is `lo` (cell coordinates), ≥ 0.
     #[inline]
-    fn exit_distance(&self, y: [f64; 3], d: [f64; 3], lo: [usize; 3], edge: f64) -> f64 {
+    fn exit_distance(
+        &self,
+        y: [f64; 3],
+        d: [f64; 3],
+        inv_d: [f64; 3],
+        lo: [usize; 3],
+        edge: f64,
+    ) -> f64 {
         let (origin, cell) = (self.layout.origin(), self.layout.cell());
         (0..3)
             .filter(|&a| d[a] != 0.0)
             .map(|a| {
                 let low = origin[a] + lo[a] as f64 * cell;
                 let face = if d[a] > 0.0 { low + edge } else { low };
-                (face - y[a]) / d[a]
+                (face - y[a]) * inv_d[a]
             })
             .fold(f64::INFINITY, f64::min)
             .max(0.0)
     }
 
-    /// Cell coordinates of p (as [`CellLayout::flat_of`] finds its cell), `None` outside.
+    /// Cell coordinates of p (as [`CellLayout::flat_of`] finds its cell, but multiplying by
+    /// `inv_cell`, the reciprocal cell edge: a point within an ulp or so of a face may get the
+    /// cell across it), `None` outside.
     #[inline]
-    fn cell_of(&self, p: [f64; 3]) -> Option<[usize; 3]> {
-        let (origin, cell, dims) = (self.layout.origin(), self.layout.cell(), self.layout.dims());
+    fn cell_of(&self, p: [f64; 3], inv_cell: f64) -> Option<[usize; 3]> {
+        let (origin, dims) = (self.layout.origin(), self.layout.dims());
         let mut c = [0; 3];
         for a in 0..3 {
-            let u = (p[a] - origin[a]) / cell;
+            let u = (p[a] - origin[a]) * inv_cell;
             if !(u >= 0.0 && u < dims[a] as f64) {
                 return None;
             }
@@ -424,12 +437,14 @@ fn ray_entry(y: [f64; 3], d: [f64; 3], list: &[Candidate], margin: f64) -> f64 {
 }
 
 /// Inserts `item` into the first `found` entries of `out`, sorted by (distance, index),
-/// keeping at most `k`.
-fn insert_sorted<T: PartialOrd + Copy>(
+/// keeping at most `k`, and its payload `extra` at the same place of `extras`.
+fn insert_sorted<T: PartialOrd + Copy, E: Copy>(
     out: &mut [(u32, T); MAX_NEIGHBOURS],
+    extras: &mut [E; MAX_NEIGHBOURS],
     found: &mut usize,
     k: usize,
     item: (u32, T),
+    extra: E,
 ) {
     let mut i = (*found).min(k - 1);
     if *found < k {
@@ -437,7 +452,9 @@ fn insert_sorted<T: PartialOrd + Copy>(
     }
     while i > 0 && (out[i - 1].1 > item.1 || (out[i - 1].1 == item.1 && out[i - 1].0 > item.0)) {
         out[i] = out[i - 1];
+        extras[i] = extras[i - 1];
         i -= 1;
     }
     out[i] = item;
+    extras[i] = extra;
 }
