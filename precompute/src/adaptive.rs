@@ -134,7 +134,14 @@ fn refine(
         ips = wanted_ips;
     }
     let max_memory = opts.max_memory.unwrap_or_else(limits::machine_memory);
-    let need = limits::estimate(ips, kernels, opts.basis, opts.modes).peak_bytes;
+    let need = limits::estimate(
+        ips,
+        kernels,
+        opts.kernels.min_coverage,
+        opts.basis,
+        opts.modes,
+    )
+    .peak_bytes;
     if need > max_memory as f64 {
         return Some(format!(
             "{kernels} kernels and ~{ips} IPs need an estimated {}, over the limit of {}",

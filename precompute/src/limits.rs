@@ -11,8 +11,9 @@
 //! **The memory model** (bytes), calibrated on measured builds (docs/RELIABILITY.md):
 //! the shape functions dominate, `entries × (13·S·8 + 4)` (value, gradient, Hessian per slot,
 //! S slots per kernel, and the kernel index), with `entries = IPs × coverage`, coverage =
-//! min(kernels, [`TYPICAL_COVERAGE`]); plus the mode data `IPs × r × 39 × 8` (f32 export and
-//! its f64 accumulation), plus K and M (`2 × nnz × 12`) and their factorisation
+//! min(kernels, [`COVERAGE_PER_MIN_COVERAGE`] × the placement's minimum coverage); plus the
+//! mode data `IPs × r × 39 × 8` (f32 export and its f64 accumulation), plus K and M
+//! (`2 × nnz × 12`, nnz from [`KERNEL_NEIGHBOURS_PER_MIN_COVERAGE`]) and their factorisation
 //! ([`FACTOR_FILL`] × nnz × 12, at most a dense lower triangle `DOFs²/2 × 8`), all ×
 //! [`OVERHEAD`] for the allocator and the smaller arrays. The shape-function and mode-data
 //! terms are calibrated on 20-kernel builds; the matrix terms are bounds, not measurements.
@@ -26,11 +27,16 @@ pub const DEFAULT_MEMORY_FRACTION: f64 = 0.75;
 /// Memory assumed when `/proc/meminfo` cannot be read, bytes (8 GiB).
 pub const FALLBACK_MEMORY: u64 = 8 << 30;
 
-/// Kernels covering a typical IP (measured median coverage: 15 on a plate, 16–20 on Spot).
-pub const TYPICAL_COVERAGE: usize = 20;
+/// Kernels covering a typical IP per kernel of the placement's minimum coverage
+/// ([`crate::meshless::kernels::KernelOptions::min_coverage`]): the coverage rule enlarges
+/// almost every support, so the mean coverage follows the minimum (measured: mean 17.6–18.6 at
+/// minimum 8, 8.7–9.6 at 4, 7.3 at 3; BENCHMARKS §29), 2.5 with margin.
+pub const COVERAGE_PER_MIN_COVERAGE: f64 = 2.5;
 
-/// Kernels whose supports overlap a typical kernel's (the block columns of a row of K).
-pub const TYPICAL_KERNEL_NEIGHBOURS: usize = 64;
+/// Kernels whose supports overlap a typical kernel's (the block columns of a row of K), per
+/// kernel of the minimum coverage (8 × 8 = 64 at the former minimum of 8; measured 5–6 per
+/// kernel of the mean coverage, BENCHMARKS §29).
+pub const KERNEL_NEIGHBOURS_PER_MIN_COVERAGE: f64 = 8.0;
 
 /// Non-zeros of the Cholesky factor per non-zero of K (fill-in, a generous bound).
 pub const FACTOR_FILL: usize = 8;
@@ -60,16 +66,24 @@ pub struct Estimate {
     pub peak_bytes: f64,
 }
 
-/// Predicts the size of a build of `ips` IPs, `kernels` kernels, `basis` and `modes` modes
-/// (see the module documentation for the model).
-pub fn estimate(ips: usize, kernels: usize, basis: Basis, modes: usize) -> Estimate {
+/// Predicts the size of a build of `ips` IPs, `kernels` kernels placed with minimum coverage
+/// `min_coverage`, `basis` and `modes` modes (see the module documentation for the model).
+pub fn estimate(
+    ips: usize,
+    kernels: usize,
+    min_coverage: usize,
+    basis: Basis,
+    modes: usize,
+) -> Estimate {
     let s = basis.slots();
-    let coverage = kernels.clamp(1, TYPICAL_COVERAGE);
+    let per_min =
+        |factor: f64| ((factor * min_coverage as f64).ceil() as usize).clamp(1, kernels.max(1));
+    let coverage = per_min(COVERAGE_PER_MIN_COVERAGE);
     let entries = ips.saturating_mul(coverage);
     let dofs = kernels.saturating_mul(basis.dofs_per_kernel());
     let stiffness_nnz = dofs
         .saturating_mul(basis.dofs_per_kernel())
-        .saturating_mul(kernels.clamp(1, TYPICAL_KERNEL_NEIGHBOURS));
+        .saturating_mul(per_min(KERNEL_NEIGHBOURS_PER_MIN_COVERAGE));
     let shape = entries as f64 * (13 * s * 8 + 4) as f64;
     let mode_data = ips as f64 * modes as f64 * 39.0 * 8.0;
     let factor = (stiffness_nnz as f64 * 12.0 * FACTOR_FILL as f64)
@@ -179,6 +193,9 @@ pub struct Budget {
     pub max_memory: u64,
     /// Kernels requested (`None`: the default count for the IP count).
     pub kernels: Option<usize>,
+    /// The kernel placement's minimum coverage
+    /// ([`crate::meshless::kernels::KernelOptions::min_coverage`]).
+    pub min_coverage: usize,
     pub basis: Basis,
     pub modes: usize,
 }
@@ -189,7 +206,7 @@ impl Budget {
         let kernels = self
             .kernels
             .unwrap_or_else(|| crate::pipeline::default_kernel_count(ips));
-        estimate(ips, kernels, self.basis, self.modes)
+        estimate(ips, kernels, self.min_coverage, self.basis, self.modes)
     }
 
     /// Refuses `ips` IPs when their estimate passes the limit; `what` says where the count
@@ -236,15 +253,20 @@ mod tests {
 
     #[test]
     fn the_estimate_grows_with_ips_and_kernels_and_covers_a_measured_build() {
-        let small = estimate(10_000, 20, Basis::Quadratic, 8);
-        let more_ips = estimate(20_000, 20, Basis::Quadratic, 8);
-        let more_kernels = estimate(10_000, 400, Basis::Quadratic, 8);
+        let small = estimate(10_000, 20, 8, Basis::Quadratic, 8);
+        let more_ips = estimate(20_000, 20, 8, Basis::Quadratic, 8);
+        let more_kernels = estimate(10_000, 400, 8, Basis::Quadratic, 8);
         assert!(more_ips.peak_bytes > 1.5 * small.peak_bytes);
         assert!(more_kernels.peak_bytes > small.peak_bytes);
         assert_eq!(small.dofs, 600);
-        assert!(estimate(10_000, 20, Basis::Linear, 8).peak_bytes < small.peak_bytes);
-        // Measured (docs/RELIABILITY.md): 60,945 IPs, 20 kernels, 8 modes peaked at 1.40 GB.
-        let measured = estimate(60_945, 20, Basis::Quadratic, 8);
+        assert!(estimate(10_000, 20, 8, Basis::Linear, 8).peak_bytes < small.peak_bytes);
+        let sparse = estimate(10_000, 400, 4, Basis::Quadratic, 8);
+        assert!(sparse.peak_bytes < more_kernels.peak_bytes);
+        assert_eq!(2 * sparse.entries, more_kernels.entries);
+        assert_eq!(2 * sparse.stiffness_nnz, more_kernels.stiffness_nnz);
+        // Measured (docs/RELIABILITY.md): 60,945 IPs, 20 kernels (minimum coverage 8), 8 modes
+        // peaked at 1.40 GB.
+        let measured = estimate(60_945, 20, 8, Basis::Quadratic, 8);
         assert!(
             (1.4e9..3.0e9).contains(&measured.peak_bytes),
             "{}",
@@ -257,6 +279,7 @@ mod tests {
         let budget = Budget {
             max_memory: 1_000_000_000,
             kernels: Some(20),
+            min_coverage: 8,
             basis: Basis::Quadratic,
             modes: 8,
         };

@@ -373,6 +373,7 @@ fn budget(opts: &BuildOptions) -> Budget {
     Budget {
         max_memory: opts.max_memory.unwrap_or_else(limits::machine_memory),
         kernels: opts.kernel_count,
+        min_coverage: opts.kernels.min_coverage,
         basis: opts.basis,
         modes: opts.modes,
     }

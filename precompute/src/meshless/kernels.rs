@@ -63,6 +63,10 @@ pub struct KernelOptions {
     pub target_count: usize,
     /// Minimum number of kernels covering every IP (default 8: one kernel already makes the
     /// quadratic moment matrix invertible, eight keep it well conditioned and the fields smooth).
+    /// The coverage rule enlarges almost every support, so this sets the mean coverage (≈ 2.3×)
+    /// and K's non-zeros (∝ coverage): 4 halves them at the same kernel count with the moment
+    /// matrix as well conditioned, but every frequency comes out stiffer (Spot's worst mode
+    /// +2.87% against +1.88% at 8, 6: +2.10%; BENCHMARKS §29), so 8 stays the default.
     pub min_coverage: usize,
     /// κ: kernels wanted across the local thickness of thin parts (default 2).
     pub kernels_across_thickness: f64,
@@ -70,7 +74,7 @@ pub struct KernelOptions {
     pub radius_neighbour: usize,
     /// Initial radius = this × distance to the `radius_neighbour`-th nearest kernel
     /// (default 1.1). Coverage enforcement usually enlarges most radii further; measured median
-    /// coverage 15 (plate) to 20 (Spot).
+    /// coverage 15 (plate) to 20 (Spot); at 0.7 every radius is set by `min_coverage`.
     pub radius_factor: f64,
 }
 
@@ -675,6 +679,32 @@ mod tests {
             assert_eq!(again.position, kernels.position);
             assert_eq!(again.radius, kernels.radius);
         }
+    }
+
+    #[test]
+    fn a_lower_minimum_coverage_shrinks_the_supports_and_still_holds() {
+        let (points, volumes) = grid_in_boxes(&[([0.0; 3], [0.4, 0.3, 0.2])], 0.02);
+        let dense = options(70);
+        let sparse = KernelOptions {
+            min_coverage: 4,
+            radius_factor: 0.7,
+            ..dense.clone()
+        };
+        let (a, _) = place_kernels_with_report(&points, &volumes, &dense).unwrap();
+        let (b, report) = place_kernels_with_report(&points, &volumes, &sparse).unwrap();
+        assert_eq!(
+            a.position, b.position,
+            "the centres do not depend on the radii"
+        );
+        let (ca, cb) = (coverage(&a, &points), coverage(&b, &points));
+        assert!(cb.iter().all(|&c| c >= 4), "{report:?}");
+        let total = |c: &[usize]| c.iter().sum::<usize>() as f64;
+        assert!(
+            total(&cb) < 0.75 * total(&ca),
+            "{} vs {}",
+            total(&cb),
+            total(&ca)
+        );
     }
 
     #[test]

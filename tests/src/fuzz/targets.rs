@@ -131,6 +131,7 @@ fn sample_scene_ply(path: &Path) -> Result<(), String> {
         budget: Some(Budget {
             max_memory: 2_000_000_000,
             kernels: Some(20),
+            min_coverage: 8,
             basis: Basis::Quadratic,
             modes: 8,
         }),

@@ -130,6 +130,14 @@ struct BuildArgs {
     /// κ: kernels placed across the local thickness of thin parts (legs, plates, necks).
     #[arg(long, default_value_t = KernelOptions::default().kernels_across_thickness)]
     kernels_across_thickness: f64,
+    /// Support radius of a kernel before the coverage rule, as a multiple of the distance to
+    /// its 6th nearest kernel: smaller supports overlap fewer kernels (fewer stiffness
+    /// non-zeros per kernel, so more kernels fit the same memory).
+    #[arg(long, value_name = "F", default_value_t = KernelOptions::default().radius_factor)]
+    support_radius_factor: f64,
+    /// Fewest kernels covering every integration point (supports are enlarged to reach it).
+    #[arg(long, value_name = "N", default_value_t = KernelOptions::default().min_coverage)]
+    min_coverage: usize,
     /// Rebuild with more kernels (and IPs to keep 16 per kernel) until every computed mode's
     /// estimated relative error is at most E (e.g. 0.01); implies --error-estimate. The JSON
     /// gains `adaptive`: the passes, their kernel and IP counts, estimates, seconds, peak memory.
@@ -229,6 +237,8 @@ impl BuildArgs {
             modes: self.modes,
             kernels: KernelOptions {
                 kernels_across_thickness: self.kernels_across_thickness,
+                radius_factor: self.support_radius_factor,
+                min_coverage: self.min_coverage,
                 ..KernelOptions::default()
             },
             kernel_count: self.kernels,
