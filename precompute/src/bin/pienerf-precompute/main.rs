@@ -131,11 +131,12 @@ struct BuildArgs {
     #[arg(long, default_value_t = KernelOptions::default().kernels_across_thickness)]
     kernels_across_thickness: f64,
     /// Support radius of a kernel before the coverage rule, as a multiple of the distance to
-    /// its 6th nearest kernel: smaller supports overlap fewer kernels (fewer stiffness
-    /// non-zeros per kernel, so more kernels fit the same memory).
+    /// its 6th nearest kernel (below about 0.8 the radii come from --min-coverage alone).
     #[arg(long, value_name = "F", default_value_t = KernelOptions::default().radius_factor)]
     support_radius_factor: f64,
     /// Fewest kernels covering every integration point (supports are enlarged to reach it).
+    /// K's non-zeros and the build's memory scale with it: 4 about halves them, but the
+    /// frequencies come out stiffer (Spot's worst mode +2.9% against +1.9%; BENCHMARKS §29).
     #[arg(long, value_name = "N", default_value_t = KernelOptions::default().min_coverage)]
     min_coverage: usize,
     /// Rebuild with more kernels (and IPs to keep 16 per kernel) until every computed mode's
