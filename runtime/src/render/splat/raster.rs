@@ -217,7 +217,7 @@ impl TileLists {
 fn radix_sort(keys: &mut Vec<(u32, u32)>, swap: &mut Vec<(u32, u32)>) {
     const BUCKETS: usize = 1 << RADIX_BITS;
     swap.resize(keys.len(), (0, 0));
-    for pass in 0..u32::BITS / RADIX_BITS {
+    for pass in 0..u32::BITS.div_ceil(RADIX_BITS) {
         let shift = pass * RADIX_BITS;
         let digit = |k: &(u32, u32)| ((k.0 >> shift) as usize) & (BUCKETS - 1);
         let mut start = [0usize; BUCKETS];
@@ -410,4 +410,65 @@ fn prefetch(p: &Projected) {
 #[inline]
 fn span_bits(lo: usize, hi: usize) -> u32 {
     (((1u64 << (hi + 1)) - 1) as u32) & !((1u32 << lo) - 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 20,000 pseudo-random splats (every 7th culled; depths on a coarse grid, so many tie) on a
+    /// 300 × 200 image: every tile lists exactly the visible splats whose box overlaps it, by
+    /// depth, ties by splat index (the radix sort is stable and the depth bands keep the order).
+    #[test]
+    fn tile_lists_hold_each_overlapping_splat_once_front_to_back() {
+        let (w, h) = (300usize, 200usize);
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = move |n: u64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % n) as i32
+        };
+        let projected: Vec<Projected> = (0..20_000)
+            .map(|i| {
+                if i % 7 == 0 {
+                    return Projected {
+                        x0: 1,
+                        x1: 0,
+                        ..Projected::default()
+                    };
+                }
+                let (x0, y0) = (next(w as u64), next(h as u64));
+                Projected {
+                    x0,
+                    x1: (x0 + next(48)).min(w as i32 - 1),
+                    y0,
+                    y1: (y0 + next(48)).min(h as i32 - 1),
+                    depth: 0.5 + next(5000) as f32 * 1e-3,
+                    ..Projected::default()
+                }
+            })
+            .collect();
+        let mut lists = TileLists::default();
+        lists.build(&projected, w, h);
+        let tiles_x = w.div_ceil(TILE);
+        let mut total = 0;
+        for t in 0..tiles_x * h.div_ceil(TILE) {
+            let (tx, ty) = (t % tiles_x, t / tiles_x);
+            let mut expected: Vec<u32> = (0..projected.len() as u32)
+                .filter(|&i| {
+                    let p = &projected[i as usize];
+                    let [x0, x1, y0, y1] = tile_range(p).map(usize::from);
+                    p.is_visible() && (x0..=x1).contains(&tx) && (y0..=y1).contains(&ty)
+                })
+                .collect();
+            expected.sort_by(|&a, &b| {
+                let depth = |i: u32| projected[i as usize].depth;
+                depth(a).total_cmp(&depth(b)).then(a.cmp(&b))
+            });
+            assert_eq!(lists.tile(t), &expected[..], "tile {t}");
+            total += expected.len();
+        }
+        assert_eq!(lists.entries(), total);
+    }
 }
